@@ -1,0 +1,210 @@
+"""The one quadrotor model: parameters and 6-DoF dynamics (paper eqs. 7-15).
+
+Frames: inertial frame is z-up (the paper's; gravity is ``-g e_z``), body frame is FLU with body z the
+thrust axis. State ``x`` (13,) = ``[p (m), v (m/s), q (w, x, y, z), omega (rad/s, body)]`` with
+``v_inertial = R(q) @ v_body``. Control ``u`` (4,) = rotor thrusts in newtons, X layout per eq. (12).
+
+The dynamics are written once as a CasADi function (:func:`dynamics_function`) so that the planner
+(SCP discretization), the tracker (NMPC) and the simulator share exactly the same equations.
+:func:`dynamics_numpy` is an independent numpy transcription used by tests and cheap samplers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import numpy.typing as npt
+
+GRAVITY_MPS2 = 9.81
+NX = 13
+NU = 4
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical parameters of the lander (SI units).
+
+    Rotor thrust bounds are per rotor (NOTES: the paper's tables give collective bounds).
+    """
+
+    mass_kg: float = 0.68
+    inertia_kgm2: tuple[float, float, float] = (0.007, 0.007, 0.012)
+    arm_length_m: float = 0.17
+    torque_coeff_m: float = 0.05
+    rotor_thrust_min_n: float = 1.25
+    rotor_thrust_max_n: float = 5.0
+    body_rate_max_radps: float = 1.0
+    gravity_mps2: float = GRAVITY_MPS2
+
+    @property
+    def hover_rotor_thrust_n(self) -> float:
+        """Per-rotor thrust (N) that holds a level hover."""
+        return self.mass_kg * self.gravity_mps2 / 4.0
+
+    @property
+    def l_tau_m(self) -> float:
+        """Torque lever of an X-layout rotor about body x and y: ``l_arm / sqrt(2)``."""
+        return self.arm_length_m / math.sqrt(2.0)
+
+    def allocation_matrix(self) -> FloatArray:
+        """(4, 4) matrix M with ``[T_collective, tau_x, tau_y, tau_z] = M @ u`` (eqs. 11-12)."""
+        lt, ct = self.l_tau_m, self.torque_coeff_m
+        return np.array(
+            [
+                [1.0, 1.0, 1.0, 1.0],
+                [lt, lt, -lt, -lt],
+                [-lt, lt, lt, -lt],
+                [ct, -ct, ct, -ct],
+            ]
+        )
+
+    def hover_state(self, position_m: npt.ArrayLike = (0.0, 0.0, 0.0)) -> FloatArray:
+        """(13,) level, motionless state at ``position_m``."""
+        x = np.zeros(NX)
+        x[0:3] = np.asarray(position_m, dtype=float)
+        x[6] = 1.0
+        return x
+
+
+def quat_to_rotmat(q_wxyz: npt.ArrayLike) -> FloatArray:
+    """Rotation matrix R (3, 3) of a unit quaternion [w, x, y, z]: ``v_inertial = R @ v_body``."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_multiply(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
+    """Hamilton product ``a ⊗ b`` of [w, x, y, z] quaternions."""
+    aw, ax, ay, az = np.asarray(a, dtype=float)
+    bw, bx, by, bz = np.asarray(b, dtype=float)
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_from_z_axis(z_axis: npt.ArrayLike, yaw_rad: float = 0.0) -> FloatArray:
+    """Unit quaternion [w,x,y,z] whose body z axis points along ``z_axis`` with heading ``yaw_rad``.
+
+    Used for the LC initial guess (eq. 52: body z aligned with the thrust direction, zero yaw) and by
+    the tracker to turn a thrust vector into an attitude setpoint.
+    """
+    zb = np.asarray(z_axis, dtype=float)
+    n = float(np.linalg.norm(zb))
+    zb = np.array([0.0, 0.0, 1.0]) if not np.isfinite(n) or n < 1e-9 else zb / n
+    xc = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+    yb = np.cross(zb, xc)
+    ny = float(np.linalg.norm(yb))
+    if ny < 1e-9:  # thrust axis horizontal along the heading: pick any orthogonal y
+        yb = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
+    else:
+        yb = yb / ny
+    xb = np.cross(yb, zb)
+    return rotmat_to_quat(np.column_stack([xb, yb, zb]))
+
+
+def rotmat_to_quat(r: npt.ArrayLike) -> FloatArray:
+    """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method)."""
+    m = np.asarray(r, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    qa = np.array(q)
+    qa /= np.linalg.norm(qa)
+    return qa if qa[0] >= 0 else -qa
+
+
+def tilt_rad(q_wxyz: npt.ArrayLike) -> float:
+    """Angle (rad) between body z and inertial z."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
+    return math.acos(float(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
+
+
+def _dynamics_expr(x: ca.SX, u: ca.SX, p: QuadrotorParams) -> ca.SX:
+    """Symbolic right-hand side f(x, u) (13,) of eqs. (7)-(12)."""
+    v = x[3:6]
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    om = x[10:13]
+    m_alloc = p.allocation_matrix()
+    thrust = ca.sum1(u)
+    tau = ca.mtimes(ca.DM(m_alloc[1:4, :]), u)
+    # v_dot = R(q) [0, 0, T]/m - g e_z  (third column of R times T)
+    acc = ca.vertcat(
+        2 * (qx * qz + qw * qy) * thrust / p.mass_kg,
+        2 * (qy * qz - qw * qx) * thrust / p.mass_kg,
+        (1 - 2 * (qx * qx + qy * qy)) * thrust / p.mass_kg - p.gravity_mps2,
+    )
+    # q_dot = 0.5 * q ⊗ [0, omega]
+    wx, wy, wz = om[0], om[1], om[2]
+    qdot = 0.5 * ca.vertcat(
+        -qx * wx - qy * wy - qz * wz,
+        qw * wx + qy * wz - qz * wy,
+        qw * wy - qx * wz + qz * wx,
+        qw * wz + qx * wy - qy * wx,
+    )
+    jd = ca.DM(list(p.inertia_kgm2))
+    j_om = jd * om
+    omdot = (tau - ca.cross(om, j_om)) / jd
+    return ca.vertcat(v, acc, qdot, omdot)
+
+
+@lru_cache(maxsize=16)
+def dynamics_function(params: QuadrotorParams) -> ca.Function:
+    """CasADi ``f(x[13], u[4]) -> xdot[13]``, built once per parameter set (SX, fast to evaluate)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    return ca.Function("quad_f", [x, u], [_dynamics_expr(x, u, params)], ["x", "u"], ["xdot"])
+
+
+def dynamics_numpy(x: npt.ArrayLike, u: npt.ArrayLike, params: QuadrotorParams) -> FloatArray:
+    """Same dynamics as :func:`dynamics_function`, transcribed independently in numpy (for tests)."""
+    xa = np.asarray(x, dtype=float)
+    ua = np.asarray(u, dtype=float)
+    q = xa[6:10]
+    om = xa[10:13]
+    wrench = params.allocation_matrix() @ ua
+    r = quat_to_rotmat(q)
+    acc = r @ np.array([0.0, 0.0, wrench[0]]) / params.mass_kg - np.array(
+        [0.0, 0.0, params.gravity_mps2]
+    )
+    qdot = 0.5 * quat_multiply(q, np.concatenate([[0.0], om]))
+    jd = np.asarray(params.inertia_kgm2, dtype=float)
+    omdot = (wrench[1:4] - np.cross(om, jd * om)) / jd
+    return np.concatenate([xa[3:6], acc, qdot, omdot])
+
+
+def rk4_step(
+    x: FloatArray, u0: FloatArray, u1: FloatArray, dt_s: float, params: QuadrotorParams
+) -> FloatArray:
+    """One RK4 step of the true dynamics with the control ramping linearly from u0 to u1 (FOH)."""
+    um = 0.5 * (u0 + u1)
+    k1 = dynamics_numpy(x, u0, params)
+    k2 = dynamics_numpy(x + 0.5 * dt_s * k1, um, params)
+    k3 = dynamics_numpy(x + 0.5 * dt_s * k2, um, params)
+    k4 = dynamics_numpy(x + dt_s * k3, u1, params)
+    return np.asarray(x + dt_s / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), dtype=np.float64)

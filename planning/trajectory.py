@@ -1,0 +1,167 @@
+"""Plan: a 6-DoF landing trajectory (node states, FOH rotor thrusts) with sampling and JSON I/O.
+
+Frame: z-up inertial, body FLU, SI units, quaternion [w, x, y, z] body -> inertial.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from planning.model import NU, NX, FloatArray, QuadrotorParams, rk4_step
+
+PlanStatus = Literal["converged", "max_iterations", "infeasible", "failed"]
+PLAN_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "infeasible", "failed")
+
+_SUBSTEPS = 8  # RK4 steps per node interval used to build the dense sampling table
+
+
+@dataclass(frozen=True)
+class PlanSample:
+    """State (13,) and rotor thrusts (4,) of a plan at one time."""
+
+    t_s: float
+    state: FloatArray
+    rotor_thrust_n: FloatArray
+
+
+@dataclass
+class Plan:
+    """A 6-DoF plan. ``t_s`` (N,) node times from 0; ``state`` (N, 13); ``rotor_thrust_n`` (N, 4).
+
+    Controls are first-order hold between nodes (as in the SCP discretization). ``t0_s`` is the
+    absolute time (s, any clock the caller uses) of node 1, so a replanned plan can be sampled on the
+    same clock as the one it replaces. Node ``l`` (1-based) is at ``t_l_s``.
+    """
+
+    t_s: FloatArray
+    state: FloatArray
+    rotor_thrust_n: FloatArray
+    t_l_s: float
+    t_f_s: float
+    status: PlanStatus
+    params: QuadrotorParams
+    t0_s: float = 0.0
+    message: str = ""
+    _dense_t: FloatArray | None = field(default=None, repr=False, compare=False)
+    _dense_x: FloatArray | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.t_s = np.asarray(self.t_s, dtype=float)
+        self.state = np.asarray(self.state, dtype=float).reshape(-1, NX)
+        self.rotor_thrust_n = np.asarray(self.rotor_thrust_n, dtype=float).reshape(-1, NU)
+        n = self.t_s.shape[0]
+        if self.state.shape[0] != n or self.rotor_thrust_n.shape[0] != n:
+            raise ValueError("plan arrays must have one row per node")
+        if n >= 2 and np.any(np.diff(self.t_s) <= 0):
+            raise ValueError("plan node times must be strictly increasing")
+
+    @property
+    def usable(self) -> bool:
+        """True when the plan may be flown (converged, or dynamically feasible at max iterations)."""
+        return self.status in ("converged", "max_iterations") and bool(
+            np.all(np.isfinite(self.state)) and np.all(np.isfinite(self.rotor_thrust_n))
+        )
+
+    def _build_dense(self) -> None:
+        """Integrate the true dynamics from each node with the FOH thrusts (dense lookup table).
+
+        Each interval restarts at its node state, so the table matches the plan at every node and
+        follows the physics between nodes.
+        """
+        ts: list[float] = []
+        xs: list[FloatArray] = []
+        for k in range(len(self.t_s) - 1):
+            dt = (self.t_s[k + 1] - self.t_s[k]) / _SUBSTEPS
+            x = self.state[k].copy()
+            u0, u1 = self.rotor_thrust_n[k], self.rotor_thrust_n[k + 1]
+            for j in range(_SUBSTEPS):
+                ts.append(self.t_s[k] + j * dt)
+                xs.append(x)
+                a0 = u0 + (u1 - u0) * (j / _SUBSTEPS)
+                a1 = u0 + (u1 - u0) * ((j + 1) / _SUBSTEPS)
+                x = rk4_step(x, a0, a1, dt, self.params)
+        ts.append(float(self.t_s[-1]))
+        xs.append(self.state[-1].copy())
+        self._dense_t = np.asarray(ts)
+        self._dense_x = np.asarray(xs)
+
+    def sample(self, t_s: float) -> PlanSample:
+        """State and FOH rotor thrusts at plan-relative time ``t_s`` (clamped to [0, t_f])."""
+        if self._dense_t is None:
+            self._build_dense()
+        assert self._dense_t is not None and self._dense_x is not None
+        t = float(np.clip(t_s, self.t_s[0], self.t_s[-1])) if math.isfinite(t_s) else 0.0
+        u = np.array([np.interp(t, self.t_s, self.rotor_thrust_n[:, i]) for i in range(NU)])
+        j = int(np.clip(np.searchsorted(self._dense_t, t, side="right") - 1, 0, len(self._dense_t) - 2))
+        t0, t1 = self._dense_t[j], self._dense_t[j + 1]
+        a = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
+        x = (1 - a) * self._dense_x[j] + a * self._dense_x[j + 1]
+        qn = np.linalg.norm(x[6:10])
+        if qn > 0:
+            x[6:10] /= qn
+        return PlanSample(t_s=t, state=x, rotor_thrust_n=u)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (lists of floats)."""
+        return {
+            "status": self.status,
+            "message": self.message,
+            "t0_s": self.t0_s,
+            "t_l": self.t_l_s,
+            "t_f": self.t_f_s,
+            "t": self.t_s.tolist(),
+            "state": self.state.tolist(),
+            "rotor_thrust": self.rotor_thrust_n.tolist(),
+            "params": {
+                "mass_kg": self.params.mass_kg,
+                "inertia_kgm2": list(self.params.inertia_kgm2),
+                "arm_length_m": self.params.arm_length_m,
+                "torque_coeff_m": self.params.torque_coeff_m,
+                "rotor_thrust_min_n": self.params.rotor_thrust_min_n,
+                "rotor_thrust_max_n": self.params.rotor_thrust_max_n,
+                "body_rate_max_radps": self.params.body_rate_max_radps,
+                "gravity_mps2": self.params.gravity_mps2,
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Plan:
+        """Inverse of :meth:`to_dict`."""
+        pd = dict(d["params"])
+        pd["inertia_kgm2"] = tuple(pd["inertia_kgm2"])
+        status = d["status"]
+        if status not in PLAN_STATUSES:
+            raise ValueError(f"status = {status!r}: must be one of {PLAN_STATUSES}")
+        return cls(
+            t_s=np.asarray(d["t"], dtype=float),
+            state=np.asarray(d["state"], dtype=float),
+            rotor_thrust_n=np.asarray(d["rotor_thrust"], dtype=float),
+            t_l_s=float(d["t_l"]),
+            t_f_s=float(d["t_f"]),
+            status=status,
+            params=QuadrotorParams(**pd),
+            t0_s=float(d.get("t0_s", 0.0)),
+            message=str(d.get("message", "")),
+        )
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Plan:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def hover_plan(params: QuadrotorParams, position_m: FloatArray, duration_s: float = 2.0) -> Plan:
+    """A plan that hovers at ``position_m`` (used as a safe fallback and in tests)."""
+    n = 5
+    t = np.linspace(0.0, duration_s, n)
+    x = np.tile(params.hover_state(position_m), (n, 1))
+    u = np.full((n, NU), params.hover_rotor_thrust_n)
+    return Plan(t, x, u, t_l_s=duration_s / 2, t_f_s=duration_s, status="converged", params=params)
