@@ -1,0 +1,357 @@
+"""Problem 2 (eq. 53): the 6-DoF landing plan by sequential convex programming.
+
+Two phases with free durations ``T1 = t_l`` and ``T2 = t_f - t_l``; FOH discretization of the full
+quadrotor dynamics (:mod:`planning.discretize`); virtual control (41)-(43); trust region (38)-(40)
+on states and both times; linearized ellipsoidal no-fly zones (46) on phase-1 nodes; entry ball
+(53h/56); landing cone (53i/57) that follows the carrier; terminal state on the carrier, linearized
+in ``t_f`` for a moving carrier; rotor-thrust (53e) and body-rate (53f) bounds. Stops per (54)-(55).
+
+The convex subproblem is a CVXPY problem built once per scenario shape (every reference-dependent
+term is a Parameter: DPP), so each iteration only refreshes parameter values and calls Clarabel.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cvxpy as cp
+import numpy as np
+
+from planning.carrier import CarrierMotion
+from planning.discretize import discretize
+from planning.lossless import PointMassPlan
+from planning.model import NU, NX, FloatArray, quat_from_z_axis
+from planning.scenario import Scenario
+from planning.trajectory import PlanStatus
+
+InitKind = Literal["lc", "straight", "zero"]
+
+_T_MIN_S = 0.1  # lower bound on each phase duration (s)
+_T_MAX_S = 120.0
+
+
+@dataclass(frozen=True)
+class Reference:
+    """An SCP reference / initial guess: ``x`` (N, 13), ``u`` (N, 4), phase times."""
+
+    x: FloatArray
+    u: FloatArray
+    t_l_s: float
+    t_f_s: float
+
+
+@dataclass
+class ScpResult:
+    """Outcome of the SCP iterations (the last iterate, and why it stopped)."""
+
+    status: PlanStatus
+    x: FloatArray
+    u: FloatArray
+    t_l_s: float
+    t_f_s: float
+    iterations: int
+    iteration_ms: list[float] = field(default_factory=list)
+    discretize_ms: list[float] = field(default_factory=list)
+    solver_ms: list[float] = field(default_factory=list)
+    virtual_control_l1: float = math.nan
+    trust_region: float = math.nan
+    message: str = ""
+
+    @property
+    def solve_ms(self) -> float:
+        return float(sum(self.iteration_ms))
+
+
+def node_times(n: int, l: int, t_l_s: float, t_f_s: float) -> FloatArray:
+    """(N,) node times: phase 1 uniform on [0, t_l] (nodes 1..l), phase 2 on [t_l, t_f]."""
+    return np.concatenate([np.linspace(0.0, t_l_s, l), np.linspace(t_l_s, t_f_s, n - l + 1)[1:]])
+
+
+class ScpProblem:
+    """The convex subproblem of Problem 2 for one scenario shape, compiled once."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        sc = scenario
+        prm = sc.params
+        n, l = sc.n_nodes, sc.l_node
+        self.n, self.l = n, l
+        k = n - 1
+        nc = n - l  # cone nodes l..N-1 (node N is the apex itself)
+        gam = math.radians(sc.cone_angle_deg)
+        hs = sc.safe_height_m
+        nz = len(sc.nfz)
+
+        self.X = cp.Variable((n, NX), name="X")
+        self.U = cp.Variable((n, NU), name="U")
+        self.T1 = cp.Variable(name="T1")
+        self.T2 = cp.Variable(name="T2")
+        self.nu = cp.Variable((k, NX), name="nu")
+
+        self.A = [cp.Parameter((NX, NX), name=f"A{i}") for i in range(k)]
+        self.Bm = [cp.Parameter((NX, NU), name=f"Bm{i}") for i in range(k)]
+        self.Bp = [cp.Parameter((NX, NU), name=f"Bp{i}") for i in range(k)]
+        self.S = cp.Parameter((k, NX), name="S")
+        self.C = cp.Parameter((k, NX), name="C")
+        self.x0 = cp.Parameter(NX, name="x0")
+        self.Xref = cp.Parameter((n, NX), name="Xref")
+        self.T1ref = cp.Parameter(name="T1ref")
+        self.TFref = cp.Parameter(name="TFref")
+        # terminal state on the carrier: p_N = pf0 + vf (T1 + T2), v_N = vf0 + af (T1 + T2)
+        self.pf0 = cp.Parameter(3, name="pf0")
+        self.vf = cp.Parameter(3, name="vf")
+        self.vf0 = cp.Parameter(3, name="vf0")
+        self.af = cp.Parameter(3, name="af")
+        # entry ball centre: pe0 + ve T1
+        self.pe0 = cp.Parameter(3, name="pe0")
+        self.ve = cp.Parameter(3, name="ve")
+        # cone apex at node i: P0_i + Va_i T1 + Vb_i T2
+        self.P0 = cp.Parameter((nc, 3), name="P0")
+        self.Va = cp.Parameter((nc, 3), name="Va")
+        self.Vb = cp.Parameter((nc, 3), name="Vb")
+        # linearized NFZ half-spaces on phase-1 nodes 2..l: a^T p_i - cT T1 >= b
+        self.nfz_a = [cp.Parameter((l - 1, 3), name=f"nfz_a{j}") for j in range(nz)]
+        self.nfz_c = [cp.Parameter(l - 1, name=f"nfz_c{j}") for j in range(nz)]
+        self.nfz_b = [cp.Parameter(l - 1, name=f"nfz_b{j}") for j in range(nz)]
+        # objective weights (paper: ones; time integral: linearized trapezoid weights)
+        self.w_sigma = cp.Parameter(n, nonneg=True, name="w_sigma")
+        self.w_t = cp.Parameter(2, name="w_t")
+
+        X, U, T1, T2 = self.X, self.U, self.T1, self.T2
+        tf = T1 + T2
+        cons: list[cp.Constraint] = []
+        for i in range(k):
+            tp = T1 if i < l - 1 else T2
+            cons.append(
+                X[i + 1]
+                == self.A[i] @ X[i] + self.Bm[i] @ U[i] + self.Bp[i] @ U[i + 1]
+                + self.S[i] * tp + self.C[i] + self.nu[i]
+            )
+        cons += [
+            X[0] == self.x0,
+            X[n - 1, 0:3] == self.pf0 + self.vf * tf,
+            X[n - 1, 3:6] == self.vf0 + self.af * tf,
+            X[n - 1, 10:13] == 0,
+            U >= prm.rotor_thrust_min_n,
+            U <= prm.rotor_thrust_max_n,
+            cp.abs(X[:, 10:13]) <= prm.body_rate_max_radps,
+            T1 >= _T_MIN_S,
+            T2 >= _T_MIN_S,
+            T1 <= _T_MAX_S,
+            T2 <= _T_MAX_S,
+            cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam),
+        ]
+        if sc.terminal_attitude == "level":
+            cons.append(X[n - 1, 6:10] == np.array([1.0, 0.0, 0.0, 0.0]))
+        d = X[l - 1 : n - 1, 0:3] - self.P0 - cp.multiply(self.Va, T1) - cp.multiply(self.Vb, T2)
+        cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
+        # Virtual buffers on the linearized NFZ (as virtual control is to the dynamics): a poor
+        # reference can make the conservative half-spaces exclude the entry ball (artificial
+        # infeasibility); the buffer is penalized like virtual control and must vanish for (55).
+        self.nfz_slack = cp.Variable((max(nz, 1), l - 1), nonneg=True, name="nfz_slack")
+        for j in range(nz):
+            lhs = cp.sum(cp.multiply(self.nfz_a[j], X[1:l, 0:3]), axis=1) - cp.multiply(
+                self.nfz_c[j], T1
+            )
+            cons.append(lhs + self.nfz_slack[j] >= self.nfz_b[j])
+
+        self.sigma_expr = cp.norm(U, axis=1)  # (53j): sigma_k = ||u_k|| at the optimum
+        self.tr_x = cp.norm(X - self.Xref, axis=1)  # (53l)
+        self.tr_t = cp.hstack([cp.abs(T1 - self.T1ref), cp.abs(tf - self.TFref)])  # (53m)
+        self.vc = cp.norm(self.nu, axis=1)  # (53k)
+        cost = (
+            self.w_sigma @ self.sigma_expr
+            + self.w_t[0] * T1
+            + self.w_t[1] * T2
+            + sc.scp.w_tr * (cp.sum(self.tr_x) + cp.sum(self.tr_t))
+            + sc.scp.w_vc * (cp.sum(self.vc) + cp.sum(self.nfz_slack))
+        )
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+        assert self.problem.is_dcp(dpp=True)
+
+    # ------------------------------------------------------------------------------------------
+    def _set_parameters(self, ref: Reference, x0: FloatArray, carrier: CarrierMotion) -> float:
+        """Refresh every reference-dependent parameter; returns the discretization time (ms)."""
+        sc = self.scenario
+        n, l = self.n, self.l
+        pad = sc.pad_offset_m
+        t1, tfr = ref.t_l_s, ref.t_f_s
+        t2 = tfr - t1
+        phase = np.array([t1] * (l - 1) + [t2] * (n - l))
+        share = np.array([1.0 / (l - 1)] * (l - 1) + [1.0 / (n - l)] * (n - l))
+        t0 = time.perf_counter()
+        disc = discretize(sc.params, ref.x, ref.u, phase, share)
+        d_ms = (time.perf_counter() - t0) * 1e3
+        for i in range(n - 1):
+            self.A[i].value = disc.a[i]
+            self.Bm[i].value = disc.b_minus[i]
+            self.Bp[i].value = disc.b_plus[i]
+        self.S.value = disc.s
+        self.C.value = disc.c
+        self.x0.value = x0
+        self.Xref.value = ref.x
+        self.T1ref.value = t1
+        self.TFref.value = tfr
+
+        pf, vf, af = carrier.position_m(tfr) + pad, carrier.velocity_mps(tfr), carrier.acceleration_mps2(tfr)
+        self.pf0.value = pf - vf * tfr
+        self.vf.value = vf
+        self.vf0.value = vf - af * tfr
+        self.af.value = af
+        hs_e = np.array([0.0, 0.0, sc.safe_height_m])
+        pl, vl = carrier.position_m(t1) + pad, carrier.velocity_mps(t1)
+        self.pe0.value = pl + hs_e - vl * t1
+        self.ve.value = vl
+
+        tn = node_times(n, l, t1, tfr)
+        frac = (np.arange(l - 1, n - 1) - (l - 1)) / (n - l)  # t_i = T1 + frac_i T2
+        p0 = np.zeros((n - l, 3))
+        va = np.zeros((n - l, 3))
+        vb = np.zeros((n - l, 3))
+        for r, i in enumerate(range(l - 1, n - 1)):
+            ti = tn[i]
+            pa, v = carrier.position_m(ti) + pad, carrier.velocity_mps(ti)
+            p0[r] = pa - v * ti
+            va[r] = v
+            vb[r] = v * frac[r]
+        self.P0.value, self.Va.value, self.Vb.value = p0, va, vb
+
+        share1 = np.arange(1, l) / (l - 1)  # t_i = share1_i * T1 for nodes 2..l
+        for j, z in enumerate(sc.nfz):
+            h = np.asarray(z.h_diag, dtype=float)
+            a = np.zeros((l - 1, 3))
+            c = np.zeros(l - 1)
+            b = np.zeros(l - 1)
+            for r, i in enumerate(range(1, l)):
+                ti = tn[i]
+                rc, rv = z.center_m(ti, carrier), z.center_velocity_mps(ti, carrier)
+                dv = h * (ref.x[i, 0:3] - rc)
+                nd = float(np.linalg.norm(dv))
+                e = dv / nd if nd > 1e-9 else np.array([0.0, 0.0, 1.0])
+                a[r] = h * e  # gradient direction: e^T H (p - r(t)) >= 1
+                # r(t_i) ≈ rc + rv (share1 T1 - ti)
+                c[r] = float(a[r] @ rv) * share1[r]
+                b[r] = 1.0 + float(a[r] @ (rc - rv * ti))
+            self.nfz_a[j].value, self.nfz_c[j].value, self.nfz_b[j].value = a, c, b
+
+        if sc.scp.objective == "time_integral":
+            # ∫||u|| dt ≈ Σ w_k(T) σ_k, w affine in (T1, T2); linearized about the reference
+            sig = np.linalg.norm(ref.u, axis=1)
+            wa = np.zeros(n)  # d w / d T1
+            wb = np.zeros(n)  # d w / d T2
+            h1, h2 = 1.0 / (l - 1), 1.0 / (n - l)
+            for i in range(n - 1):
+                if i < l - 1:
+                    wa[i] += 0.5 * h1
+                    wa[i + 1] += 0.5 * h1
+                else:
+                    wb[i] += 0.5 * h2
+                    wb[i + 1] += 0.5 * h2
+            self.w_sigma.value = wa * t1 + wb * t2
+            self.w_t.value = np.array([float(sig @ wa), float(sig @ wb)])
+        else:
+            self.w_sigma.value = np.ones(n)
+            self.w_t.value = np.zeros(2)
+        return d_ms
+
+    def iterate(
+        self,
+        init: Reference,
+        x0: FloatArray,
+        carrier: CarrierMotion | None = None,
+        max_iterations: int | None = None,
+    ) -> ScpResult:
+        """Run Algorithm 1's SCP loop from ``init``; returns the last iterate."""
+        sc = self.scenario
+        car = sc.carrier if carrier is None else carrier
+        imax = sc.scp.max_iterations if max_iterations is None else max_iterations
+        ref = init
+        res = ScpResult("failed", init.x, init.u, init.t_l_s, init.t_f_s, 0)
+        for it in range(1, imax + 1):
+            t0 = time.perf_counter()
+            d_ms = self._set_parameters(ref, x0, car)
+            ts = time.perf_counter()
+            try:
+                self.problem.solve(solver=cp.CLARABEL)
+                status = self.problem.status
+            except cp.error.SolverError as exc:
+                status = f"solver_error: {exc}"
+            res.solver_ms.append((time.perf_counter() - ts) * 1e3)
+            res.discretize_ms.append(d_ms)
+            res.iterations = it
+            if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.X.value is None:
+                res.iteration_ms.append((time.perf_counter() - t0) * 1e3)
+                infeasible = status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+                res.status = "infeasible" if infeasible else "failed"
+                res.message = f"subproblem {status} at iteration {it}"
+                return res
+            assert self.U.value is not None and self.nu.value is not None
+            assert self.T1.value is not None and self.T2.value is not None
+            x = np.array(self.X.value)
+            u = np.array(self.U.value)
+            t1 = float(self.T1.value)
+            tf = t1 + float(self.T2.value)
+            assert self.nfz_slack.value is not None
+            vc_l1 = float(np.sum(np.abs(self.nu.value)) + np.sum(self.nfz_slack.value))
+            tr = float(np.sum(np.linalg.norm(x - ref.x, axis=1)) + abs(t1 - ref.t_l_s) + abs(tf - ref.t_f_s))
+            res.x, res.u, res.t_l_s, res.t_f_s = x, u, t1, tf
+            res.virtual_control_l1, res.trust_region = vc_l1, tr
+            res.iteration_ms.append((time.perf_counter() - t0) * 1e3)
+            if tr <= sc.scp.eps_tr and vc_l1 <= sc.scp.eps_vc:  # (54), (55)
+                res.status = "converged"
+                return res
+            ref = Reference(x, u, t1, tf)
+        # (55) met: dynamically feasible though not converged (paper: "safe to use")
+        res.status = "max_iterations" if res.virtual_control_l1 <= sc.scp.eps_vc else "failed"
+        res.message = f"no convergence after {res.iterations} iterations"
+        return res
+
+
+# ----------------------------------------------------------------------------------------------
+# initial guesses (Table V)
+
+
+def init_from_lc(lc: PointMassPlan, scenario: Scenario) -> Reference:
+    """Eq. (52): LC positions and velocities, body z along the LC thrust (zero yaw), zero rates,
+    each rotor ``||u_T||/4``."""
+    n = lc.t_s.shape[0]
+    x = np.zeros((n, NX))
+    x[:, 0:3] = lc.position_m
+    x[:, 3:6] = lc.velocity_mps
+    for k in range(n):
+        x[k, 6:10] = quat_from_z_axis(lc.thrust_n[k], 0.0)
+    u = np.repeat(np.linalg.norm(lc.thrust_n, axis=1)[:, None] / 4.0, NU, axis=1)
+    p = scenario.params
+    u = np.clip(u, p.rotor_thrust_min_n, p.rotor_thrust_max_n)
+    return Reference(x, u, lc.t_l_s, lc.t_f_s)
+
+
+def terminal_state(scenario: Scenario, t_f_s: float, carrier: CarrierMotion) -> FloatArray:
+    """(13,) target state on the pad at ``t_f_s``: carrier's position/velocity, level, no rates."""
+    xf = np.zeros(NX)
+    xf[0:3] = carrier.position_m(t_f_s) + scenario.pad_offset_m
+    xf[3:6] = carrier.velocity_mps(t_f_s)
+    xf[6] = 1.0
+    return xf
+
+
+def init_straight(
+    scenario: Scenario, x0: FloatArray, t_l_s: float, t_f_s: float, carrier: CarrierMotion
+) -> Reference:
+    """Straight line in state space from x0 to the terminal state; hover thrusts."""
+    n = scenario.n_nodes
+    xf = terminal_state(scenario, t_f_s, carrier)
+    a = np.linspace(0.0, 1.0, n)[:, None]
+    x = (1 - a) * x0[None, :] + a * xf[None, :]
+    x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
+    u = np.full((n, NU), scenario.params.hover_rotor_thrust_n)
+    return Reference(x, u, t_l_s, t_f_s)
+
+
+def init_zero(scenario: Scenario, t_l_s: float, t_f_s: float) -> Reference:
+    """All variables zero (Table V's "zero initialization"); times from the guesses."""
+    n = scenario.n_nodes
+    return Reference(np.zeros((n, NX)), np.zeros((n, NU)), t_l_s, t_f_s)
