@@ -113,8 +113,8 @@ class AttitudeThrustCommand:
     """PX4 attitude setpoint in the planner's frames.
 
     ``q_enu_flu_wxyz`` (4,): desired attitude body(FLU)->ENU; ``thrust_normalized`` in [0, 1] is
-    PX4's normalized collective thrust; ``body_rate_flu_radps`` (3,) feed-forward body rates, or None for
-    pure attitude mode (SET_ATTITUDE_TARGET type_mask 7).
+    PX4's normalized collective thrust; ``body_rate_flu_radps`` (3,) feed-forward body rates, or
+    None for pure attitude mode (SET_ATTITUDE_TARGET type_mask 7).
     """
 
     q_enu_flu_wxyz: np.ndarray
@@ -374,7 +374,7 @@ class VehicleSim:
         return float(min(max(t, 4.0 * p.rotor_thrust_min_n), 4.0 * p.rotor_thrust_max_n))
 
     def measured_state(self) -> FloatArray:
-        """(13,) true state + sensor noise (position, velocity, attitude as small rotation, rates)."""
+        """(13,) true state + sensor noise (position, velocity, attitude as a small turn, rates)."""
         d = self.disturbances
         x = self._x.copy()
         if d.pos_noise_std_m > 0:
