@@ -100,8 +100,8 @@ def test_carrier_sim_circle_kinematics_and_attitude() -> None:
     # fixed heading, thrust direction turning at 1 rad/s about z: |omega| = 1 * sin(tilt)
     tilt = math.atan2(1.0, 9.81)
     assert np.linalg.norm(x[10:13]) == pytest.approx(math.sin(tilt), rel=0.02)
-    assert np.allclose(c.pad_position_m(t), motion.position_m(t) + [0.0, 0.0, 0.1])
-    p, v = c.pad_state(t)
+    assert np.allclose(c.pad_position_m(t), motion.position_m(t) + np.array([0.0, 0.0, 0.1]))
+    _, v = c.pad_state(t)
     assert np.allclose(v, motion.velocity_mps(t))
 
 
