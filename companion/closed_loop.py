@@ -1,0 +1,350 @@
+"""In-process closed loop: planner -> NMPC -> simulated vehicle -> measured state, no sockets.
+
+Time: one clock, the sim's (s), which is also the plan clock of the scenario (t = 0 at the start).
+Frames: ENU / FLU, SI units throughout (the MAVLink edge is not involved here).
+
+Honest timing: a replan started at sim time ``t`` from the state measured at ``t`` takes effect
+only at ``t + compute_s`` where ``compute_s`` is its measured wall time (so a slow planner costs
+tracking quality as it would on the vehicle). Control commands reach the vehicle after the
+disturbance model's ``latency_s`` through a command queue.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from planning.carrier import CarrierMotion
+from planning.model import FloatArray, QuadrotorParams, quat_to_rotmat, tilt_rad
+from planning.trajectory import Plan
+
+
+class PlanResultLike(Protocol):
+    """What a planner returns (``planning.planner.PlanResult`` satisfies it)."""
+
+    @property
+    def plan(self) -> Plan: ...
+
+
+class ReplannerLike(Protocol):
+    """A receding-horizon planner: a plan from ``start_state`` at ``t_now`` (absolute, s)."""
+
+    def plan(
+        self,
+        start_state: FloatArray,
+        t_now: float,
+        *,
+        carrier: CarrierMotion,
+        warm_start: Plan | None,
+    ) -> PlanResultLike: ...
+
+
+class ContactFn(Protocol):
+    def __call__(
+        self,
+        lander_state: FloatArray,
+        pad_position_enu_m: FloatArray,
+        pad_velocity_enu_mps: FloatArray,
+        params: QuadrotorParams,
+    ) -> Any: ...
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Closed-loop settings. ``replan_hz`` 0 disables replanning (the first plan is flown)."""
+
+    control_hz: float = 50.0
+    replan_hz: float = 10.0
+    max_time_s: float = 12.0
+    hover_thrust_nominal: float = 0.5
+    estimate_hover_thrust: bool = True
+    accel_window_ticks: int = 5  # velocity-difference window for the hover-thrust estimator
+    replan_min_remaining_s: float = 0.6  # no replans this close to the planned touchdown
+    contact_substep_s: float = 0.004
+    filter_state: bool = True  # Kalman filter on p, v (tracking.estimator.StateFilter)
+    compensate_latency: bool = True  # NMPC plans from the state predicted over the latency
+
+
+@dataclass
+class LoopLog:
+    """Time series of one run (arrays of equal length, one row per control tick)."""
+
+    t_s: list[float] = field(default_factory=list)
+    pos_true_m: list[FloatArray] = field(default_factory=list)
+    pos_ref_m: list[FloatArray] = field(default_factory=list)
+    carrier_m: list[FloatArray] = field(default_factory=list)
+    thrust_cmd_n: list[float] = field(default_factory=list)
+    rotor_thrust_n: list[FloatArray] = field(default_factory=list)
+    tilt_deg: list[float] = field(default_factory=list)
+    nmpc_ms: list[float] = field(default_factory=list)
+    hover_thrust: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """Summary of one closed-loop run (definitions as issue 4)."""
+
+    outcome: str  # "touchdown" | "crash" | "timeout"
+    landed: bool
+    t_end_s: float
+    touchdown_error_m: float  # horizontal distance from the pad centre at contact (nan: none)
+    touchdown_relative_speed_mps: float  # |v_lander - v_carrier| at contact (nan: none)
+    tracking_rmse_m: float  # true position vs the plan being tracked, over all ticks
+    nmpc_ms_p50: float
+    nmpc_ms_p99: float
+    replans: int
+    replans_failed: int
+    replan_ms_p50: float
+    replan_ms_p99: float
+    replan_rate_hz: float
+    max_tilt_deg: float
+    rotor_thrust_violation_n: float  # max over the run of the rotor-thrust bound excess (N)
+    fallbacks: int
+    events: tuple[str, ...]
+    plans: tuple[Plan, ...]
+    log: LoopLog
+
+    def to_json(self) -> dict[str, Any]:
+        def f(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+
+        return {
+            "outcome": self.outcome,
+            "landed": self.landed,
+            "t_end_s": f(self.t_end_s),
+            "touchdown_error_m": f(self.touchdown_error_m),
+            "touchdown_relative_speed_mps": f(self.touchdown_relative_speed_mps),
+            "tracking_rmse_m": f(self.tracking_rmse_m),
+            "nmpc_ms": {"p50": f(self.nmpc_ms_p50), "p99": f(self.nmpc_ms_p99)},
+            "replans": self.replans,
+            "replans_failed": self.replans_failed,
+            "replan_ms": {"p50": f(self.replan_ms_p50), "p99": f(self.replan_ms_p99)},
+            "replan_rate_hz": f(self.replan_rate_hz),
+            "max_tilt_deg": f(self.max_tilt_deg),
+            "rotor_thrust_violation_n": f(self.rotor_thrust_violation_n),
+            "nmpc_fallbacks": self.fallbacks,
+            "events": list(self.events),
+        }
+
+
+def _pct(a: list[float], q: float) -> float:
+    return float(np.percentile(a, q)) if a else math.nan
+
+
+def run_closed_loop(
+    *,
+    params: QuadrotorParams,
+    start_state: FloatArray,
+    carrier: CarrierMotion,
+    pad_position_m: Callable[[float], FloatArray],
+    pad_velocity_mps: Callable[[float], FloatArray],
+    initial_plan: Plan,
+    vehicle: Any,
+    tracker: Any,
+    contact: ContactFn,
+    planner: ReplannerLike | None = None,
+    config: LoopConfig | None = None,
+) -> LoopResult:
+    """Fly ``initial_plan`` (and its replans) on ``vehicle`` until contact, crash or timeout.
+
+    ``vehicle``: a :class:`mav_link.mock.vehicle.VehicleSim` (``step``, ``measured_state``,
+    ``true_state``, ``rotor_thrust_n``, ``t_s``); ``tracker``: a :class:`tracking.nmpc.NmpcTracker`;
+    ``contact``: :func:`mav_link.mock.contact.check_contact`. ``vehicle.t_s`` must equal the plan
+    clock at the start (0 for a scenario).
+    """
+    from mav_link.mock.vehicle import AttitudeThrustCommand
+    from tracking.estimator import StateFilter, predict_ahead
+    from tracking.thrust import HoverThrustEstimator, ThrustMap
+
+    cfg = config or LoopConfig()
+    dt = 1.0 / cfg.control_hz
+    latency = float(getattr(vehicle.disturbances, "latency_s", 0.0))
+    weight_n = params.mass_kg * params.gravity_mps2
+    estimator = HoverThrustEstimator(
+        ThrustMap(cfg.hover_thrust_nominal, weight_n), params.gravity_mps2
+    )
+    filt = StateFilter(params.mass_kg, params.gravity_mps2)
+    events: list[str] = []
+    log = LoopLog()
+    plans: list[Plan] = [initial_plan]
+    tracker.set_plan(initial_plan)
+    current_plan = initial_plan
+    pending: tuple[float, Plan] | None = None  # (activation time, plan)
+    replan_ms: list[float] = []
+    replans = 0
+    replans_failed = 0
+    replan_period = 1.0 / cfg.replan_hz if cfg.replan_hz > 0 else math.inf
+    next_replan = replan_period
+    cmd_queue: deque[tuple[float, Any, float, float]] = deque()  # (apply t, cmd, thr, thrust N)
+    active_cmd: Any = None
+    active_thr = cfg.hover_thrust_nominal
+    active_thrust_n = weight_n
+    vel_hist: deque[tuple[float, FloatArray, float]] = deque(maxlen=cfg.accel_window_ticks + 1)
+    sq_err: list[float] = []
+    max_tilt = 0.0
+    thrust_violation = 0.0
+    lo_n, hi_n = params.rotor_thrust_min_n, params.rotor_thrust_max_n
+    outcome = "timeout"
+    td_err = math.nan
+    td_speed = math.nan
+    t = float(vehicle.t_s)
+    t_start = t
+
+    while t < t_start + cfg.max_time_s:
+        # ---- activate a finished replan
+        if pending is not None and pending[0] <= t + 1e-9:
+            tracker.set_plan(pending[1], t)
+            current_plan = pending[1]
+            pending = None
+        # ---- measure
+        x_meas = vehicle.measured_state()
+        # ---- replan (synchronously; its result takes effect after its measured compute time)
+        remaining = current_plan.t0_s + current_plan.t_f_s - t
+        if (
+            planner is not None
+            and pending is None
+            and t >= next_replan - 1e-9
+            and remaining > cfg.replan_min_remaining_s
+        ):
+            next_replan = t + replan_period
+            w0 = time.perf_counter()
+            try:
+                res = planner.plan(x_meas, t, carrier=carrier, warm_start=current_plan)
+                new_plan: Plan | None = res.plan
+            except Exception as exc:  # a failed replan is an event, not a crash
+                new_plan = None
+                events.append(f"t={t:.2f} replan_error {type(exc).__name__}: {exc}")
+            compute_s = time.perf_counter() - w0
+            replan_ms.append(compute_s * 1e3)
+            replans += 1
+            if new_plan is not None and new_plan.usable:
+                pending = (t + compute_s, new_plan)
+                plans.append(new_plan)
+            else:
+                replans_failed += 1
+                if new_plan is not None:
+                    events.append(f"t={t:.2f} replan_unusable status={new_plan.status}")
+        # ---- hover thrust estimate from the measured vertical acceleration
+        vel_hist.append((t, x_meas[3:6].copy(), active_thr))
+        if cfg.estimate_hover_thrust and len(vel_hist) == vel_hist.maxlen:
+            t_a, v_a, _ = vel_hist[0]
+            az = float((x_meas[5] - v_a[2]) / (t - t_a))
+            thr_mean = float(np.mean([h[2] for h in vel_hist]))
+            estimator.update(thr_mean, az, tilt_rad(x_meas[6:10]), dt)
+        # ---- control: filtered state, predicted over the command latency
+        x_est = filt.update(t, x_meas, active_thrust_n) if cfg.filter_state else x_meas
+        t_ctrl = t
+        if cfg.compensate_latency and latency > 0:
+            thrust_ahead = cmd_queue[-1][3] if cmd_queue else active_thrust_n
+            x_est = predict_ahead(x_est, latency, thrust_ahead, params.mass_kg, params.gravity_mps2)
+            t_ctrl = t + latency
+        sp = tracker.update(t_ctrl, x_est)
+        if sp.status != "ok" or sp.events:
+            events.append(f"t={t:.2f} nmpc {sp.status} {','.join(sp.events)}")
+        thr = estimator.thrust_map.normalized_from_newtons(sp.thrust_n)
+        cmd = AttitudeThrustCommand(
+            q_enu_flu_wxyz=sp.q_enu_flu_wxyz,
+            thrust_normalized=thr,
+            body_rate_flu_radps=sp.body_rate_flu_radps,
+        )
+        cmd_queue.append((t + latency, cmd, thr, sp.thrust_n))
+        # ---- log
+        xt = vehicle.true_state
+        ref = current_plan.sample(t - current_plan.t0_s)
+        p_ref = ref.state[0:3].copy()
+        extra = t - (current_plan.t0_s + current_plan.t_f_s)
+        if extra > 0:
+            p_ref = p_ref + extra * ref.state[3:6]
+        sq_err.append(float(np.sum((xt[0:3] - p_ref) ** 2)))
+        log.t_s.append(t)
+        log.pos_true_m.append(xt[0:3].copy())
+        log.pos_ref_m.append(p_ref)
+        log.carrier_m.append(np.asarray(pad_position_m(t), dtype=float))
+        log.thrust_cmd_n.append(sp.thrust_n)
+        log.rotor_thrust_n.append(vehicle.rotor_thrust_n)
+        log.tilt_deg.append(math.degrees(tilt_rad(xt[6:10])))
+        log.nmpc_ms.append(sp.solve_ms)
+        log.hover_thrust.append(estimator.hover_thrust_normalized)
+        # ---- advance the vehicle to the next tick, applying queued commands when they arrive
+        t_next = t + dt
+        contact_res = None
+        while t < t_next - 1e-9:
+            while cmd_queue and cmd_queue[0][0] <= t + 1e-9:
+                _, active_cmd, active_thr, active_thrust_n = cmd_queue.popleft()
+            seg_end = t_next
+            if cmd_queue and cmd_queue[0][0] < seg_end:
+                seg_end = max(cmd_queue[0][0], t + vehicle.dt_s)
+            # finer steps near the pad so contact is caught at the plane
+            xt = vehicle.true_state
+            pad = np.asarray(pad_position_m(t), dtype=float)
+            if xt[2] - pad[2] < 0.3:
+                seg_end = min(seg_end, t + cfg.contact_substep_s)
+            vehicle.step(seg_end - t, active_cmd)
+            t = float(vehicle.t_s)
+            xt = vehicle.true_state
+            u = vehicle.rotor_thrust_n
+            thrust_violation = max(
+                thrust_violation, float(np.max(u - hi_n)), float(np.max(lo_n - u))
+            )
+            max_tilt = max(max_tilt, math.degrees(tilt_rad(xt[6:10])))
+            pad = np.asarray(pad_position_m(t), dtype=float)
+            padv = np.asarray(pad_velocity_mps(t), dtype=float)
+            c = contact(xt, pad, padv, params)
+            if c.kind != "none":
+                contact_res = c
+                break
+            if bool(getattr(vehicle, "on_ground", False)):
+                contact_res = None
+                outcome = "crash"
+                events.append(f"t={t:.2f} hit the ground")
+                break
+        if contact_res is not None:
+            outcome = "touchdown" if contact_res.kind == "touchdown" else "crash"
+            td_err = float(contact_res.horizontal_error_m)
+            td_speed = float(contact_res.relative_speed_mps)
+            events.append(f"t={t:.2f} {contact_res.kind}: {contact_res.reason}")
+            break
+        if outcome == "crash":
+            break
+        # a vehicle that falls far below the pad or leaves the scene is lost
+        if not np.all(np.isfinite(xt)):
+            outcome = "crash"
+            events.append(f"t={t:.2f} non-finite vehicle state")
+            break
+    else:
+        events.append(f"t={t:.2f} timeout after {cfg.max_time_s:.1f} s")
+
+    nm = log.nmpc_ms
+    t_span = max(t - t_start, 1e-9)
+    return LoopResult(
+        outcome=outcome,
+        landed=outcome == "touchdown",
+        t_end_s=t,
+        touchdown_error_m=td_err,
+        touchdown_relative_speed_mps=td_speed,
+        tracking_rmse_m=float(math.sqrt(np.mean(sq_err))) if sq_err else math.nan,
+        nmpc_ms_p50=_pct(nm, 50),
+        nmpc_ms_p99=_pct(nm, 99),
+        replans=replans,
+        replans_failed=replans_failed,
+        replan_ms_p50=_pct(replan_ms, 50),
+        replan_ms_p99=_pct(replan_ms, 99),
+        replan_rate_hz=replans / t_span,
+        max_tilt_deg=max_tilt,
+        rotor_thrust_violation_n=max(thrust_violation, 0.0),
+        fallbacks=int(tracker.stats.fallbacks),
+        events=tuple(events),
+        plans=tuple(plans),
+        log=log,
+    )
+
+
+def rotmat_z(q_wxyz: FloatArray) -> FloatArray:
+    """Body z axis in ENU (3,) of attitude ``q_wxyz``."""
+    return quat_to_rotmat(q_wxyz)[:, 2]

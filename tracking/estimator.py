@@ -1,0 +1,103 @@
+"""State filter and latency predictor for the tracker's input (pure numerics, ENU/FLU, SI).
+
+Why: the NMPC acts on the measured state. Position noise of a few cm fed straight in, with tens of
+ms of command latency, excites the loop (measured: the default disturbances crash a hand-made
+descent without this filter, and land it with it). The filter is a per-axis Kalman filter on
+``[p, v]`` driven by the specific force the vehicle is making (``R(q) e_z T / m``, from the
+measured attitude and the thrust command that is acting), so it does not lag the way a low-pass
+does. :meth:`StateFilter.predict_ahead` then rolls the estimate over the command latency with the
+commands already sent, so the NMPC plans from where the vehicle will be when its command lands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning.model import FloatArray, quat_multiply, quat_to_rotmat
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Noise model: measurement stds (m, m/s) and the std of unmodelled acceleration (m/s^2)."""
+
+    pos_std_m: float = 0.02
+    vel_std_mps: float = 0.02
+    accel_std_mps2: float = 0.6
+    initial_pos_std_m: float = 0.05
+    initial_vel_std_mps: float = 0.1
+
+
+class StateFilter:
+    """Kalman filter on position/velocity (the same 2x2 covariance serves the three axes)."""
+
+    def __init__(self, mass_kg: float, gravity_mps2: float, config: FilterConfig | None = None):
+        self.config = config or FilterConfig()
+        self.mass_kg = mass_kg
+        self.g = gravity_mps2
+        self.p: FloatArray | None = None
+        self.v = np.zeros(3)
+        c = self.config
+        self.cov = np.diag([c.initial_pos_std_m**2, c.initial_vel_std_mps**2])
+        self.t_s = math.nan
+
+    def accel_enu(self, q_wxyz: FloatArray, thrust_n: float) -> FloatArray:
+        """(3,) acceleration from collective thrust along body z and gravity (nominal mass)."""
+        return quat_to_rotmat(q_wxyz)[:, 2] * (thrust_n / self.mass_kg) - np.array([0, 0, self.g])
+
+    def update(self, t_s: float, x_meas: FloatArray, thrust_n: float) -> FloatArray:
+        """Fuse a measured 13-state at ``t_s`` given the collective thrust (N) acting since the last
+        call; returns the filtered 13-state (attitude and rates passed through)."""
+        x = np.asarray(x_meas, dtype=float).copy()
+        c = self.config
+        if self.p is None or not math.isfinite(self.t_s) or not np.all(np.isfinite(x)):
+            if np.all(np.isfinite(x)):
+                self.p, self.v, self.t_s = x[0:3].copy(), x[3:6].copy(), t_s
+            return x
+        dt = max(t_s - self.t_s, 0.0)
+        a = self.accel_enu(x[6:10], thrust_n) if math.isfinite(thrust_n) else np.zeros(3)
+        # predict
+        self.p = self.p + self.v * dt + 0.5 * a * dt * dt
+        self.v = self.v + a * dt
+        f = np.array([[1.0, dt], [0.0, 1.0]])
+        gq = np.array([0.5 * dt * dt, dt])
+        self.cov = f @ self.cov @ f.T + np.outer(gq, gq) * c.accel_std_mps2**2
+        # correct with position and velocity (shared gain for the three axes)
+        r = np.diag([c.pos_std_m**2, c.vel_std_mps**2])
+        s = self.cov + r
+        k = self.cov @ np.linalg.inv(s)
+        innov = np.vstack([x[0:3] - self.p, x[3:6] - self.v])  # (2, 3)
+        corr = k @ innov
+        self.p = self.p + corr[0]
+        self.v = self.v + corr[1]
+        self.cov = (np.eye(2) - k) @ self.cov
+        self.t_s = t_s
+        x[0:3] = self.p
+        x[3:6] = self.v
+        return x
+
+
+def predict_ahead(
+    x: FloatArray, horizon_s: float, thrust_n: float, mass_kg: float, gravity_mps2: float
+) -> FloatArray:
+    """Roll the 13-state ``horizon_s`` ahead: attitude with the measured body rates, position and
+    velocity with the thrust along the (midpoint) body z axis. For latency compensation."""
+    out = np.asarray(x, dtype=float).copy()
+    if horizon_s <= 0 or not np.all(np.isfinite(out)):
+        return out
+    om = out[10:13]
+    ang = float(np.linalg.norm(om)) * horizon_s
+    q = out[6:10]
+    if ang > 1e-12:
+        axis = om / np.linalg.norm(om)
+        q_half = quat_multiply(q, np.concatenate([[math.cos(ang / 4)], math.sin(ang / 4) * axis]))
+        q_end = quat_multiply(q, np.concatenate([[math.cos(ang / 2)], math.sin(ang / 2) * axis]))
+    else:
+        q_half = q_end = q
+    a = quat_to_rotmat(q_half)[:, 2] * (thrust_n / mass_kg) - np.array([0.0, 0.0, gravity_mps2])
+    out[0:3] = out[0:3] + out[3:6] * horizon_s + 0.5 * a * horizon_s**2
+    out[3:6] = out[3:6] + a * horizon_s
+    out[6:10] = q_end / np.linalg.norm(q_end)
+    return out

@@ -1,0 +1,578 @@
+"""Nominal NMPC tracker: tracks a :class:`planning.trajectory.Plan`, outputs PX4 attitude setpoints.
+
+Model (``NmpcConfig.model``):
+
+- ``"rate"`` (default): the shared 6-DoF model (:func:`planning.model.dynamics_function`) with the
+  body rates taken as inputs instead of states, i.e. state ``[p, v, q]`` (10,), input
+  ``[T_collective (N), omega_x, omega_y, omega_z (rad/s, FLU)]``. This is the model of a vehicle
+  whose attitude/rate loop is closed by PX4 (the setpoints go to PX4's attitude controller): we
+  command attitude, rates and thrust, PX4 makes the torques. Equal rotor split (zero torque) is used
+  to call the shared function, so the translational and attitude kinematics are the shared ones.
+- ``"full"``: the shared 13-state model with the four rotor thrusts as inputs (as the planner uses).
+  The setpoint is then the predicted attitude/rates and the summed rotor thrust.
+
+Both are measured by ``bench/bench_nmpc.py`` and the closed-loop sim; see the README for which
+tracks better.
+
+Solver: real-time iteration (one Gauss-Newton SQP step per tick, multiple shooting, RK4), the QP
+solved by a CasADi conic plugin (``NmpcConfig.qp_solver``), warm started from the previous solution
+shifted in time. Every setpoint passes :func:`validate_setpoint` before it leaves: finite, unit
+quaternion, tilt and thrust within bounds. On QP failure it falls back to the plan's feed-forward.
+
+Frames: inertial z-up (ENU), body FLU, quaternion ``[w, x, y, z]`` body -> inertial, SI units.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
+from planning.trajectory import Plan
+
+ModelKind = Literal["rate", "full"]
+SetpointStatus = Literal["ok", "fallback"]
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """NMPC settings. Weights are on residuals squared (SI units); ``*_terminal`` scales node N."""
+
+    horizon_s: float = 1.0
+    n_intervals: int = 20
+    model: ModelKind = "rate"
+    qp_solver: str = "osqp"
+    qp_options: tuple[tuple[str, Any], ...] = ()
+    weight_pos: tuple[float, float, float] = (200.0, 200.0, 300.0)
+    weight_vel: tuple[float, float, float] = (20.0, 20.0, 30.0)
+    weight_quat: float = 20.0
+    weight_rate: float = 1.0
+    weight_thrust: float = 0.2
+    weight_rotor: float = 0.2
+    weight_du: float = 2.0  # penalty on the first input's change from the last applied input
+    terminal_scale: float = 3.0
+    max_tilt_deg: float = 35.0
+    max_rate_radps: float = 3.0
+    thrust_margin_n: float = 0.4  # collective thrust kept this far inside 4*[T_min, T_max] (rate)
+    attitude_lookahead_s: float = 0.05  # attitude setpoint = predicted attitude this far ahead
+    plan_blend_s: float = 0.25  # reference blends from old to new plan over this time
+    ref_table_dt_s: float = 0.01
+    qp_feas_tol: float = 1e-3  # max primal violation of the QP solution accepted
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What goes to PX4 (SET_ATTITUDE_TARGET), in ENU/FLU and newtons.
+
+    ``status`` is ``"fallback"`` when the plan's feed-forward was used instead of the NMPC solution;
+    ``events`` names what happened (``qp_failed``, ``nonfinite_solution``, ``clamped_tilt`` ...).
+    """
+
+    t_s: float
+    q_enu_flu_wxyz: FloatArray
+    thrust_n: float
+    body_rate_flu_radps: FloatArray
+    status: SetpointStatus
+    events: tuple[str, ...]
+    solve_ms: float
+
+
+@dataclass(frozen=True)
+class SetpointLimits:
+    """Bounds every outgoing setpoint must satisfy."""
+
+    max_tilt_rad: float
+    thrust_min_n: float
+    thrust_max_n: float
+    max_rate_radps: float
+
+    @staticmethod
+    def from_params(
+        params: QuadrotorParams, max_tilt_deg: float, max_rate_radps: float
+    ) -> SetpointLimits:
+        return SetpointLimits(
+            max_tilt_rad=math.radians(max_tilt_deg),
+            thrust_min_n=4.0 * params.rotor_thrust_min_n,
+            thrust_max_n=4.0 * params.rotor_thrust_max_n,
+            max_rate_radps=max_rate_radps,
+        )
+
+
+def _finite(a: FloatArray) -> bool:
+    return bool(np.all(np.isfinite(a)))
+
+
+def validate_setpoint(
+    t_s: float,
+    q_wxyz: FloatArray,
+    thrust_n: float,
+    rate_radps: FloatArray,
+    limits: SetpointLimits,
+    *,
+    fallback_thrust_n: float,
+    status: SetpointStatus = "ok",
+    events: tuple[str, ...] = (),
+    solve_ms: float = 0.0,
+) -> AttitudeSetpoint:
+    """The last gate: returns a setpoint that is finite, unit, within tilt/thrust/rate bounds.
+
+    Non-finite quaternion -> level (zero yaw); over-tilted -> tilt reduced to the limit about the
+    same axis (heading kept); non-finite thrust -> ``fallback_thrust_n``; thrust and rates clipped.
+    Every correction is recorded in ``events``.
+    """
+    ev = list(events)
+    q = np.asarray(q_wxyz, dtype=float).reshape(-1)
+    if q.shape != (4,) or not _finite(q) or float(np.linalg.norm(q)) < 1e-6:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+        ev.append("nonfinite_attitude")
+    q = q / float(np.linalg.norm(q))
+    if q[0] < 0:
+        q = -q
+    # tilt: cos(tilt) = 1 - 2 (qx^2 + qy^2)
+    s2 = float(q[1] ** 2 + q[2] ** 2)
+    s2_max = math.sin(limits.max_tilt_rad / 2.0) ** 2
+    if s2 > s2_max:
+        # rebuild from the thrust axis with its horizontal part shrunk, keeping the heading
+        w, x, y, z = q
+        z_axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        x_axis = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+        yaw = math.atan2(x_axis[1], x_axis[0])
+        h = z_axis[:2]
+        hn = float(np.linalg.norm(h))
+        tan_max = math.tan(limits.max_tilt_rad * 0.999)
+        z_new = (
+            np.array([h[0] / hn * tan_max, h[1] / hn * tan_max, 1.0])
+            if hn > 1e-12
+            else np.array([0.0, 0.0, 1.0])
+        )
+        q = quat_from_z_axis(z_new, yaw)
+        ev.append("clamped_tilt")
+    thr = float(thrust_n)
+    if not math.isfinite(thr):
+        thr = float(fallback_thrust_n)
+        ev.append("nonfinite_thrust")
+    if not math.isfinite(thr):
+        thr = 0.5 * (limits.thrust_min_n + limits.thrust_max_n)
+    if thr < limits.thrust_min_n or thr > limits.thrust_max_n:
+        thr = min(max(thr, limits.thrust_min_n), limits.thrust_max_n)
+        ev.append("clamped_thrust")
+    rate = np.asarray(rate_radps, dtype=float).reshape(-1)
+    if rate.shape != (3,) or not _finite(rate):
+        rate = np.zeros(3)
+        ev.append("nonfinite_rate")
+    if float(np.max(np.abs(rate))) > limits.max_rate_radps:
+        rate = np.clip(rate, -limits.max_rate_radps, limits.max_rate_radps)
+        ev.append("clamped_rate")
+    return AttitudeSetpoint(
+        t_s=float(t_s) if math.isfinite(t_s) else 0.0,
+        q_enu_flu_wxyz=q,
+        thrust_n=thr,
+        body_rate_flu_radps=rate,
+        status=status,
+        events=tuple(ev),
+        solve_ms=float(solve_ms),
+    )
+
+
+@dataclass
+class _RefTable:
+    """Dense reference of one plan on the absolute clock: rows [state(13), rotor thrust(4)]."""
+
+    t_abs: FloatArray  # (M,)
+    rows: FloatArray  # (M, 17)
+    t_end_abs: float
+
+    @staticmethod
+    def from_plan(plan: Plan, dt_s: float) -> _RefTable:
+        t_rel = np.arange(0.0, plan.t_f_s + 1e-9, dt_s)
+        if t_rel[-1] < plan.t_s[-1]:
+            t_rel = np.append(t_rel, plan.t_s[-1])
+        rows = np.empty((t_rel.shape[0], 17))
+        for i, t in enumerate(t_rel):
+            s = plan.sample(float(t))
+            rows[i, :13] = s.state
+            rows[i, 13:] = s.rotor_thrust_n
+        return _RefTable(t_abs=t_rel + plan.t0_s, rows=rows, t_end_abs=float(t_rel[-1] + plan.t0_s))
+
+    def sample(self, t_abs: FloatArray) -> FloatArray:
+        """(K, 17) references at absolute times; past the end: position extrapolated with the final
+        velocity (the carrier keeps moving), rest held."""
+        t = np.asarray(t_abs, dtype=float)
+        tc = np.clip(t, self.t_abs[0], self.t_abs[-1])
+        j = np.clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
+        t0 = self.t_abs[j]
+        t1 = self.t_abs[j + 1]
+        a = ((tc - t0) / np.maximum(t1 - t0, 1e-12))[:, None]
+        out = (1.0 - a) * self.rows[j] + a * self.rows[j + 1]
+        extra = np.maximum(t - self.t_end_abs, 0.0)[:, None]
+        out[:, 0:3] += extra * self.rows[-1, 3:6]
+        qn = np.linalg.norm(out[:, 6:10], axis=1, keepdims=True)
+        out[:, 6:10] /= np.maximum(qn, 1e-12)
+        return out
+
+
+@dataclass
+class _Solution:
+    t_abs: float
+    x: FloatArray  # (N+1, nx)
+    u: FloatArray  # (N, nu)
+
+
+@dataclass
+class TrackerStats:
+    ticks: int = 0
+    fallbacks: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class NmpcTracker:
+    """RTI NMPC (one GN-SQP step per :meth:`update`) tracking the current plan.
+
+    Usage: ``set_plan(plan)`` (plan clock: absolute time ``plan.t0_s + t_rel``), then
+    ``update(t_s, state13)`` at the control rate. Thread-unsafe, allocation-light.
+    """
+
+    def __init__(self, params: QuadrotorParams, config: NmpcConfig | None = None) -> None:
+        self.params = params
+        self.config = config or NmpcConfig()
+        c = self.config
+        self.limits = SetpointLimits.from_params(params, c.max_tilt_deg, c.max_rate_radps)
+        self.n = c.n_intervals
+        self.dt = c.horizon_s / c.n_intervals
+        self.nx = 10 if c.model == "rate" else 13
+        self.nu = 4
+        self._ref: _RefTable | None = None
+        self._ref_old: _RefTable | None = None
+        self._blend_start = -math.inf
+        self._sol: _Solution | None = None
+        self._u_last: FloatArray | None = None
+        self.stats = TrackerStats()
+        self._build()
+
+    # ---------------------------------------------------------------- build
+    def _build(self) -> None:
+        import casadi as ca
+
+        from planning.model import dynamics_function
+
+        c, p = self.config, self.params
+        nx, nu, n, dt = self.nx, self.nu, self.n, self.dt
+        f13 = dynamics_function(p)
+        xs = ca.SX.sym("x", nx)
+        us = ca.SX.sym("u", nu)
+        if c.model == "rate":
+            xdot = f13(ca.vertcat(xs, us[1:4]), ca.repmat(us[0] / 4.0, 4, 1))[0:10]
+        else:
+            xdot = f13(xs, us)
+        f = ca.Function("f", [xs, us], [xdot])
+        k1 = f(xs, us)
+        k2 = f(xs + dt / 2 * k1, us)
+        k3 = f(xs + dt / 2 * k2, us)
+        k4 = f(xs + dt * k3, us)
+        fd = ca.Function("fd", [xs, us], [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        self._fd = fd
+
+        xk = [ca.SX.sym(f"x{k}", nx) for k in range(n + 1)]
+        uk = [ca.SX.sym(f"u{k}", nu) for k in range(n)]
+        w_parts: list[Any] = []
+        for k in range(n):
+            w_parts += [xk[k], uk[k]]
+        w_parts.append(xk[n])
+        w = ca.vertcat(*w_parts)
+        x0 = ca.SX.sym("x0", nx)
+        xr = ca.SX.sym("xr", nx, n + 1)
+        ur = ca.SX.sym("ur", nu, n)
+        u_prev = ca.SX.sym("u_prev", nu)
+        par = ca.vertcat(x0, ca.vec(xr), ca.vec(ur), u_prev)
+
+        sq = np.sqrt
+        wx = [*c.weight_pos, *c.weight_vel] + [c.weight_quat] * 4
+        if c.model == "full":
+            wx += [c.weight_rate] * 3
+            wu = [c.weight_rotor] * 4
+        else:
+            wu = [c.weight_thrust] + [c.weight_rate] * 3
+        wx_s = ca.DM(sq(np.array(wx)))
+        wu_s = ca.DM(sq(np.array(wu)))
+        res: list[Any] = []
+        for k in range(n):
+            res.append(wx_s * (xk[k] - xr[:, k]))
+            res.append(wu_s * (uk[k] - ur[:, k]))
+        res.append(np.sqrt(c.terminal_scale) * wx_s * (xk[n] - xr[:, n]))
+        res.append(np.sqrt(c.weight_du) * (uk[0] - u_prev))
+        r = ca.vertcat(*res)
+
+        # constraint rows in stage order (dynamics of stage k, then stage k's tilt) so that
+        # structure-exploiting QP solvers (hpipm) detect the OCP; x_0 is fixed by bounds.
+        g_parts: list[Any] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        s2 = math.sin(math.radians(c.max_tilt_deg) / 2.0) ** 2
+        for k in range(n):
+            g_parts.append(fd(xk[k], uk[k]) - xk[k + 1])
+            lbg += [0.0] * nx
+            ubg += [0.0] * nx
+            if k >= 2:
+                g_parts.append(xk[k][7] ** 2 + xk[k][8] ** 2)
+                lbg.append(-np.inf)
+                ubg.append(s2)
+        g_parts.append(xk[n][7] ** 2 + xk[n][8] ** 2)
+        lbg.append(-np.inf)
+        ubg.append(s2)
+        g = ca.vertcat(*g_parts)
+        _ = x0  # x0 enters through the bounds on x_0 (see update)
+
+        jr = ca.jacobian(r, w)
+        hess = ca.mtimes(jr.T, jr)
+        grad = ca.mtimes(jr.T, r)
+        jg = ca.jacobian(g, w)
+        self._qp_data = ca.Function("qp_data", [w, par], [hess, grad, jg, g])
+        opts: dict[str, Any] = {"error_on_fail": False}
+        if c.qp_solver == "osqp":
+            opts["osqp"] = {
+                "verbose": False,
+                "eps_abs": 1e-5,
+                "eps_rel": 1e-5,
+                "max_iter": 400,
+                "polish": False,
+            }
+            opts["warm_start_primal"] = True
+            opts["warm_start_dual"] = True
+        elif c.qp_solver == "qpoases":
+            opts.update({"printLevel": "none", "sparse": True})
+        elif c.qp_solver in ("qrqp",):
+            opts.update({"print_iter": False, "print_header": False, "print_info": False})
+        for key, val in c.qp_options:
+            opts[key] = val
+        self._qp = ca.conic(
+            "nmpc_qp", c.qp_solver, {"h": hess.sparsity(), "a": jg.sparsity()}, opts
+        )
+        nw = w.shape[0]
+        self._nw = nw
+        lbw = np.full(nw, -np.inf)
+        ubw = np.full(nw, np.inf)
+        stride = nx + nu
+        for k in range(n):
+            off = k * stride + nx
+            if c.model == "rate":
+                lbw[off] = self.limits.thrust_min_n + c.thrust_margin_n
+                ubw[off] = self.limits.thrust_max_n - c.thrust_margin_n
+                lbw[off + 1 : off + 4] = -c.max_rate_radps
+                ubw[off + 1 : off + 4] = c.max_rate_radps
+            else:
+                lbw[off : off + 4] = p.rotor_thrust_min_n
+                ubw[off : off + 4] = p.rotor_thrust_max_n
+        self._lbw, self._ubw = lbw, ubw
+        self._lbg = np.array(lbg)
+        self._ubg = np.array(ubg)
+        self._lam_a: Any = None
+        self._lam_x: Any = None
+        # one CasADi call per tick: linearize, solve the QP, check primal feasibility
+        nc = g.shape[0]
+        w_m = ca.MX.sym("w", nw)
+        par_m = ca.MX.sym("par", par.shape[0])
+        lbx_m = ca.MX.sym("lbx", nw)
+        ubx_m = ca.MX.sym("ubx", nw)
+        lamx_m = ca.MX.sym("lam_x0", nw)
+        lama_m = ca.MX.sym("lam_a0", nc)
+        h_m, g_m, a_m, c_m = self._qp_data(w_m, par_m)
+        lba_m = ca.DM(self._lbg) - c_m
+        uba_m = ca.DM(self._ubg) - c_m
+        qs = self._qp(
+            h=h_m,
+            g=g_m,
+            a=a_m,
+            lba=lba_m,
+            uba=uba_m,
+            lbx=lbx_m,
+            ubx=ubx_m,
+            lam_x0=lamx_m,
+            lam_a0=lama_m,
+        )
+        dw_m = qs["x"]
+        adw = ca.mtimes(a_m, dw_m)
+        viol = ca.mmax(
+            ca.vertcat(
+                ca.fmax(lba_m - adw, 0),
+                ca.fmax(adw - uba_m, 0),
+                ca.fmax(lbx_m - dw_m, 0),
+                ca.fmax(dw_m - ubx_m, 0),
+            )
+        )
+        self._rti = ca.Function(
+            "nmpc_rti",
+            [w_m, par_m, lbx_m, ubx_m, lamx_m, lama_m],
+            [w_m + dw_m, qs["lam_x"], qs["lam_a"], viol],
+        )
+        self._lam_x0 = np.zeros(nw)
+        self._lam_a0 = np.zeros(nc)
+        idx_x = np.array([[k * stride + i for i in range(nx)] for k in range(n + 1)])
+        idx_u = np.array([[k * stride + nx + i for i in range(nu)] for k in range(n)])
+        self._idx_x, self._idx_u = idx_x, idx_u
+
+    # ---------------------------------------------------------------- plans
+    def set_plan(self, plan: Plan, t_now_s: float | None = None) -> None:
+        """Track ``plan`` from now on. With a previous plan, the reference blends from the old to
+        the new one over ``plan_blend_s`` (no jump in the setpoint)."""
+        table = _RefTable.from_plan(plan, self.config.ref_table_dt_s)
+        if self._ref is not None and t_now_s is not None and self.config.plan_blend_s > 0:
+            self._ref_old = self._ref
+            self._blend_start = float(t_now_s)
+        else:
+            self._ref_old = None
+        self._ref = table
+
+    @property
+    def has_plan(self) -> bool:
+        return self._ref is not None
+
+    def _reference(self, t_nodes: FloatArray) -> FloatArray:
+        assert self._ref is not None
+        ref = self._ref.sample(t_nodes)
+        if self._ref_old is not None:
+            a = (t_nodes[0] - self._blend_start) / self.config.plan_blend_s
+            if a >= 1.0:
+                self._ref_old = None
+            else:
+                a = max(a, 0.0)
+                old = self._ref_old.sample(t_nodes)
+                # keep quaternion signs consistent before mixing
+                sgn = np.sign(np.sum(old[:, 6:10] * ref[:, 6:10], axis=1, keepdims=True))
+                old[:, 6:10] *= np.where(sgn == 0, 1.0, sgn)
+                ref = a * ref + (1.0 - a) * old
+                ref[:, 6:10] /= np.linalg.norm(ref[:, 6:10], axis=1, keepdims=True)
+        return ref
+
+    def _ref_to_model(self, ref: FloatArray, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(N+1, nx) state refs and (N, nu) input refs in the model's variables."""
+        xr = ref[:, : self.nx].copy()
+        sgn = np.where(xr[:, 6:10] @ q_meas < 0, -1.0, 1.0)
+        xr[:, 6:10] *= sgn[:, None]
+        if self.config.model == "rate":
+            ur = np.column_stack([ref[:-1, 13:17].sum(axis=1), ref[:-1, 10:13]])
+        else:
+            ur = ref[:-1, 13:17].copy()
+        return xr, ur
+
+    # ---------------------------------------------------------------- tick
+    def update(self, t_s: float, state: FloatArray) -> AttitudeSetpoint:
+        """One control tick at absolute time ``t_s`` from the measured 13-state; always valid."""
+        t_start = time.perf_counter()
+        self.stats.ticks += 1
+        if self._ref is None:
+            raise RuntimeError("NmpcTracker.update called before set_plan")
+        x_meas = np.asarray(state, dtype=float).reshape(-1)
+        t_nodes: FloatArray = np.asarray(
+            t_s + self.dt * np.arange(self.n + 1) if math.isfinite(t_s) else np.zeros(self.n + 1),
+            dtype=np.float64,
+        )
+        ref = self._reference(t_nodes)
+        hover_n = 4.0 * self.params.hover_rotor_thrust_n
+        ff_thrust = float(ref[0, 13:17].sum())
+        if not math.isfinite(ff_thrust):
+            ff_thrust = hover_n
+        if x_meas.shape != (13,) or not _finite(x_meas):
+            return self._fallback(t_s, ref, ("nonfinite_state",), t_start)
+        qn = float(np.linalg.norm(x_meas[6:10]))
+        if qn < 1e-6:
+            return self._fallback(t_s, ref, ("nonfinite_state",), t_start)
+        x_meas = x_meas.copy()
+        x_meas[6:10] /= qn
+        x0 = x_meas[: self.nx]
+        xr, ur = self._ref_to_model(ref, x0[6:10])
+        u_prev = self._u_last if self._u_last is not None else ur[0]
+        w_bar = self._warm_start(t_s, x0, xr, ur)
+        par = np.concatenate([x0, xr.reshape(-1), ur.reshape(-1), u_prev])  # ca.vec is column-major
+        lbx = self._lbw - w_bar
+        ubx = self._ubw - w_bar
+        lbx[self._idx_x[0]] = 0.0  # x_0 = measurement (w_bar holds it)
+        ubx[self._idx_x[0]] = 0.0
+        lam_x0 = self._lam_x if self._lam_x is not None else self._lam_x0
+        lam_a0 = self._lam_a if self._lam_a is not None else self._lam_a0
+        try:
+            w_dm, lam_x, lam_a, viol = self._rti(w_bar, par, lbx, ubx, lam_x0, lam_a0)
+            w_new = np.asarray(w_dm).reshape(-1)
+            viol_f = float(viol)
+        except RuntimeError:
+            w_new = np.full(self._nw, np.nan)
+            viol_f = math.inf
+        if not _finite(w_new):
+            self._sol = None
+            self._lam_a = self._lam_x = None
+            return self._fallback(t_s, ref, ("nonfinite_solution",), t_start)
+        if not viol_f <= self.config.qp_feas_tol:
+            self._sol = None
+            self._lam_a = self._lam_x = None
+            return self._fallback(t_s, ref, ("qp_failed",), t_start)
+        self._lam_a = lam_a
+        self._lam_x = lam_x
+        xs = w_new[self._idx_x]
+        us = np.clip(w_new[self._idx_u], self._lbw[self._idx_u], self._ubw[self._idx_u])
+        self._sol = _Solution(t_abs=float(t_s), x=xs, u=us)
+        self._u_last = us[0].copy()
+        # attitude setpoint: predicted attitude attitude_lookahead_s ahead (nlerp between nodes)
+        la = min(max(self.config.attitude_lookahead_s / self.dt, 0.0), float(self.n))
+        j = min(int(la), self.n - 1)
+        a = la - j
+        q_sp = (1 - a) * xs[j, 6:10] + a * xs[j + 1, 6:10]
+        if self.config.model == "rate":
+            thrust = float(us[0, 0])
+            rate = us[0, 1:4]
+        else:
+            thrust = float(us[0].sum())
+            rate = (1 - a) * xs[j, 10:13] + a * xs[j + 1, 10:13]
+        ms = (time.perf_counter() - t_start) * 1e3
+        return validate_setpoint(
+            t_s, q_sp, thrust, rate, self.limits, fallback_thrust_n=ff_thrust, solve_ms=ms
+        )
+
+    def _warm_start(self, t_s: float, x0: FloatArray, xr: FloatArray, ur: FloatArray) -> FloatArray:
+        """Linearization point: the previous solution shifted to the new node times (else the
+        reference), with node 0 set to the measurement."""
+        w = np.empty(self._nw)
+        sol = self._sol
+        if sol is None:
+            xg, ug = xr.copy(), ur.copy()
+        else:
+            s = (t_s - sol.t_abs) / self.dt  # shift in nodes (fractional)
+            kk = np.arange(self.n + 1) + s
+            j = np.clip(np.floor(kk).astype(int), 0, self.n - 1)
+            a = np.clip(kk - j, 0.0, 1.0)[:, None]
+            xg = (1 - a) * sol.x[j] + a * sol.x[j + 1]
+            ju = np.clip(np.floor(kk[:-1] + 0.5).astype(int), 0, self.n - 1)
+            ug = sol.u[ju]
+            qn = np.linalg.norm(xg[:, 6:10], axis=1, keepdims=True)
+            xg[:, 6:10] /= np.maximum(qn, 1e-9)
+            sgn = np.where(xg[:, 6:10] @ x0[6:10] < 0, -1.0, 1.0)
+            xg[:, 6:10] *= sgn[:, None]
+        xg[0] = x0
+        w[self._idx_x] = xg
+        w[self._idx_u] = ug
+        return w
+
+    def _fallback(
+        self, t_s: float, ref: FloatArray, events: tuple[str, ...], t_start: float
+    ) -> AttitudeSetpoint:
+        """Plan feed-forward: reference attitude, summed rotor thrust and rates at node 0."""
+        self.stats.fallbacks += 1
+        self.stats.events.extend(events)
+        ms = (time.perf_counter() - t_start) * 1e3
+        return validate_setpoint(
+            t_s,
+            ref[0, 6:10],
+            float(ref[0, 13:17].sum()),
+            ref[0, 10:13],
+            self.limits,
+            fallback_thrust_n=4.0 * self.params.hover_rotor_thrust_n,
+            status="fallback",
+            events=events,
+            solve_ms=ms,
+        )
+
+    def predicted_states(self) -> FloatArray | None:
+        """(N+1, nx) last predicted trajectory (None before the first successful solve)."""
+        return None if self._sol is None else self._sol.x.copy()
