@@ -67,8 +67,13 @@ def _interval_map(params: QuadrotorParams, substeps: int) -> ca.Function:
     fun = ca.Function(
         "foh_interval",
         [x, u0, u1, tp, h],
-        [xk, ca.reshape(jac_x, NX * NX, 1), ca.reshape(jac_u0, NX * NU, 1),
-         ca.reshape(jac_u1, NX * NU, 1), jac_t],
+        [
+            xk,
+            ca.reshape(jac_x, NX * NX, 1),
+            ca.reshape(jac_u0, NX * NU, 1),
+            ca.reshape(jac_u1, NX * NU, 1),
+            jac_t,
+        ],
     )
     return fun
 

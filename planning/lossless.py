@@ -89,8 +89,11 @@ class LosslessProblem:
             p[n - 1] == self.pf,
             v[n - 1] == self.vf,
             # (51b) FOH point-mass dynamics
-            p[1:] == p[:-1] + cp.multiply(self.dt, v[:-1])
-            + cp.multiply(self.dt2, 2 * u[:-1] + u[1:]) / (6 * m) + self.gp,
+            p[1:]
+            == p[:-1]
+            + cp.multiply(self.dt, v[:-1])
+            + cp.multiply(self.dt2, 2 * u[:-1] + u[1:]) / (6 * m)
+            + self.gp,
             v[1:] == v[:-1] + cp.multiply(self.dt, u[:-1] + u[1:]) / (2 * m) + self.gv,
             # (51d)-(51f)
             self.sigma >= scenario.lc_thrust_min_n,
@@ -104,7 +107,7 @@ class LosslessProblem:
         d = p[l - 1 : n - 1] - self.apex[: n - l]
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
         self.problem = cp.Problem(cp.Minimize(self.w @ self.sigma), cons)
-        assert self.problem.is_dcp(dpp=True)
+        assert self.problem.is_dcp(dpp=True)  # type: ignore[call-arg]
 
     def node_times(self, t_l_s: float, t_f_s: float) -> FloatArray:
         """(N,) node times: phase 1 uniform on [0, t_l], phase 2 uniform on [t_l, t_f]."""
@@ -164,8 +167,15 @@ class LosslessProblem:
             assert self.v.value is not None and self.u.value is not None
             assert self.sigma.value is not None
             return PointMassPlan(
-                "optimal", t, np.array(self.p.value), np.array(self.v.value),
-                np.array(self.u.value), np.array(self.sigma.value), t_l_s, t_f_s, ms,
+                "optimal",
+                t,
+                np.array(self.p.value),
+                np.array(self.v.value),
+                np.array(self.u.value),
+                np.array(self.sigma.value),
+                t_l_s,
+                t_f_s,
+                ms,
                 float(self.problem.value),
             )
         kind: LcStatus = "infeasible" if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE) else "failed"

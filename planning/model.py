@@ -141,7 +141,7 @@ def rotmat_to_quat(r: npt.ArrayLike) -> FloatArray:
 
 def tilt_rad(q_wxyz: npt.ArrayLike) -> float:
     """Angle (rad) between body z and inertial z."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
+    _, x, y, _ = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
     return math.acos(float(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
 
 
@@ -189,9 +189,7 @@ def dynamics_numpy(x: npt.ArrayLike, u: npt.ArrayLike, params: QuadrotorParams) 
     om = xa[10:13]
     wrench = params.allocation_matrix() @ ua
     r = quat_to_rotmat(q)
-    acc = r @ np.array([0.0, 0.0, wrench[0]]) / params.mass_kg - np.array(
-        [0.0, 0.0, params.gravity_mps2]
-    )
+    acc = r @ np.array([0.0, 0.0, wrench[0]]) / params.mass_kg - np.array([0.0, 0.0, params.gravity_mps2])
     qdot = 0.5 * quat_multiply(q, np.concatenate([[0.0], om]))
     jd = np.asarray(params.inertia_kgm2, dtype=float)
     omdot = (wrench[1:4] - np.cross(om, jd * om)) / jd

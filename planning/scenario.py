@@ -175,9 +175,7 @@ class _Section:
             raise InputError(f"{name} = {v}: must be in [{lo}, {hi}]")
         return int(v)
 
-    def vector(
-        self, key: str, n: int = 3, default: tuple[float, ...] | None = None
-    ) -> tuple[float, ...]:
+    def vector(self, key: str, n: int = 3, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
         self.used.add(key)
         name = self._name(key)
         if key not in self.data:
@@ -306,8 +304,12 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         raise InputError(f"start.attitude_wxyz = {q.tolist()}: must be a unit quaternion")
     rate_deg = np.asarray(st.vector("body_rate_degps", default=(0.0, 0.0, 0.0)))
     x0 = np.concatenate(
-        [st.vector("position_m"), st.vector("velocity_mps", default=(0.0, 0.0, 0.0)), q,
-         np.radians(rate_deg)]
+        [
+            st.vector("position_m"),
+            st.vector("velocity_mps", default=(0.0, 0.0, 0.0)),
+            q,
+            np.radians(rate_deg),
+        ]
     )
     st.finish()
 

@@ -73,17 +73,23 @@ def node_times(n: int, l: int, t_l_s: float, t_f_s: float) -> FloatArray:
 class ScpProblem:
     """The convex subproblem of Problem 2 for one scenario shape, compiled once."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, *, descent: bool = False) -> None:
+        """``descent=True`` builds the variant used when replanning inside the landing cone: no
+        NFZ and no entry ball (the vehicle is already past node l), cone on nodes 2..N-1."""
         self.scenario = scenario
+        self.descent = descent
         sc = scenario
         prm = sc.params
         n, l = sc.n_nodes, sc.l_node
         self.n, self.l = n, l
         k = n - 1
-        nc = n - l  # cone nodes l..N-1 (node N is the apex itself)
+        c0 = 1 if descent else l - 1  # first cone node (0-based); node N is the apex itself
+        self.c0 = c0
+        nc = n - 1 - c0
         gam = math.radians(sc.cone_angle_deg)
         hs = sc.safe_height_m
-        nz = len(sc.nfz)
+        nz = 0 if descent else len(sc.nfz)
+        self.nz = nz
 
         self.X = cp.Variable((n, NX), name="X")
         self.U = cp.Variable((n, NU), name="U")
@@ -127,50 +133,56 @@ class ScpProblem:
             tp = T1 if i < l - 1 else T2
             cons.append(
                 X[i + 1]
-                == self.A[i] @ X[i] + self.Bm[i] @ U[i] + self.Bp[i] @ U[i + 1]
-                + self.S[i] * tp + self.C[i] + self.nu[i]
+                == self.A[i] @ X[i]
+                + self.Bm[i] @ U[i]
+                + self.Bp[i] @ U[i + 1]
+                + self.S[i] * tp
+                + self.C[i]
+                + self.nu[i]
             )
         cons += [
             X[0] == self.x0,
             X[n - 1, 0:3] == self.pf0 + self.vf * tf,
             X[n - 1, 3:6] == self.vf0 + self.af * tf,
             X[n - 1, 10:13] == 0,
-            U >= prm.rotor_thrust_min_n,
-            U <= prm.rotor_thrust_max_n,
+            prm.rotor_thrust_min_n <= U,
+            prm.rotor_thrust_max_n >= U,
             cp.abs(X[:, 10:13]) <= prm.body_rate_max_radps,
             T1 >= _T_MIN_S,
             T2 >= _T_MIN_S,
             T1 <= _T_MAX_S,
             T2 <= _T_MAX_S,
-            cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam),
         ]
+        if not descent:
+            cons.append(cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam))
         if sc.terminal_attitude == "level":
             cons.append(X[n - 1, 6:10] == np.array([1.0, 0.0, 0.0, 0.0]))
-        d = X[l - 1 : n - 1, 0:3] - self.P0 - cp.multiply(self.Va, T1) - cp.multiply(self.Vb, T2)
+        d = X[c0 : n - 1, 0:3] - self.P0 - cp.multiply(self.Va, T1) - cp.multiply(self.Vb, T2)
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
         # Virtual buffers on the linearized NFZ (as virtual control is to the dynamics): a poor
         # reference can make the conservative half-spaces exclude the entry ball (artificial
         # infeasibility); the buffer is penalized like virtual control and must vanish for (55).
         self.nfz_slack = cp.Variable((max(nz, 1), l - 1), nonneg=True, name="nfz_slack")
         for j in range(nz):
-            lhs = cp.sum(cp.multiply(self.nfz_a[j], X[1:l, 0:3]), axis=1) - cp.multiply(
-                self.nfz_c[j], T1
-            )
+            lhs = cp.sum(cp.multiply(self.nfz_a[j], X[1:l, 0:3]), axis=1) - cp.multiply(self.nfz_c[j], T1)
             cons.append(lhs + self.nfz_slack[j] >= self.nfz_b[j])
 
         self.sigma_expr = cp.norm(U, axis=1)  # (53j): sigma_k = ||u_k|| at the optimum
         self.tr_x = cp.norm(X - self.Xref, axis=1)  # (53l)
         self.tr_t = cp.hstack([cp.abs(T1 - self.T1ref), cp.abs(tf - self.TFref)])  # (53m)
-        self.vc = cp.norm(self.nu, axis=1)  # (53k)
+        # (53k) with the 1-norm: the exact penalty of criterion (55), which measures ||nu||_1. With
+        # the 2-norm, Clarabel failed numerically on paper-2 at iteration 4 (measured).
+        self.vc = cp.norm(self.nu, 1, axis=1)
+        tr_cost = cp.sum(self.tr_x) + cp.sum(self.tr_t)  # (38)-(40): linear penalty on 2-norms
         cost = (
             self.w_sigma @ self.sigma_expr
             + self.w_t[0] * T1
             + self.w_t[1] * T2
-            + sc.scp.w_tr * (cp.sum(self.tr_x) + cp.sum(self.tr_t))
+            + sc.scp.w_tr * tr_cost
             + sc.scp.w_vc * (cp.sum(self.vc) + cp.sum(self.nfz_slack))
         )
         self.problem = cp.Problem(cp.Minimize(cost), cons)
-        assert self.problem.is_dcp(dpp=True)
+        assert self.problem.is_dcp(dpp=True)  # type: ignore[call-arg]
 
     # ------------------------------------------------------------------------------------------
     def _set_parameters(self, ref: Reference, x0: FloatArray, carrier: CarrierMotion) -> float:
@@ -196,7 +208,11 @@ class ScpProblem:
         self.T1ref.value = t1
         self.TFref.value = tfr
 
-        pf, vf, af = carrier.position_m(tfr) + pad, carrier.velocity_mps(tfr), carrier.acceleration_mps2(tfr)
+        pf, vf, af = (
+            carrier.position_m(tfr) + pad,
+            carrier.velocity_mps(tfr),
+            carrier.acceleration_mps2(tfr),
+        )
         self.pf0.value = pf - vf * tfr
         self.vf.value = vf
         self.vf0.value = vf - af * tfr
@@ -207,20 +223,22 @@ class ScpProblem:
         self.ve.value = vl
 
         tn = node_times(n, l, t1, tfr)
-        frac = (np.arange(l - 1, n - 1) - (l - 1)) / (n - l)  # t_i = T1 + frac_i T2
-        p0 = np.zeros((n - l, 3))
-        va = np.zeros((n - l, 3))
-        vb = np.zeros((n - l, 3))
-        for r, i in enumerate(range(l - 1, n - 1)):
+        nc = n - 1 - self.c0
+        p0 = np.zeros((nc, 3))
+        va = np.zeros((nc, 3))
+        vb = np.zeros((nc, 3))
+        for r, i in enumerate(range(self.c0, n - 1)):
+            # node time as an affine function of (T1, T2): t_i = alpha T1 + beta T2
+            alpha, beta = (i / (l - 1), 0.0) if i < l - 1 else (1.0, (i - (l - 1)) / (n - l))
             ti = tn[i]
             pa, v = carrier.position_m(ti) + pad, carrier.velocity_mps(ti)
             p0[r] = pa - v * ti
-            va[r] = v
-            vb[r] = v * frac[r]
+            va[r] = v * alpha
+            vb[r] = v * beta
         self.P0.value, self.Va.value, self.Vb.value = p0, va, vb
 
         share1 = np.arange(1, l) / (l - 1)  # t_i = share1_i * T1 for nodes 2..l
-        for j, z in enumerate(sc.nfz):
+        for j, z in enumerate(sc.nfz[: self.nz]):
             h = np.asarray(z.h_diag, dtype=float)
             a = np.zeros((l - 1, 3))
             c = np.zeros(l - 1)

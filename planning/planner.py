@@ -1,0 +1,190 @@
+"""Algorithm 1 as a reusable planner: LC 3-DoF -> SCP 6-DoF, built once per scenario, re-solved.
+
+``Planner(scenario)`` compiles the convex problems once (seconds). ``plan(start_state, t_now)``
+plans from any state at any time on the scenario's clock (the carrier's motion is evaluated on that
+clock), optionally warm-started from the previous plan shifted in time, which is what a replanning
+service needs. Pure numerics: no I/O, no threads.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning.carrier import CarrierMotion, ShiftedCarrier
+from planning.lossless import FlightTime, LosslessProblem, PointMassPlan, find_flight_time
+from planning.model import FloatArray
+from planning.scenario import Scenario
+from planning.scp import (
+    InitKind,
+    Reference,
+    ScpProblem,
+    ScpResult,
+    init_from_lc,
+    init_straight,
+    init_zero,
+    node_times,
+)
+from planning.trajectory import Plan
+
+_MIN_REMAINING_S = 0.3  # below this a warm start has nothing left to re-plan
+
+
+@dataclass
+class PlanResult:
+    """A plan and how it was made. ``plan.t0_s`` is the start time on the scenario clock."""
+
+    plan: Plan
+    lc: PointMassPlan | None
+    scp: ScpResult
+    init: str
+    flight_time: FlightTime | None
+    total_ms: float
+    phase: str  # "approach" (two phases, NFZ) or "descent" (already inside the cone)
+
+
+class Planner:
+    """LC + SCP for one scenario shape (vehicle, nodes, constraints), reusable across replans."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        t0 = time.perf_counter()
+        self.scenario = scenario
+        self.lc = LosslessProblem(scenario)
+        self.scp = ScpProblem(scenario)
+        self.scp_descent = ScpProblem(scenario, descent=True)
+        self.setup_ms = (time.perf_counter() - t0) * 1e3
+
+    def warm_up(self) -> float:
+        """Solve the scenario once so that CVXPY/Clarabel/CasADi first-call costs are paid (ms)."""
+        t0 = time.perf_counter()
+        sc = self.scenario
+        self.plan(sc.start_state, 0.0, max_iterations=1)
+        x_mid = sc.start_state.copy()
+        x_mid[0:3] = sc.pad_position_m(0.0) + np.array([0.0, 0.0, 0.5 * sc.safe_height_m])
+        ref = init_straight(sc, x_mid, 0.5, 1.0, sc.carrier)
+        self.scp_descent.iterate(ref, x_mid, max_iterations=1)
+        return (time.perf_counter() - t0) * 1e3
+
+    def _times(
+        self, x0: FloatArray, carrier: CarrierMotion, at_scenario_start: bool
+    ) -> tuple[float, float, FlightTime | None]:
+        sc = self.scenario
+        if at_scenario_start and sc.t_l_guess_s is not None and sc.t_f_guess_s is not None:
+            return sc.t_l_guess_s, sc.t_f_guess_s, None
+        ft = find_flight_time(self.lc, x0[0:3], x0[3:6], margin=sc.time_margin, carrier=carrier)
+        if ft is None:
+            return math.nan, math.nan, None
+        return ft.t_l_s, ft.t_f_s, ft
+
+    def plan(
+        self,
+        start_state: FloatArray,
+        t_now_s: float = 0.0,
+        *,
+        init: InitKind = "lc",
+        carrier: CarrierMotion | None = None,
+        warm_start: Plan | None = None,
+        max_iterations: int | None = None,
+    ) -> PlanResult:
+        """Plan from ``start_state`` (13,) at ``t_now_s`` (scenario clock).
+
+        ``carrier`` predicts the carrier on the scenario clock (default: the scenario's own motion);
+        ``warm_start`` is the previous plan: shifted to ``t_now_s`` it becomes the SCP reference
+        (no LC solve), and once the vehicle is past its entry node the descent variant is used.
+        """
+        t_start = time.perf_counter()
+        sc = self.scenario
+        x0 = np.asarray(start_state, dtype=float)
+        car: CarrierMotion = ShiftedCarrier(sc.carrier if carrier is None else carrier, t_now_s)
+        lc_plan: PointMassPlan | None = None
+        ft: FlightTime | None = None
+        phase = "approach"
+        problem = self.scp
+        ref: Reference | None = None
+        used: str = init
+        if warm_start is not None and warm_start.usable:
+            ref, phase = self._shifted_reference(warm_start, x0, t_now_s)
+            if ref is not None:
+                used = "warm"
+                problem = self.scp_descent if phase == "descent" else self.scp
+        if ref is None:
+            phase = "approach"
+            t_l, t_f, ft = self._times(x0, car, at_scenario_start=(t_now_s == 0.0))
+            if not math.isfinite(t_f):
+                return self._failed(x0, t_now_s, "infeasible", "no feasible time of flight (LC)", t_start)
+            if init == "lc":
+                lc_plan = self.lc.solve(x0[0:3], x0[3:6], t_l, t_f, sc.scp.objective, carrier=car)
+                if lc_plan.status != "optimal":
+                    return self._failed(
+                        x0,
+                        t_now_s,
+                        "infeasible" if lc_plan.status == "infeasible" else "failed",
+                        f"LC problem {lc_plan.status}",
+                        t_start,
+                        lc_plan,
+                    )
+                ref = init_from_lc(lc_plan, sc)
+            elif init == "straight":
+                ref = init_straight(sc, x0, t_l, t_f, car)
+            else:
+                ref = init_zero(sc, t_l, t_f)
+        res = problem.iterate(ref, x0, car, max_iterations)
+        t = node_times(sc.n_nodes, sc.l_node, res.t_l_s, res.t_f_s)
+        finite = bool(np.all(np.isfinite(res.x)) and np.all(np.isfinite(t)))
+        if not finite or np.any(np.diff(t) <= 0):
+            t = node_times(sc.n_nodes, sc.l_node, ref.t_l_s, ref.t_f_s)
+        plan = Plan(
+            t_s=t,
+            state=res.x,
+            rotor_thrust_n=res.u,
+            t_l_s=res.t_l_s,
+            t_f_s=res.t_f_s,
+            status=res.status,
+            params=sc.params,
+            t0_s=t_now_s,
+            message=res.message,
+        )
+        return PlanResult(plan, lc_plan, res, used, ft, (time.perf_counter() - t_start) * 1e3, phase)
+
+    def _shifted_reference(self, prev: Plan, x0: FloatArray, t_now_s: float) -> tuple[Reference | None, str]:
+        """The previous plan seen from ``t_now_s``: same end time, node grid re-spread."""
+        sc = self.scenario
+        dt = t_now_s - prev.t0_s
+        remaining = prev.t_f_s - dt
+        if remaining < _MIN_REMAINING_S:
+            return None, "approach"
+        n, l = sc.n_nodes, sc.l_node
+        if dt < prev.t_l_s - 0.1:
+            phase = "approach"
+            t_l = prev.t_l_s - dt
+        else:
+            phase = "descent"
+            t_l = remaining * (l - 1) / (n - 1)
+        tn = node_times(n, l, t_l, remaining)
+        samples = [prev.sample(dt + tk) for tk in tn]
+        x = np.array([s.state for s in samples])
+        u = np.array([s.rotor_thrust_n for s in samples])
+        x[0] = x0
+        return Reference(x, u, t_l, remaining), phase
+
+    def _failed(
+        self,
+        x0: FloatArray,
+        t_now_s: float,
+        status: str,
+        message: str,
+        t_start: float,
+        lc_plan: PointMassPlan | None = None,
+    ) -> PlanResult:
+        sc = self.scenario
+        n = sc.n_nodes
+        t = np.linspace(0.0, 1.0, n)
+        x = np.tile(x0, (n, 1))
+        u = np.full((n, 4), sc.params.hover_rotor_thrust_n)
+        st = "infeasible" if status == "infeasible" else "failed"
+        plan = Plan(t, x, u, 0.5, 1.0, st, sc.params, t0_s=t_now_s, message=message)  # type: ignore[arg-type]
+        res = ScpResult(st, x, u, 0.5, 1.0, 0, message=message)  # type: ignore[arg-type]
+        return PlanResult(plan, lc_plan, res, "none", None, (time.perf_counter() - t_start) * 1e3, "approach")
