@@ -363,6 +363,8 @@ class Decoder:
 
     @staticmethod
     def _check_geo(what: str, lat_e7: int, lon_e7: int, alt_mm: int) -> GeoPoint:
+        if lat_e7 == 0 and lon_e7 == 0:
+            raise _Reject(f"{what}: lat = lon = 0 (no position fix)")
         lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -1000.0 <= alt <= 50000.0):
             raise _Reject(f"{what}: geodetic ({lat}, {lon}, {alt}) out of range")
