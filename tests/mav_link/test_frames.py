@@ -24,7 +24,7 @@ angle = st.floats(-math.pi, math.pi, allow_nan=False)
 @st.composite
 def unit_quat(draw: st.DrawFn) -> np.ndarray:
     v = np.array([draw(st.floats(-1, 1, allow_nan=False)) for _ in range(4)])
-    n = np.linalg.norm(v)
+    n = float(np.linalg.norm(v))
     if n < 1e-3:
         v, n = np.array([1.0, 0.0, 0.0, 0.0]), 1.0
     return v / n
