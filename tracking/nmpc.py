@@ -45,8 +45,8 @@ class NmpcConfig:
     horizon_s: float = 1.0
     n_intervals: int = 20
     model: ModelKind = "rate"
-    qp_solver: str = "osqp"
-    qp_options: tuple[tuple[str, Any], ...] = ()
+    qp_solver: str = "hpipm"
+    qp_options: tuple[tuple[str, Any], ...] = (("hpipm", {"mode": "speed"}),)
     weight_pos: tuple[float, float, float] = (200.0, 200.0, 300.0)
     weight_vel: tuple[float, float, float] = (20.0, 20.0, 30.0)
     weight_quat: float = 20.0
@@ -100,6 +100,11 @@ class SetpointLimits:
             thrust_max_n=4.0 * params.rotor_thrust_max_n,
             max_rate_radps=max_rate_radps,
         )
+
+
+def _clip(a: Any, lo: Any, hi: Any) -> Any:
+    """np.clip without its per-call overhead (small arrays, called every tick)."""
+    return np.minimum(np.maximum(a, lo), hi)
 
 
 def _finite(a: FloatArray) -> bool:
@@ -165,7 +170,7 @@ def validate_setpoint(
         rate = np.zeros(3)
         ev.append("nonfinite_rate")
     if float(np.max(np.abs(rate))) > limits.max_rate_radps:
-        rate = np.clip(rate, -limits.max_rate_radps, limits.max_rate_radps)
+        rate = _clip(rate, -limits.max_rate_radps, limits.max_rate_radps)
         ev.append("clamped_rate")
     return AttitudeSetpoint(
         t_s=float(t_s) if math.isfinite(t_s) else 0.0,
@@ -202,15 +207,15 @@ class _RefTable:
         """(K, 17) references at absolute times; past the end: position extrapolated with the final
         velocity (the carrier keeps moving), rest held."""
         t = np.asarray(t_abs, dtype=float)
-        tc = np.clip(t, self.t_abs[0], self.t_abs[-1])
-        j = np.clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
+        tc = _clip(t, self.t_abs[0], self.t_abs[-1])
+        j = _clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
         t0 = self.t_abs[j]
         t1 = self.t_abs[j + 1]
         a = ((tc - t0) / np.maximum(t1 - t0, 1e-12))[:, None]
         out = (1.0 - a) * self.rows[j] + a * self.rows[j + 1]
         extra = np.maximum(t - self.t_end_abs, 0.0)[:, None]
         out[:, 0:3] += extra * self.rows[-1, 3:6]
-        qn = np.linalg.norm(out[:, 6:10], axis=1, keepdims=True)
+        qn = np.sqrt(np.sum(out[:, 6:10] ** 2, axis=1, keepdims=True))
         out[:, 6:10] /= np.maximum(qn, 1e-12)
         return out
 
@@ -346,7 +351,10 @@ class NmpcTracker:
             opts.update({"printLevel": "none", "sparse": True})
         elif c.qp_solver in ("qrqp",):
             opts.update({"print_iter": False, "print_header": False, "print_info": False})
+        plugin_keys = ("hpipm", "osqp", "qpoases", "qrqp", "proxqp", "daqp", "highs")
         for key, val in c.qp_options:
+            if key in plugin_keys and key != c.qp_solver:
+                continue  # options meant for another QP plugin
             opts[key] = val
         self._qp = ca.conic(
             "nmpc_qp", c.qp_solver, {"h": hess.sparsity(), "a": jg.sparsity()}, opts
@@ -498,8 +506,9 @@ class NmpcTracker:
             w_new = np.asarray(w_dm).reshape(-1)
             viol_f = float(viol)
         except RuntimeError:
-            w_new = np.full(self._nw, np.nan)
-            viol_f = math.inf
+            self._sol = None
+            self._lam_a = self._lam_x = None
+            return self._fallback(t_s, ref, ("qp_failed",), t_start)
         if not _finite(w_new):
             self._sol = None
             self._lam_a = self._lam_x = None
@@ -511,7 +520,7 @@ class NmpcTracker:
         self._lam_a = lam_a
         self._lam_x = lam_x
         xs = w_new[self._idx_x]
-        us = np.clip(w_new[self._idx_u], self._lbw[self._idx_u], self._ubw[self._idx_u])
+        us = _clip(w_new[self._idx_u], self._lbw[self._idx_u], self._ubw[self._idx_u])
         self._sol = _Solution(t_abs=float(t_s), x=xs, u=us)
         self._u_last = us[0].copy()
         # attitude setpoint: predicted attitude attitude_lookahead_s ahead (nlerp between nodes)
@@ -540,12 +549,12 @@ class NmpcTracker:
         else:
             s = (t_s - sol.t_abs) / self.dt  # shift in nodes (fractional)
             kk = np.arange(self.n + 1) + s
-            j = np.clip(np.floor(kk).astype(int), 0, self.n - 1)
-            a = np.clip(kk - j, 0.0, 1.0)[:, None]
+            j = _clip(np.floor(kk).astype(int), 0, self.n - 1)
+            a = _clip(kk - j, 0.0, 1.0)[:, None]
             xg = (1 - a) * sol.x[j] + a * sol.x[j + 1]
-            ju = np.clip(np.floor(kk[:-1] + 0.5).astype(int), 0, self.n - 1)
+            ju = _clip(np.floor(kk[:-1] + 0.5).astype(int), 0, self.n - 1)
             ug = sol.u[ju]
-            qn = np.linalg.norm(xg[:, 6:10], axis=1, keepdims=True)
+            qn = np.sqrt(np.sum(xg[:, 6:10] ** 2, axis=1, keepdims=True))
             xg[:, 6:10] /= np.maximum(qn, 1e-9)
             sgn = np.where(xg[:, 6:10] @ x0[6:10] < 0, -1.0, 1.0)
             xg[:, 6:10] *= sgn[:, None]
