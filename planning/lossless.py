@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -100,6 +101,8 @@ class LosslessProblem:
             self.sigma <= scenario.lc_thrust_max_n,
             cp.norm(u, axis=1) <= self.sigma,
             cp.norm(u[:, 0:2], axis=1) <= math.tan(math.radians(scenario.lc_tilt_max_deg)) * u[:, 2],
+            # operational speed limit (not in the paper; inactive in its cases), from node 2 on
+            cp.norm(v[1:], axis=1) <= scenario.max_speed_mps,
             # (51g) entry ball at node l, centred h_s above the pad at t_l
             cp.norm(p[l - 1] - (self.apex[0] + np.array([0.0, 0.0, hs]))) <= hs * math.cos(gam),
         ]
@@ -157,7 +160,9 @@ class LosslessProblem:
         self.w.value = w
         t0 = time.perf_counter()
         try:
-            self.problem.solve(solver=cp.CLARABEL, warm_start=False)
+            with warnings.catch_warnings():  # inaccurate solutions are handled by status
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=cp.CLARABEL)
             status = self.problem.status
         except cp.error.SolverError:
             status = "solver_error"

@@ -78,6 +78,7 @@ class Scenario:
     t_l_guess_s: float | None
     t_f_guess_s: float | None
     time_margin: float = 1.5
+    max_speed_mps: float = 15.0
     scp: ScpSettings = field(default_factory=ScpSettings)
     description: str = ""
 
@@ -357,6 +358,12 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         if t_l is not None and t_f is not None and t_l >= t_f:
             raise InputError(f"time.t_l_guess_s = {t_l:g}: must be < time.t_f_guess_s = {t_f:g}")
 
+    lim = root.sub("limits", required=False)
+    vmax = 15.0
+    if lim is not None:
+        vmax = lim.number("max_speed_mps", vmax, lo=0, lo_open=True, hi=100)
+        lim.finish()
+
     sc = root.sub("scp", required=False)
     scp = ScpSettings()
     if sc is not None:
@@ -397,6 +404,7 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         t_l_guess_s=t_l,
         t_f_guess_s=t_f,
         time_margin=margin,
+        max_speed_mps=vmax,
         scp=scp,
         description=description,
     )

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -147,7 +148,9 @@ class ScpProblem:
             X[n - 1, 10:13] == 0,
             prm.rotor_thrust_min_n <= U,
             prm.rotor_thrust_max_n >= U,
-            cp.abs(X[:, 10:13]) <= prm.body_rate_max_radps,
+            # state bounds from node 2 on: a measured start state may already violate them
+            cp.abs(X[1:, 10:13]) <= prm.body_rate_max_radps,
+            cp.norm(X[1:, 3:6], axis=1) <= sc.max_speed_mps,
             T1 >= _T_MIN_S,
             T2 >= _T_MIN_S,
             T1 <= _T_MAX_S,
@@ -293,7 +296,9 @@ class ScpProblem:
             d_ms = self._set_parameters(ref, x0, car)
             ts = time.perf_counter()
             try:
-                self.problem.solve(solver=cp.CLARABEL)
+                with warnings.catch_warnings():  # inaccurate solutions are handled by status
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=cp.CLARABEL)
                 status = self.problem.status
             except cp.error.SolverError as exc:
                 status = f"solver_error: {exc}"

@@ -1,0 +1,86 @@
+"""Plan: sampling with FOH controls follows the true dynamics; JSON round trip; replanning."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planning.model import rk4_step
+from planning.planner import Planner, PlanResult
+from planning.scenario import Scenario
+from planning.trajectory import Plan, hover_plan
+from tests.planning.conftest import solved
+
+
+def test_sample_hits_nodes_and_interpolates_controls(
+    paper_case: tuple[Scenario, Planner, PlanResult],
+) -> None:
+    p = paper_case[2].plan
+    for k in (0, 5, len(p.t_s) - 1):
+        s = p.sample(p.t_s[k])
+        assert np.allclose(s.state[0:6], p.state[k, 0:6], atol=1e-9)
+        assert np.allclose(s.rotor_thrust_n, p.rotor_thrust_n[k])
+    tm = 0.5 * (p.t_s[3] + p.t_s[4])
+    assert np.allclose(p.sample(tm).rotor_thrust_n, 0.5 * (p.rotor_thrust_n[3] + p.rotor_thrust_n[4]))
+    # between nodes the sample is the true dynamics integrated from the node
+    x = p.state[3].copy()
+    u3, u4 = p.rotor_thrust_n[3], p.rotor_thrust_n[4]
+    steps = 200
+    dt = (tm - p.t_s[3]) / steps
+    h = p.t_s[4] - p.t_s[3]
+    for j in range(steps):
+        a0, a1 = j * dt / h, (j + 1) * dt / h
+        x = rk4_step(x, u3 + (u4 - u3) * a0, u3 + (u4 - u3) * a1, dt, p.params)
+    assert np.allclose(p.sample(tm).state[0:6], x[0:6], atol=1e-4)
+    # outside the horizon: clamped, never NaN
+    assert np.all(np.isfinite(p.sample(-5.0).state)) and np.all(np.isfinite(p.sample(1e9).state))
+    assert np.all(np.isfinite(p.sample(float("nan")).state))
+
+
+def test_json_round_trip(tmp_path: Path) -> None:
+    p = solved("paper-4")[2].plan
+    f = tmp_path / "plan.json"
+    p.save(f)
+    q = Plan.load(f)
+    assert q.status == p.status and q.t_l_s == p.t_l_s and q.t_f_s == p.t_f_s and q.params == p.params
+    assert np.array_equal(q.state, p.state) and np.array_equal(q.rotor_thrust_n, p.rotor_thrust_n)
+    bad = json.loads(f.read_text())
+    bad["status"] = "great"
+    with pytest.raises(ValueError, match="status"):
+        Plan.from_dict(bad)
+
+
+def test_hover_plan_stays_hover() -> None:
+    sc = solved("paper-1")[0]
+    p = hover_plan(sc.params, np.array([1.0, 2.0, 3.0]), 2.0)
+    for t in np.linspace(0, 2, 9):
+        assert np.allclose(p.sample(t).state, sc.params.hover_state([1.0, 2.0, 3.0]), atol=1e-12)
+
+
+def test_replan_from_the_flown_state_warm_starts(paper_case: tuple[Scenario, Planner, PlanResult]) -> None:
+    """0.5 s into the plan, replanning from where the plan says the vehicle is, warm-started from
+    the shifted plan, converges no slower than the cold start and ends on the carrier. (The end time
+    may move: the paper's objective sums over a fixed node count, so it is not time-consistent.)"""
+    sc, planner, r = paper_case
+    p = r.plan
+    t_now = 0.5
+    x_now = p.sample(t_now).state
+    r2 = planner.plan(x_now, t_now, warm_start=p)
+    assert r2.init == "warm" and r2.phase == "approach"
+    assert r2.plan.status == "converged"
+    assert r2.scp.iterations <= r.scp.iterations  # no worse than the cold start
+    assert np.allclose(r2.plan.state[0], x_now, atol=1e-7)
+    assert np.linalg.norm(r2.plan.state[-1, 0:3] - sc.pad_position_m(t_now + r2.plan.t_f_s)) < 1e-4
+
+
+def test_replan_in_the_descent_phase(paper_case: tuple[Scenario, Planner, PlanResult]) -> None:
+    sc, planner, r = paper_case
+    p = r.plan
+    t_now = p.t_l_s + 0.3 * (p.t_f_s - p.t_l_s)
+    r2 = planner.plan(p.sample(t_now).state, t_now, warm_start=p)
+    assert r2.phase == "descent"
+    assert r2.plan.usable, r2.plan.message
+    assert np.linalg.norm(r2.plan.state[-1, 3:6] - sc.pad_velocity_mps(t_now + r2.plan.t_f_s)) < 1e-4
