@@ -24,7 +24,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
@@ -32,9 +34,8 @@ from planning.model import (
     NX,
     FloatArray,
     QuadrotorParams,
-    dynamics_numpy,
+    dynamics_function,
     quat_multiply,
-    quat_to_rotmat,
 )
 
 
@@ -143,87 +144,117 @@ class Px4Gains:
     rate_i_limit: tuple[float, float, float] = (3.0, 3.0, 3.0)  # |integral term| (rad/s^2)
 
 
-def _conj(q: FloatArray) -> FloatArray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
 
 
-def _quat_between(a: FloatArray, b: FloatArray) -> FloatArray:
+def _qmul(a: Quat, b: Quat) -> Quat:
+    """Hamilton product on plain floats (the controller runs every 2 ms: numpy is too slow here)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _qnorm(q: Quat) -> Quat:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def _qconj(q: Quat) -> Quat:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def _qcanon(q: Quat) -> Quat:
+    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+
+
+def _zcol(q: Quat) -> Vec3:
+    """Body z axis in the world frame (third column of R(q))."""
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+
+
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _quat_between(a: Vec3, b: Vec3) -> Quat:
     """Shortest rotation quaternion taking unit vector a onto unit vector b (world frame)."""
-    cr = np.cross(a, b)
-    dt = float(np.dot(a, b))
+    dt = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
     if dt < -1.0 + 1e-9:  # opposite: rotate by pi about any axis orthogonal to a
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return np.array([0.0, *axis])
-    q = np.array([1.0 + dt, cr[0], cr[1], cr[2]])
-    return np.asarray(q / np.linalg.norm(q), dtype=np.float64)
-
-
-def _canonical(q: FloatArray) -> FloatArray:
-    return q if q[0] >= 0 else -q
+        axis = _cross(a, (1.0, 0.0, 0.0))
+        if math.hypot(*axis) < 1e-6:
+            axis = _cross(a, (0.0, 1.0, 0.0))
+        n = math.hypot(*axis)
+        return (0.0, axis[0] / n, axis[1] / n, axis[2] / n)
+    cr = _cross(a, b)
+    return _qnorm((1.0 + dt, cr[0], cr[1], cr[2]))
 
 
 def attitude_rate_setpoint(
-    q_wxyz: FloatArray, qd_wxyz: FloatArray, gains: Px4Gains, yawrate_ff_radps: float = 0.0
+    q_wxyz: npt.ArrayLike, qd_wxyz: npt.ArrayLike, gains: Px4Gains, yawrate_ff_radps: float = 0.0
 ) -> FloatArray:
     """PX4-style attitude P law: (3,) body-rate setpoint (rad/s) from current and desired attitude.
 
     Tilt (reduced attitude) is corrected first; the yaw part of the error is weighted by
     ``yaw_P / roll_P`` as PX4's AttitudeControl does, so a large yaw error never slows levelling.
     """
-    q = q_wxyz / np.linalg.norm(q_wxyz)
-    qd = qd_wxyz / np.linalg.norm(qd_wxyz)
-    e_z = quat_to_rotmat(q)[:, 2]
-    e_z_d = quat_to_rotmat(qd)[:, 2]
-    qd_red = quat_multiply(_quat_between(e_z, e_z_d), q)
+    qa = np.asarray(q_wxyz, dtype=float)
+    qb = np.asarray(qd_wxyz, dtype=float)
+    q = _qnorm((float(qa[0]), float(qa[1]), float(qa[2]), float(qa[3])))
+    qd = _qnorm((float(qb[0]), float(qb[1]), float(qb[2]), float(qb[3])))
+    qd_red = _qmul(_quat_between(_zcol(q), _zcol(qd)), q)
     if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
         qd_use = qd  # 180 deg tilt error: take the full attitude
     else:
-        q_mix = _canonical(quat_multiply(_conj(qd_red), qd))
-        w = float(np.clip(q_mix[0], -1.0, 1.0))
-        z = float(np.clip(q_mix[3], -1.0, 1.0))
-        yaw_w = float(np.clip(gains.att_p[2] / gains.att_p[0], 0.0, 1.0))
-        qd_use = quat_multiply(
-            qd_red,
-            np.array([math.cos(yaw_w * math.acos(w)), 0.0, 0.0, math.sin(yaw_w * math.asin(z))]),
-        )
-    qe = _canonical(quat_multiply(_conj(q), qd_use))
-    rate_sp = 2.0 * qe[1:4] * np.asarray(gains.att_p)
-    if yawrate_ff_radps != 0.0:
-        rate_sp = rate_sp + quat_to_rotmat(q).T[:, 2] * yawrate_ff_radps
-    lim = np.asarray(gains.rate_max_radps)
-    return np.asarray(np.clip(rate_sp, -lim, lim), dtype=np.float64)
+        q_mix = _qcanon(_qmul(_qconj(qd_red), qd))
+        w = max(-1.0, min(1.0, q_mix[0]))
+        z = max(-1.0, min(1.0, q_mix[3]))
+        yaw_w = max(0.0, min(1.0, gains.att_p[2] / gains.att_p[0]))
+        qd_use = _qmul(qd_red, (math.cos(yaw_w * math.acos(w)), 0.0, 0.0, math.sin(yaw_w * math.asin(z))))
+    qe = _qcanon(_qmul(_qconj(q), qd_use))
+    rate = [2.0 * qe[i + 1] * gains.att_p[i] for i in range(3)]
+    if yawrate_ff_radps != 0.0:  # world z seen in the body frame (third row of R)
+        w, x, y, zq = q
+        ez_b = (2 * (x * zq - w * y), 2 * (y * zq + w * x), 1 - 2 * (x * x + y * y))
+        rate = [rate[i] + ez_b[i] * yawrate_ff_radps for i in range(3)]
+    lim = gains.rate_max_radps
+    return np.array([max(-lim[i], min(lim[i], rate[i])) for i in range(3)])
 
 
-def _desat_gain(u: FloatArray, vec: FloatArray, lo: float, hi: float) -> float:
+def _desat_gain(u: list[float], vec: list[float], lo: float, hi: float) -> float:
     """Gain k such that u + k*vec brings the most saturated rotors back inside [lo, hi]."""
     k_min = 0.0
     k_max = 0.0
-    for i in range(u.shape[0]):
-        if abs(vec[i]) < 1e-12:
+    for ui, vi in zip(u, vec, strict=True):
+        if abs(vi) < 1e-12:
             continue
-        if u[i] < lo:
-            k = (lo - u[i]) / vec[i]
+        if ui < lo:
+            k = (lo - ui) / vi
             k_min, k_max = min(k_min, k), max(k_max, k)
-        if u[i] > hi:
-            k = (hi - u[i]) / vec[i]
+        if ui > hi:
+            k = (hi - ui) / vi
             k_min, k_max = min(k_min, k), max(k_max, k)
     return k_min + k_max
 
 
-def _desaturate(u: FloatArray, vec: FloatArray, lo: float, hi: float, reduce_only: bool) -> None:
+def _desaturate(u: list[float], vec: list[float], lo: float, hi: float, reduce_only: bool) -> None:
     """Shift u along vec (in place) to reduce saturation; twice, the second half-strength."""
     for scale in (1.0, 0.5):
         k = scale * _desat_gain(u, vec, lo, hi)
         if reduce_only and k > 0.0:
             return
-        u += k * vec
+        for i in range(len(u)):
+            u[i] += k * vec[i]
 
 
 def mix_airmode_disabled(
-    wrench_n_nm: FloatArray, m_inv: FloatArray, lo_n: float, hi_n: float
+    wrench_n_nm: npt.ArrayLike, m_inv: npt.ArrayLike, lo_n: float, hi_n: float
 ) -> FloatArray:
     """Rotor thrusts (4,) N for ``[T, tau_x, tau_y, tau_z]`` with PX4's airmode-off priorities.
 
@@ -231,17 +262,22 @@ def mix_airmode_disabled(
     thrust may only be reduced to make room (never raised: airmode off), then roll and pitch are
     scaled back; yaw is added last and gives way first. The result is clipped to [lo_n, hi_n].
     """
-    t, tx, ty, tz = (float(v) for v in wrench_n_nm)
-    c_t, c_x, c_y, c_z = m_inv[:, 0], m_inv[:, 1], m_inv[:, 2], m_inv[:, 3]
-    u = c_t * t + c_x * tx + c_y * ty
+    t, tx, ty, tz = (float(v) for v in np.asarray(wrench_n_nm, dtype=float))
+    mi = np.asarray(m_inv, dtype=float).tolist()
+    c_t = [r[0] for r in mi]
+    c_x = [r[1] for r in mi]
+    c_y = [r[2] for r in mi]
+    c_z = [r[3] for r in mi]
+    u = [c_t[i] * t + c_x[i] * tx + c_y[i] * ty for i in range(4)]
     _desaturate(u, c_t, lo_n, hi_n, reduce_only=True)
     _desaturate(u, c_x, lo_n, hi_n, reduce_only=False)
     _desaturate(u, c_y, lo_n, hi_n, reduce_only=False)
-    u += c_z * tz
+    for i in range(4):
+        u[i] += c_z[i] * tz
     _desaturate(u, c_z, lo_n, hi_n, reduce_only=False)
     _desaturate(u, c_z, lo_n, hi_n + 0.15 * (hi_n - lo_n), reduce_only=False)
     _desaturate(u, c_t, lo_n, hi_n, reduce_only=True)
-    return np.asarray(np.clip(u, lo_n, hi_n), dtype=np.float64)
+    return np.array([max(lo_n, min(hi_n, v)) for v in u])
 
 
 @dataclass
@@ -249,31 +285,61 @@ class _RateController:
     """Body-rate PID (derivative on measurement) producing body torques (N m)."""
 
     gains: Px4Gains
-    inertia: FloatArray
-    integral: FloatArray = field(default_factory=lambda: np.zeros(3))
-    prev_rate: FloatArray | None = None
+    inertia: tuple[float, float, float]
+    integral: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    prev_rate: tuple[float, float, float] | None = None
 
     def reset(self) -> None:
-        self.integral = np.zeros(3)
+        self.integral = [0.0, 0.0, 0.0]
         self.prev_rate = None
 
     def update(
-        self, rate_sp: FloatArray, rate: FloatArray, dt_s: float, freeze_i: bool
-    ) -> FloatArray:
-        err = rate_sp - rate
-        d_rate = np.zeros(3) if self.prev_rate is None else (rate - self.prev_rate) / dt_s
-        self.prev_rate = rate.copy()
-        kp, ki, kd = (
-            np.asarray(g) for g in (self.gains.rate_p, self.gains.rate_i, self.gains.rate_d)
-        )
-        if not freeze_i:
-            lim = np.asarray(self.gains.rate_i_limit)
-            self.integral = np.clip(self.integral + ki * err * dt_s, -lim, lim)
-        acc = kp * err + self.integral - kd * d_rate
+        self, rate_sp: FloatArray, rate_arr: FloatArray, dt_s: float, freeze_i: bool
+    ) -> tuple[float, float, float]:
+        g = self.gains
+        rate = (float(rate_arr[0]), float(rate_arr[1]), float(rate_arr[2]))
+        prev = self.prev_rate
+        self.prev_rate = rate
+        j = self.inertia
+        acc = [0.0, 0.0, 0.0]
+        for i in range(3):
+            err = float(rate_sp[i]) - rate[i]
+            d_rate = 0.0 if prev is None else (rate[i] - prev[i]) / dt_s
+            if not freeze_i:
+                lim = g.rate_i_limit[i]
+                self.integral[i] = max(-lim, min(lim, self.integral[i] + g.rate_i[i] * err * dt_s))
+            acc[i] = g.rate_p[i] * err + self.integral[i] - g.rate_d[i] * d_rate
         # torque = J acc + omega x J omega (gyroscopic feed-forward, as a rigid-body inverse)
-        return np.asarray(
-            self.inertia * acc + np.cross(rate, self.inertia * rate), dtype=np.float64
-        )
+        jw = (j[0] * rate[0], j[1] * rate[1], j[2] * rate[2])
+        gyro = _cross(rate, jw)
+        return (j[0] * acc[0] + gyro[0], j[1] * acc[1] + gyro[1], j[2] * acc[2] + gyro[2])
+
+
+@lru_cache(maxsize=32)
+def _rk4_function(true_params: QuadrotorParams, drag_coeff: float) -> ca.Function:
+    """CasADi ``step(x, u0, u1, wind, dt) -> x_next``: one RK4 step of THE shared model
+    (:func:`planning.model.dynamics_function` of the true parameters) plus linear drag on the
+    air-relative velocity, with the rotor thrusts ramping u0 -> u1 (first-order hold)."""
+    f = dynamics_function(true_params)
+    x = ca.SX.sym("x", NX)
+    u0 = ca.SX.sym("u0", 4)
+    u1 = ca.SX.sym("u1", 4)
+    wind = ca.SX.sym("wind", 3)
+    dt = ca.SX.sym("dt")
+    k_drag = drag_coeff / true_params.mass_kg
+
+    def rhs(xx: ca.SX, uu: ca.SX) -> ca.SX:
+        xd = f(xx, uu)
+        drag = ca.vertcat(ca.SX.zeros(3), -k_drag * (xx[3:6] - wind), ca.SX.zeros(7))
+        return xd + drag
+
+    um = 0.5 * (u0 + u1)
+    k1 = rhs(x, u0)
+    k2 = rhs(x + 0.5 * dt * k1, um)
+    k3 = rhs(x + 0.5 * dt * k2, um)
+    k4 = rhs(x + dt * k3, u1)
+    xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("mock_rk4", [x, u0, u1, wind, dt], [xn])
 
 
 class VehicleSim:
@@ -299,9 +365,7 @@ class VehicleSim:
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be a finite ({NX},) state")
         if not (0.05 <= hover_thrust_normalized <= 0.95) or not (0.0 < dt_s <= 0.02):
-            raise ValueError(
-                "hover_thrust_normalized must be in [0.05, 0.95] and dt_s in (0, 0.02]"
-            )
+            raise ValueError("hover_thrust_normalized must be in [0.05, 0.95] and dt_s in (0, 0.02]")
         x[6:10] /= np.linalg.norm(x[6:10])
         self.params = params
         self.disturbances = disturbances
@@ -310,14 +374,11 @@ class VehicleSim:
         self.ground_z_m = float(ground_z_m)
         self.gains = gains or Px4Gains()
         self._rng = rng
-        self._true_params = replace(
-            params, mass_kg=params.mass_kg * (1.0 + disturbances.mass_error_fraction)
-        )
-        self._m_inv: FloatArray = np.asarray(
-            np.linalg.inv(params.allocation_matrix()), dtype=np.float64
-        )
-        self._inertia = np.asarray(params.inertia_kgm2, dtype=float)
-        self._rate_ctrl = _RateController(self.gains, self._inertia)
+        self._true_params = replace(params, mass_kg=params.mass_kg * (1.0 + disturbances.mass_error_fraction))
+        self._rk4 = _rk4_function(self._true_params, float(disturbances.drag_coeff_n_per_mps))
+        self._m_inv: FloatArray = np.asarray(np.linalg.inv(params.allocation_matrix()), dtype=np.float64)
+        jx, jy, jz = (float(j) for j in params.inertia_kgm2)
+        self._rate_ctrl = _RateController(self.gains, (jx, jy, jz))
         self._x = x
         self.t_s = 0.0
         self._u = np.full(4, params.rotor_thrust_min_n)
@@ -434,19 +495,16 @@ class VehicleSim:
         grounded = self.on_ground or self.locked
         torque = self._rate_ctrl.update(rate_sp, self._x[10:13], self.dt_s, freeze_i=grounded)
         if grounded:
-            self._rate_ctrl.integral = np.zeros(3)  # PX4 resets the rate integrator while landed
+            self._rate_ctrl.integral = [0.0, 0.0, 0.0]  # PX4 resets the rate integrator when landed
         thrust = self.thrust_n_from_normalized(cmd.thrust_normalized)
         # The mixer works in true newtons: the thrust normalization already carries the true scale.
         return mix_airmode_disabled(
             np.array([thrust, *torque]), self._m_inv, p.rotor_thrust_min_n, p.rotor_thrust_max_n
         )
 
-    def _deriv(self, x: FloatArray, u: FloatArray, wind: FloatArray) -> FloatArray:
-        xd = dynamics_numpy(x, u, self._true_params)
-        c = self.disturbances.drag_coeff_n_per_mps
-        if c > 0.0:
-            xd[3:6] -= c / self._true_params.mass_kg * (x[3:6] - wind)
-        return xd
+    def _integrate(self, u0: FloatArray, u1: FloatArray, wind: FloatArray) -> FloatArray:
+        out = self._rk4(self._x, u0, u1, wind, self.dt_s)
+        return np.asarray(out, dtype=np.float64).reshape(-1)
 
     def _substep(self, cmd: AttitudeThrustCommand | None) -> None:
         dt = self.dt_s
@@ -459,9 +517,7 @@ class VehicleSim:
             u1 = u_cmd.copy()
         if d.gust_std_mps > 0.0:
             a = math.exp(-dt / d.gust_time_constant_s)
-            self._gust = a * self._gust + d.gust_std_mps * math.sqrt(1 - a * a) * self._rng.normal(
-                0, 1, 3
-            )
+            self._gust = a * self._gust + d.gust_std_mps * math.sqrt(1 - a * a) * self._rng.normal(0, 1, 3)
         wind = self.wind_enu_mps
         t1 = self.t_s + dt
         if self._lock is not None:
@@ -470,8 +526,8 @@ class VehicleSim:
             self._apply_lock(t1)
             return
         if self.on_ground:
-            r = quat_to_rotmat(self._x[6:10])
-            lift = float(r[2, 2] * np.sum(u1))
+            qx, qy = float(self._x[7]), float(self._x[8])
+            lift = (1 - 2 * (qx * qx + qy * qy)) * float(np.sum(u1))
             if lift <= self._true_params.mass_kg * self._true_params.gravity_mps2:
                 self._u = u1
                 self.t_s = t1
@@ -480,13 +536,7 @@ class VehicleSim:
                 self._level_attitude()
                 return
             self.on_ground = False
-        x = self._x
-        um = 0.5 * (u0 + u1)
-        k1 = self._deriv(x, u0, wind)
-        k2 = self._deriv(x + 0.5 * dt * k1, um, wind)
-        k3 = self._deriv(x + 0.5 * dt * k2, um, wind)
-        k4 = self._deriv(x + dt * k3, u1, wind)
-        xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xn = self._integrate(u0, u1, wind)
         xn[6:10] /= np.linalg.norm(xn[6:10])
         if xn[2] <= self.ground_z_m and xn[5] <= 0.0:
             self.last_ground_impact_speed_mps = float(np.linalg.norm(xn[3:6]))

@@ -66,19 +66,32 @@ def test_vertical_acceleration_matches_newton() -> None:
     v = _sim(Disturbances.none())
     v.step(1.0, AttitudeThrustCommand(LEVEL, 0.6))
     a, t, dt = 0.2 * P.gravity_mps2, 1.0, v.dt_s
-    assert v.true_state[2] - 2.0 == pytest.approx(
-        a * (t * t / 2 - dt * t / 2 + dt * dt / 6), rel=1e-6
-    )
+    assert v.true_state[2] - 2.0 == pytest.approx(a * (t * t / 2 - dt * t / 2 + dt * dt / 6), rel=1e-6)
     assert v.true_state[5] == pytest.approx(a * (t - dt / 2), rel=1e-6)
+
+
+def test_integrator_is_the_shared_model_rk4() -> None:
+    """Without drag the mock's step equals planning.model.rk4_step (numpy transcription)."""
+    from mav_link.mock.vehicle import _rk4_function
+    from planning.model import rk4_step
+
+    rng = np.random.default_rng(2)
+    x = P.hover_state([1.0, 2.0, 3.0])
+    x[3:6] = rng.normal(size=3)
+    q = rng.normal(size=4)
+    x[6:10] = q / np.linalg.norm(q)
+    x[10:13] = rng.normal(size=3)
+    u0, u1 = rng.uniform(1.3, 4.0, 4), rng.uniform(1.3, 4.0, 4)
+    f = _rk4_function(P, 0.0)
+    got = np.asarray(f(x, u0, u1, np.zeros(3), 0.002)).reshape(-1)
+    assert np.allclose(got, rk4_step(x, u0, u1, 0.002, P), rtol=1e-12, atol=1e-12)
 
 
 def test_drag_pulls_toward_wind_speed_exponentially() -> None:
     """Level hover in a steady 2 m/s east wind: v_e(t) = 2 (1 - exp(-c t / m))."""
     c = 0.2
     v = _sim(
-        Disturbances(
-            wind_mean_enu_mps=(2.0, 0.0, 0.0), drag_coeff_n_per_mps=c, motor_time_constant_s=0.0
-        )
+        Disturbances(wind_mean_enu_mps=(2.0, 0.0, 0.0), drag_coeff_n_per_mps=c, motor_time_constant_s=0.0)
     )
     v.step(2.0, AttitudeThrustCommand(LEVEL, 0.5))
     expected = 2.0 * (1 - math.exp(-c * 2.0 / P.mass_kg))
