@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mav_link.mock.vehicle import fast_quat_from_z_axis
 from planning.carrier import CarrierMotion
-from planning.model import FloatArray, quat_from_z_axis, quat_multiply
+from planning.model import FloatArray, quat_multiply
 
 _DT_RATE_S = 1e-3
 
@@ -35,7 +36,7 @@ class CarrierSim:
 
     def _q(self, t_s: float) -> FloatArray:
         a = self.motion.acceleration_mps2(t_s) + np.array([0.0, 0.0, self.gravity_mps2])
-        return quat_from_z_axis(a, self.yaw_enu_rad)
+        return fast_quat_from_z_axis(a, self.yaw_enu_rad)
 
     def state(self, t_s: float) -> FloatArray:
         """(13,) carrier state [p, v, q (FLU->ENU), omega (body FLU)] at sim time t_s."""
@@ -47,9 +48,9 @@ class CarrierSim:
         dq = (q1 - q0) / _DT_RATE_S
         conj = np.array([q0[0], -q0[1], -q0[2], -q0[3]])
         om = 2.0 * quat_multiply(conj, dq)[1:4]
-        return np.concatenate(
-            [self.motion.position_m(t_s), self.motion.velocity_mps(t_s), q0, om]
-        ).astype(np.float64)
+        return np.concatenate([self.motion.position_m(t_s), self.motion.velocity_mps(t_s), q0, om]).astype(
+            np.float64
+        )
 
     def pad_position_m(self, t_s: float) -> FloatArray:
         return np.asarray(self.motion.position_m(t_s) + self.pad_offset_enu_m, dtype=np.float64)

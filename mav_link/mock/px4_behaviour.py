@@ -1,0 +1,961 @@
+"""Sans-I/O PX4 behaviour of the mock: decoded MAVLink messages + time in, messages out.
+
+:class:`MockWorld` owns the simulated lander (system 1, component 1) and carrier (system 2) and
+behaves at the MAVLink level like PX4 SITL on its onboard link, as measured on PX4 SITL (SIH quadx)
+in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
+
+* HEARTBEAT type QUADROTOR, autopilot PX4, ``base_mode`` CUSTOM_MODE_ENABLED | STABILIZE | GUIDED |
+  AUTO in the AUTO modes (29 disarmed, 157 armed, as recorded), CUSTOM | STABILIZE in OFFBOARD
+  (17 / 145); ``custom_mode = main << 16 | sub << 24``; system status STANDBY / ACTIVE / CRITICAL
+  (in failsafe).
+* Telemetry at PX4's onboard-link rates (ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50,
+  GLOBAL_POSITION_INT 50, LOCAL_POSITION_NED 30, ODOMETRY 30, VFR_HUD 10, EXTENDED_SYS_STATE 5,
+  SYS_STATUS 5, HEARTBEAT 1, HOME_POSITION 0.5), GPS_GLOBAL_ORIGIN at start and on request;
+  MAV_CMD_SET_MESSAGE_INTERVAL changes them.
+* Commands with COMMAND_ACK to the sender: arm/disarm (400), DO_SET_MODE (176, two identical ACKs
+  as PX4 sends), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520), GET/SET message
+  interval (510/511), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), NAV_TAKEOFF (22); others UNSUPPORTED.
+* OFFBOARD: accepted only while SET_ATTITUDE_TARGET setpoints stream faster than 2 Hz; setpoints
+  applied only in OFFBOARD (after the configured latency); stream lost for COM_OF_LOSS_T ->
+  "No offboard signal" and NAV_RCL_ACT's failsafe (no RC: RTL, as recorded); the stream resuming
+  for >= 1 s brings OFFBOARD back by itself (as recorded). Arming in OFFBOARD needs the stream.
+* AUTO.LAND / RTL descend at MPC_LAND_SPEED and disarm COM_DISARM_LAND after landing ("Disarmed by
+  landing"); then the mode reverts to the one before (the recorded logs show OFFBOARD after a
+  LAND from OFFBOARD). AUTO.LOITER holds position with a simple PX4-like position controller.
+* Parameters: PARAM_REQUEST_READ / LIST / SET answered with PARAM_VALUE, int32 params encoded
+  bytewise in the float (PX4's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as recorded).
+* PING and TIMESYNC answered.
+* Contact with the carrier pad (:mod:`mav_link.mock.contact`): touchdown -> landed ON_GROUND and
+  the lander rides on the pad; crash -> STATUSTEXT CRITICAL "crash: <reason>", the lander stops.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mav_link import frames
+from mav_link.mock import telemetry as tm
+from mav_link.mock.carrier import CarrierSim
+from mav_link.mock.contact import check_contact
+from mav_link.mock.telemetry import GeoOrigin, NedView
+from mav_link.mock.vehicle import (
+    AttitudeThrustCommand,
+    Disturbances,
+    VehicleSim,
+    fast_quat_from_z_axis,
+)
+from planning.carrier import CarrierMotion, StaticCarrier
+from planning.model import FloatArray, QuadrotorParams
+
+Msg = Any  # a pymavlink MAVLink_message (the generated classes are untyped)
+
+LANDER_SYSID = 1
+CARRIER_SYSID = 2
+AUTOPILOT_COMPID = 1
+
+# PX4 custom modes (px4_custom_mode.h)
+MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 3, 4, 6
+SUB_TAKEOFF, SUB_LOITER, SUB_RTL, SUB_LAND = 2, 3, 5, 6
+LOITER = (MAIN_AUTO, SUB_LOITER)
+OFFBOARD = (MAIN_OFFBOARD, 0)
+LAND = (MAIN_AUTO, SUB_LAND)
+RTL = (MAIN_AUTO, SUB_RTL)
+TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
+_SUPPORTED_MODES = {LOITER, OFFBOARD, LAND, RTL, TAKEOFF}
+
+MAV_MODE_FLAG_CUSTOM = 1
+MAV_MODE_FLAG_AUTO = 4
+MAV_MODE_FLAG_GUIDED = 8
+MAV_MODE_FLAG_STABILIZE = 16
+MAV_MODE_FLAG_ARMED = 128
+
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
+
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+
+PARAM_INT32 = 6
+PARAM_REAL32 = 9
+
+# PX4 onboard-link stream rates (Hz), as recorded on PX4 SITL; carrier gets the subset it sends.
+LANDER_STREAMS_HZ: dict[int, float] = {
+    30: 100.0,  # ATTITUDE
+    31: 50.0,  # ATTITUDE_QUATERNION
+    33: 50.0,  # GLOBAL_POSITION_INT
+    32: 30.0,  # LOCAL_POSITION_NED
+    331: 30.0,  # ODOMETRY
+    74: 10.0,  # VFR_HUD
+    245: 5.0,  # EXTENDED_SYS_STATE
+    1: 5.0,  # SYS_STATUS
+    0: 1.0,  # HEARTBEAT
+    242: 0.5,  # HOME_POSITION
+}
+CARRIER_STREAMS_HZ: dict[int, float] = {
+    31: 50.0,
+    33: 50.0,
+    32: 30.0,
+    331: 30.0,
+    245: 5.0,
+    0: 1.0,
+    242: 0.5,
+}
+
+# (name, default, type) -- a handful of PX4 parameters the mock models or reports.
+DEFAULT_PARAMS: tuple[tuple[str, float, int], ...] = (
+    ("COM_DISARM_LAND", 2.0, PARAM_REAL32),
+    ("COM_FAIL_ACT_T", 5.0, PARAM_REAL32),
+    ("COM_OBC_LOSS_T", 5.0, PARAM_REAL32),
+    ("COM_OBL_RC_ACT", 0, PARAM_INT32),
+    ("COM_OF_LOSS_T", 1.0, PARAM_REAL32),
+    ("COM_RCL_EXCEPT", 4, PARAM_INT32),
+    ("COM_RC_IN_MODE", 1, PARAM_INT32),
+    ("MAV_1_CONFIG", 102, PARAM_INT32),
+    ("MAV_1_MODE", 2, PARAM_INT32),
+    ("MAV_FWDEXTSP", 1, PARAM_INT32),
+    ("MAV_SYS_ID", 1, PARAM_INT32),
+    ("MC_PITCHRATE_MAX", 220.0, PARAM_REAL32),
+    ("MC_PITCH_P", 6.5, PARAM_REAL32),
+    ("MC_ROLLRATE_MAX", 220.0, PARAM_REAL32),
+    ("MC_ROLL_P", 6.5, PARAM_REAL32),
+    ("MC_YAWRATE_MAX", 200.0, PARAM_REAL32),
+    ("MC_YAW_P", 2.8, PARAM_REAL32),
+    ("MIS_TAKEOFF_ALT", 2.5, PARAM_REAL32),
+    ("MPC_LAND_SPEED", 0.7, PARAM_REAL32),
+    ("MPC_THR_HOVER", 0.5, PARAM_REAL32),
+    ("MPC_TILTMAX_AIR", 45.0, PARAM_REAL32),
+    ("MPC_XY_VEL_MAX", 12.0, PARAM_REAL32),
+    ("MPC_Z_VEL_MAX_DN", 1.5, PARAM_REAL32),
+    ("MPC_Z_VEL_MAX_UP", 3.0, PARAM_REAL32),
+    ("NAV_RCL_ACT", 2, PARAM_INT32),
+    ("RTL_XY_SPEED", 2.0, PARAM_REAL32),
+    ("SYS_AUTOSTART", 10040, PARAM_INT32),
+)
+
+
+@dataclass(frozen=True)
+class OutMsg:
+    """A message to send, with the identity it is sent from."""
+
+    src_system: int
+    src_component: int
+    msg: Msg
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    """Everything the mock world needs (z-up ENU, SI)."""
+
+    params: QuadrotorParams = field(default_factory=QuadrotorParams)
+    start_state: FloatArray = field(default_factory=lambda: QuadrotorParams().hover_state([0, 0, 2]))
+    carrier: CarrierMotion = field(default_factory=lambda: StaticCarrier((3.0, 0.0, 2.0)))
+    pad_offset_enu_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    seed: int = 0
+    hover_thrust_normalized: float = 0.5
+    start_on_ground: bool = False
+    origin: GeoOrigin = field(default_factory=GeoOrigin)
+    carrier_origin_offset_enu_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    physics_dt_s: float = 0.002
+    pad_radius_m: float = 0.25
+    max_touchdown_speed_mps: float = 0.5
+    max_tilt_deg: float = 20.0
+    ground_crash_speed_mps: float = 3.0
+    scenario_name: str = "default"
+
+
+@dataclass
+class _Stream:
+    interval_s: float
+    next_due_s: float = 0.0
+
+
+@dataclass
+class Counters:
+    """What the world saw and did (for logs and tests)."""
+
+    handled: int = 0
+    ignored: int = 0
+    rejected_setpoints: int = 0
+    setpoints: int = 0
+    commands: int = 0
+    unsupported_commands: int = 0
+    sent: int = 0
+
+
+def _param_to_wire(value: float, ptype: int) -> float:
+    """PX4 bytewise encoding: an int32 parameter's bytes carried in the float field."""
+    if ptype == PARAM_INT32:
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return float(value)
+
+
+def _param_from_wire(value: float, ptype: int) -> float:
+    if ptype == PARAM_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", value))[0])
+    return float(value)
+
+
+def _name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+class Px4Params:
+    """PX4-like parameter store, ordered by name (index = position), typed int32 / real32."""
+
+    def __init__(self, defaults: tuple[tuple[str, float, int], ...] = DEFAULT_PARAMS) -> None:
+        self._order = sorted(d[0] for d in defaults)
+        self._values = {n: float(v) for n, v, _ in defaults}
+        self._types = {n: t for n, _, t in defaults}
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    @property
+    def count(self) -> int:
+        return len(self._order)
+
+    def value_msg(self, name: str) -> Msg:
+        t = self._types[name]
+        return mavlink2.MAVLink_param_value_message(
+            name.encode("ascii"),
+            _param_to_wire(self._values[name], t),
+            t,
+            self.count,
+            self._order.index(name),
+        )
+
+    def name_at(self, index: int) -> str | None:
+        return self._order[index] if 0 <= index < len(self._order) else None
+
+    def has(self, name: str) -> bool:
+        return name in self._values
+
+    def set_from_wire(self, name: str, wire_value: float, ptype: int) -> bool:
+        """Set from a PARAM_SET; False if unknown or the value is not finite."""
+        if name not in self._values:
+            return False
+        t = self._types[name]
+        v = _param_from_wire(wire_value, t)  # PX4 decodes by the parameter's own type
+        if not math.isfinite(v):
+            return False
+        self._values[name] = float(int(v)) if t == PARAM_INT32 else v
+        return True
+
+    def names(self) -> list[str]:
+        return list(self._order)
+
+
+@dataclass
+class _Setpoint:
+    t_rx_s: float
+    q_enu_flu_wxyz: FloatArray | None  # None: attitude ignored (rate mode)
+    rate_flu_radps: FloatArray | None
+    thrust: float | None  # None: thrust ignored
+
+
+class _StreamMonitor:
+    """Offboard setpoint stream health: times of the recent setpoints (sim seconds)."""
+
+    def __init__(self) -> None:
+        self.times: deque[float] = deque(maxlen=64)
+
+    def add(self, t: float) -> None:
+        self.times.append(t)
+
+    def last(self) -> float:
+        return self.times[-1] if self.times else -math.inf
+
+    def rate_ok(self, now: float) -> bool:
+        """Faster than 2 Hz: the last setpoint within 0.5 s and another within the 0.5 s before."""
+        if len(self.times) < 2:
+            return False
+        return now - self.times[-1] <= 0.5 and self.times[-1] - self.times[-2] <= 0.5
+
+    def continuous_for(self, now: float) -> float:
+        """How long (s) the stream has been flowing without a gap over 0.5 s, up to now."""
+        if not self.rate_ok(now):
+            return 0.0
+        ts = list(self.times)
+        start = ts[-1]
+        for a, b in zip(reversed(ts[:-1]), reversed(ts[1:]), strict=True):
+            if b - a > 0.5:
+                break
+            start = a
+        return now - start
+
+
+class MockWorld:
+    """The mock's sans-I/O core. Feed it with :meth:`handle` (decoded message, sim time) and
+    :meth:`advance` (sim time); both return the :class:`OutMsg` to send. Sim time starts at 0."""
+
+    def __init__(self, cfg: MockConfig, log: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self._log_fn = log
+        self.events: list[tuple[float, str]] = []
+        self.params = Px4Params()
+        self.params._values["MPC_THR_HOVER"] = float(cfg.hover_thrust_normalized)
+        self.counters = Counters()
+        rng = np.random.default_rng(cfg.seed)
+        x0 = np.array(cfg.start_state, dtype=float)
+        if cfg.start_on_ground:
+            x0 = cfg.params.hover_state([x0[0], x0[1], 0.0])
+        self.vehicle = VehicleSim(
+            cfg.params, x0, rng, cfg.disturbances, cfg.hover_thrust_normalized, cfg.physics_dt_s
+        )
+        self.carrier = CarrierSim(cfg.carrier, cfg.pad_offset_enu_m, gravity_mps2=cfg.params.gravity_mps2)
+        self.t_s = 0.0
+        self.home_enu_m = np.array([x0[0], x0[1], 0.0])
+        airborne = not self.vehicle.on_ground
+        self.armed = airborne
+        self.has_flown = airborne
+        self.mode: tuple[int, int] = LOITER
+        self.mode_before_land: tuple[int, int] | None = None
+        self.failsafe_from_offboard = False
+        self.crashed = False
+        self.crash_reason = ""
+        self.touchdown = False
+        self._landed_since: float | None = None
+        self._after_landing_status0 = False
+        self._hold_pos = x0[0:3].copy()
+        self._hold_yaw = self._yaw_enu()
+        self._stream = _StreamMonitor()
+        self._pending: deque[_Setpoint] = deque(maxlen=256)
+        self._active_sp: _Setpoint | None = None
+        self._cmd: AttitudeThrustCommand | None = None
+        self._next_ctrl_s = 0.0
+        self._meas_cache: tuple[float, FloatArray, NedView] | None = None
+        self._lander_streams = {m: _Stream(1.0 / hz) for m, hz in LANDER_STREAMS_HZ.items()}
+        self._carrier_streams = {m: _Stream(1.0 / hz) for m, hz in CARRIER_STREAMS_HZ.items()}
+        self._boot_out: list[OutMsg] = [
+            OutMsg(LANDER_SYSID, AUTOPILOT_COMPID, tm.gps_global_origin(0, cfg.origin)),
+            OutMsg(CARRIER_SYSID, AUTOPILOT_COMPID, tm.gps_global_origin(0, self.carrier_origin)),
+        ]
+        self._log(
+            f"mock up: scenario {cfg.scenario_name}, lander {'airborne' if airborne else 'on ground'} "
+            f"at {np.round(x0[0:3], 2).tolist()} (ENU m), mode AUTO.LOITER"
+        )
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def carrier_origin(self) -> GeoOrigin:
+        off = np.asarray(self.cfg.carrier_origin_offset_enu_m, dtype=float)
+        return self.cfg.origin.shifted(off) if np.any(off != 0.0) else self.cfg.origin
+
+    def _log(self, text: str) -> None:
+        self.events.append((self.t_s, text))
+        if self._log_fn is not None:
+            self._log_fn(f"[mock t={self.t_s:8.3f}] {text}")
+
+    def _yaw_enu(self) -> float:
+        w, x, y, z = self.vehicle.true_state[6:10]
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+    def _out(self, sysid: int, msg: Msg) -> OutMsg:
+        return OutMsg(sysid, AUTOPILOT_COMPID, msg)
+
+    def _text(self, severity: int, text: str) -> OutMsg:
+        self._log(f"STATUSTEXT {severity}: {text}")
+        return self._out(LANDER_SYSID, tm.statustext(severity, text))
+
+    @property
+    def landed(self) -> bool:
+        """PX4 land detector stand-in: on the ground/pad and not pushing to take off."""
+        v = self.vehicle
+        if self.crashed:
+            return True
+        if not (v.on_ground or v.locked):
+            return False
+        c = self._cmd
+        return c is None or c.thrust_normalized <= self.cfg.hover_thrust_normalized
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return LANDED_ON_GROUND
+        if self.armed and self.mode in (LAND, RTL):
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def base_mode(self) -> int:
+        b = MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE
+        if self.mode[0] == MAIN_AUTO:
+            b |= MAV_MODE_FLAG_AUTO | MAV_MODE_FLAG_GUIDED
+        if self.armed:
+            b |= MAV_MODE_FLAG_ARMED
+        return b
+
+    def custom_mode(self) -> int:
+        return (self.mode[0] << 16) | (self.mode[1] << 24)
+
+    def system_status(self) -> int:
+        if self.crashed:
+            return int(mavlink2.MAV_STATE_EMERGENCY)
+        if self.armed and self.failsafe_from_offboard:
+            return int(mavlink2.MAV_STATE_CRITICAL)
+        if self.armed:
+            return int(mavlink2.MAV_STATE_ACTIVE)
+        if self._after_landing_status0:
+            return int(mavlink2.MAV_STATE_UNINIT)  # as recorded after "disarmed by landing"
+        return int(mavlink2.MAV_STATE_STANDBY)
+
+    def _set_mode(self, mode: tuple[int, int], why: str) -> None:
+        if mode == self.mode:
+            return
+        if mode in (LAND, RTL) and self.mode not in (LAND, RTL):
+            self.mode_before_land = self.mode
+        if mode in (LOITER, LAND, RTL, TAKEOFF):
+            self._hold_pos = self.vehicle.true_state[0:3].copy()
+            self._hold_yaw = self._yaw_enu()
+        self._log(f"mode {self._mode_name(self.mode)} -> {self._mode_name(mode)} ({why})")
+        self.mode = mode
+
+    @staticmethod
+    def _mode_name(mode: tuple[int, int]) -> str:
+        names = {
+            LOITER: "AUTO.LOITER",
+            OFFBOARD: "OFFBOARD",
+            LAND: "AUTO.LAND",
+            RTL: "AUTO.RTL",
+            TAKEOFF: "AUTO.TAKEOFF",
+        }
+        return names.get(mode, f"MODE({mode[0]},{mode[1]})")
+
+    # ------------------------------------------------------------------ input
+    def handle(self, msg: Msg, now_s: float) -> list[OutMsg]:
+        """React to one decoded message received at sim time ``now_s``."""
+        out: list[OutMsg] = []
+        try:
+            mtype = msg.get_type()
+        except Exception:  # anything odd from the parser is just ignored
+            self.counters.ignored += 1
+            return out
+        self.counters.handled += 1
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            out += self._on_command(msg, now_s)
+        elif mtype == "SET_ATTITUDE_TARGET":
+            self._on_attitude_target(msg, now_s)
+        elif mtype == "PARAM_REQUEST_READ":
+            out += self._on_param_read(msg)
+        elif mtype == "PARAM_REQUEST_LIST":
+            if self._for_me(msg, LANDER_SYSID):
+                out += [self._out(LANDER_SYSID, self.params.value_msg(n)) for n in self.params.names()]
+        elif mtype == "PARAM_SET":
+            out += self._on_param_set(msg)
+        elif mtype == "PING":
+            if int(msg.target_system) == 0:  # a request: PX4 answers with the same seq/time
+                for sysid in (LANDER_SYSID, CARRIER_SYSID):
+                    out.append(
+                        self._out(
+                            sysid,
+                            mavlink2.MAVLink_ping_message(
+                                msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                            ),
+                        )
+                    )
+        elif mtype == "TIMESYNC":
+            if int(msg.tc1) == 0:
+                out.append(
+                    self._out(LANDER_SYSID, mavlink2.MAVLink_timesync_message(int(now_s * 1e9), int(msg.ts1)))
+                )
+        else:
+            self.counters.ignored += 1
+        self.counters.sent += len(out)
+        return out
+
+    @staticmethod
+    def _for_me(msg: Msg, sysid: int) -> bool:
+        ts = int(getattr(msg, "target_system", 0))
+        tc = int(getattr(msg, "target_component", 0))
+        return ts in (0, sysid) and tc in (0, AUTOPILOT_COMPID)
+
+    def _on_attitude_target(self, msg: Msg, now_s: float) -> None:
+        if int(msg.target_system) != LANDER_SYSID or int(msg.target_component) not in (0, 1):
+            self.counters.ignored += 1
+            return
+        mask = int(msg.type_mask)
+        q_raw = np.array([float(c) for c in msg.q])
+        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        thrust = float(msg.thrust)
+        q: FloatArray | None = None
+        if not mask & 128:
+            n = float(np.linalg.norm(q_raw))
+            if not np.all(np.isfinite(q_raw)) or abs(n - 1.0) > 0.05:
+                self.counters.rejected_setpoints += 1
+                return
+            q = frames.quat_ned_frd_to_enu_flu(q_raw / n)
+        rate: FloatArray | None = None
+        if (mask & 7) != 7:
+            r = np.where([bool(mask & 1), bool(mask & 2), bool(mask & 4)], 0.0, rates)
+            if not np.all(np.isfinite(r)):
+                self.counters.rejected_setpoints += 1
+                return
+            rate = frames.frd_to_flu(r)
+        thr: float | None = None
+        if not mask & 64:
+            if not math.isfinite(thrust):
+                self.counters.rejected_setpoints += 1
+                return
+            thr = min(1.0, max(0.0, thrust))
+        self.counters.setpoints += 1
+        self._stream.add(now_s)
+        self._pending.append(_Setpoint(now_s, q, rate, thr))
+
+    # commands ----------------------------------------------------------------
+    def _ack(self, sysid: int, msg: Msg, result: int) -> OutMsg:
+        return self._out(
+            sysid,
+            mavlink2.MAVLink_command_ack_message(
+                int(msg.command), result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
+
+    def _on_command(self, msg: Msg, now_s: float) -> list[OutMsg]:
+        ts = int(msg.target_system)
+        if ts == CARRIER_SYSID:
+            return self._carrier_command(msg)
+        if ts not in (0, LANDER_SYSID) or int(msg.target_component) not in (0, AUTOPILOT_COMPID):
+            self.counters.ignored += 1
+            return []
+        self.counters.commands += 1
+        cmd = int(msg.command)
+        p1 = float(msg.param1)
+        if cmd == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm_disarm(msg, p1, float(msg.param2), now_s)
+        if cmd == mavlink2.MAV_CMD_DO_SET_MODE:
+            res, texts = self._do_set_mode(p1, float(msg.param2), float(msg.param3), now_s)
+            ack = self._ack(LANDER_SYSID, msg, res)
+            return [*texts, ack, ack]  # PX4 sends two identical ACKs (recorded)
+        if cmd == mavlink2.MAV_CMD_NAV_LAND:
+            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_LAND, now_s)
+            return [*texts, self._ack(LANDER_SYSID, msg, res)]
+        if cmd == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_RTL, now_s)
+            return [*texts, self._ack(LANDER_SYSID, msg, res)]
+        if cmd == mavlink2.MAV_CMD_NAV_TAKEOFF:
+            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_TAKEOFF, now_s)
+            return [*texts, self._ack(LANDER_SYSID, msg, res)]
+        if cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = int(p1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
+            m = self._one_off(LANDER_SYSID, mid, now_s)
+            res = mavlink2.MAV_RESULT_ACCEPTED if m is not None else mavlink2.MAV_RESULT_DENIED
+            out = [] if m is None else [self._out(LANDER_SYSID, m)]
+            return [*out, self._ack(LANDER_SYSID, msg, res)]
+        if cmd in (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL):
+            return self._message_interval(LANDER_SYSID, self._lander_streams, msg, now_s)
+        self.counters.unsupported_commands += 1
+        return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_UNSUPPORTED)]
+
+    def _carrier_command(self, msg: Msg) -> list[OutMsg]:
+        cmd = int(msg.command)
+        if cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = int(msg.param1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
+            m = self._one_off(CARRIER_SYSID, mid, self.t_s)
+            res = mavlink2.MAV_RESULT_ACCEPTED if m is not None else mavlink2.MAV_RESULT_DENIED
+            out = [] if m is None else [self._out(CARRIER_SYSID, m)]
+            return [*out, self._ack(CARRIER_SYSID, msg, res)]
+        if cmd in (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL):
+            return self._message_interval(CARRIER_SYSID, self._carrier_streams, msg, self.t_s)
+        # the carrier flies its own programme: it refuses to be commanded
+        return [self._ack(CARRIER_SYSID, msg, mavlink2.MAV_RESULT_DENIED)]
+
+    def _message_interval(
+        self, sysid: int, streams: dict[int, _Stream], msg: Msg, now_s: float
+    ) -> list[OutMsg]:
+        mid = int(msg.param1) if math.isfinite(float(msg.param1)) else -1
+        if int(msg.command) == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
+            s = streams.get(mid)
+            iv = -1 if s is None or not math.isfinite(s.interval_s) else int(s.interval_s * 1e6)
+            return [
+                self._out(sysid, mavlink2.MAVLink_message_interval_message(mid, iv)),
+                self._ack(sysid, msg, mavlink2.MAV_RESULT_ACCEPTED),
+            ]
+        iv_us = float(msg.param2)
+        table = LANDER_STREAMS_HZ if sysid == LANDER_SYSID else CARRIER_STREAMS_HZ
+        if mid not in table or not math.isfinite(iv_us):
+            return [self._ack(sysid, msg, mavlink2.MAV_RESULT_DENIED)]
+        if iv_us == -1:
+            streams[mid] = _Stream(math.inf, math.inf)
+        elif iv_us == 0:
+            streams[mid] = _Stream(1.0 / table[mid], now_s)
+        elif iv_us > 0:
+            streams[mid] = _Stream(max(iv_us * 1e-6, 1e-3), now_s)
+        else:
+            return [self._ack(sysid, msg, mavlink2.MAV_RESULT_DENIED)]
+        return [self._ack(sysid, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+
+    def _arm_disarm(self, msg: Msg, p1: float, p2: float, now_s: float) -> list[OutMsg]:
+        force = int(p2) == 21196
+        if p1 == 1.0:
+            if self.armed:
+                return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+            if self.crashed:
+                return [
+                    self._text(SEV_CRITICAL, "Arming denied: vehicle crashed"),
+                    self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_DENIED),
+                ]
+            if self.mode == OFFBOARD and not self._stream.rate_ok(now_s) and not force:
+                return [
+                    self._text(SEV_CRITICAL, "Arming denied: offboard signal lost"),
+                    self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED),
+                ]
+            self.armed = True
+            self.has_flown = False
+            self._after_landing_status0 = False
+            self._landed_since = None
+            self._hold_pos = self.vehicle.true_state[0:3].copy()
+            self._hold_yaw = self._yaw_enu()
+            self.home_enu_m = np.array([self._hold_pos[0], self._hold_pos[1], self._hold_pos[2]])
+            self._log("armed")
+            return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+        if p1 == 0.0:
+            if not self.armed:
+                return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+            if not self.landed and not force:
+                return [
+                    self._text(SEV_CRITICAL, "Disarming denied: not landed"),
+                    self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_DENIED),
+                ]
+            self._disarm("by command" if self.landed else "forced in flight")
+            return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+        return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_DENIED)]
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self._cmd = None
+        self._log(f"disarmed ({why})")
+
+    def _do_set_mode(self, p1: float, p2: float, p3: float, now_s: float) -> tuple[int, list[OutMsg]]:
+        if not (math.isfinite(p1) and math.isfinite(p2) and math.isfinite(p3)):
+            return mavlink2.MAV_RESULT_DENIED, []
+        if not int(p1) & MAV_MODE_FLAG_CUSTOM:
+            return mavlink2.MAV_RESULT_DENIED, []
+        main, sub = int(p2), int(p3)
+        mode = (main, sub if main == MAIN_AUTO else 0)
+        if mode not in _SUPPORTED_MODES:
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
+                self._text(SEV_CRITICAL, f"Switching to {self._mode_name(mode)} is currently not available")
+            ]
+        if mode == OFFBOARD and not self._stream.rate_ok(now_s):
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
+                self._text(SEV_CRITICAL, "Switching to Offboard is currently not available")
+            ]
+        if mode == TAKEOFF and not self.armed:
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
+                self._text(SEV_CRITICAL, "Takeoff denied: disarmed")
+            ]
+        self.failsafe_from_offboard = False
+        self._set_mode(mode, "command")
+        return mavlink2.MAV_RESULT_ACCEPTED, []
+
+    # params ------------------------------------------------------------------
+    def _on_param_read(self, msg: Msg) -> list[OutMsg]:
+        if not self._for_me(msg, LANDER_SYSID):
+            return []
+        idx = int(msg.param_index)
+        name = self.params.name_at(idx) if idx >= 0 else _name(msg.param_id)
+        if name is None or not self.params.has(name):
+            self.counters.ignored += 1
+            return []
+        return [self._out(LANDER_SYSID, self.params.value_msg(name))]
+
+    def _on_param_set(self, msg: Msg) -> list[OutMsg]:
+        if not self._for_me(msg, LANDER_SYSID):
+            return []
+        name = _name(msg.param_id)
+        if not self.params.set_from_wire(name, float(msg.param_value), int(msg.param_type)):
+            self.counters.ignored += 1
+            return []
+        self._log(f"param {name} = {self.params[name]}")
+        return [self._out(LANDER_SYSID, self.params.value_msg(name))]
+
+    # one-off messages ---------------------------------------------------------
+    def _one_off(self, sysid: int, mid: int, now_s: float) -> Msg | None:
+        t_us = int(now_s * 1e6)
+        origin = self.cfg.origin if sysid == LANDER_SYSID else self.carrier_origin
+        if mid == 148:
+            return tm.autopilot_version(sysid)
+        if mid == 49:
+            return tm.gps_global_origin(t_us, origin)
+        if mid == 242:
+            return self._home_msg(sysid, now_s)
+        streams = LANDER_STREAMS_HZ if sysid == LANDER_SYSID else CARRIER_STREAMS_HZ
+        if mid in streams:
+            return self._stream_msg(sysid, mid, now_s)
+        return None
+
+    def _home_msg(self, sysid: int, now_s: float) -> Msg:
+        t_us = int(now_s * 1e6)
+        if sysid == LANDER_SYSID:
+            return tm.home_position(t_us, self.cfg.origin, self.home_enu_m)
+        off = np.asarray(self.cfg.carrier_origin_offset_enu_m, dtype=float)
+        return tm.home_position(t_us, self.carrier_origin, self.carrier.state(0.0)[0:3] - off)
+
+    # ------------------------------------------------------------------ time
+    def advance(self, now_s: float) -> list[OutMsg]:
+        """Step physics and behaviour up to sim time ``now_s``; return the telemetry that is due."""
+        out: list[OutMsg] = list(self._boot_out)
+        self._boot_out = []
+        dt = self.cfg.physics_dt_s
+        while self.t_s + dt <= now_s + 1e-9:
+            out += self._physics_step(dt)
+            out += self._telemetry(self.t_s)  # per step: rates hold at any --speed
+        self.counters.sent += len(out)
+        return out
+
+    def _physics_step(self, dt: float) -> list[OutMsg]:
+        out: list[OutMsg] = []
+        t = self.t_s
+        out += self._commander(t)
+        if not self.crashed:
+            self.vehicle.step(dt, self._cmd if self.armed else None)
+        self.t_s = self.vehicle.t_s if not self.crashed else t + dt
+        if not self.crashed:
+            out += self._contact()
+        return out
+
+    def _commander(self, t: float) -> list[OutMsg]:
+        """Mode logic + the command the attitude controller tracks (called every physics step)."""
+        out: list[OutMsg] = []
+        # setpoints whose latency has elapsed become active
+        lat = self.cfg.disturbances.latency_s
+        while self._pending and self._pending[0].t_rx_s + lat <= t + 1e-12:
+            self._active_sp = self._pending.popleft()
+        loss_t = self.params["COM_OF_LOSS_T"]
+        if self.mode == OFFBOARD and t - self._stream.last() > loss_t:
+            if self.armed:
+                action = self._failsafe_mode()
+                out.append(self._text(SEV_CRITICAL, "No offboard signal"))
+                out.append(
+                    self._text(SEV_WARNING, f"Failsafe activated: switching to {self._mode_name(action)}")
+                )
+                self._set_mode(action, "offboard signal lost")
+                self.failsafe_from_offboard = True
+        elif self.failsafe_from_offboard and self.mode != OFFBOARD and self._stream.continuous_for(t) >= 1.0:
+            self.failsafe_from_offboard = False
+            self._set_mode(OFFBOARD, "offboard signal regained")
+            out.append(self._text(SEV_INFO, "Offboard signal regained"))
+        if t >= self._next_ctrl_s:
+            self._next_ctrl_s = t + 0.004  # position/mode controller at 250 Hz
+            self._cmd = self._mode_command(t)
+        elif self.mode == OFFBOARD:
+            self._cmd = self._mode_command(t)
+        out += self._land_detector(t)
+        return out
+
+    def _failsafe_mode(self) -> tuple[int, int]:
+        act = int(self.params["NAV_RCL_ACT"])  # no RC present: the RC-loss action decides
+        return {1: LOITER, 3: LAND}.get(act, RTL)
+
+    def _mode_command(self, t: float) -> AttitudeThrustCommand | None:
+        if not self.armed:
+            return None
+        x = self.vehicle.true_state
+        if self.mode == OFFBOARD:
+            sp = self._active_sp
+            if sp is None:
+                return AttitudeThrustCommand(x[6:10], 0.0)
+            q = sp.q_enu_flu_wxyz if sp.q_enu_flu_wxyz is not None else x[6:10]
+            thr = sp.thrust if sp.thrust is not None else (self._cmd.thrust_normalized if self._cmd else 0.0)
+            return AttitudeThrustCommand(q, thr, sp.rate_flu_radps)
+        if self.vehicle.on_ground and self.mode in (LOITER, LAND, RTL):
+            return AttitudeThrustCommand(x[6:10], 0.0)  # armed on the ground: idle
+        if self.mode == LOITER:
+            return self._position_control(x, self._hold_pos, None)
+        if self.mode == TAKEOFF:
+            target = np.array(
+                [
+                    self._hold_pos[0],
+                    self._hold_pos[1],
+                    self.vehicle.ground_z_m + self.params["MIS_TAKEOFF_ALT"],
+                ]
+            )
+            if abs(x[2] - target[2]) < 0.1:
+                self._set_mode(LOITER, "takeoff complete")
+            return self._position_control(x, target, None)
+        if self.mode == LAND:
+            return self._position_control(x, self._hold_pos, -self.params["MPC_LAND_SPEED"])
+        if self.mode == RTL:
+            # fly home horizontally (RTL_XY_SPEED) while descending at MPC_LAND_SPEED (the recorded
+            # RTL from low altitude near home descended ~0.7 m/s)
+            return self._position_control(
+                x, self.home_enu_m, -self.params["MPC_LAND_SPEED"], xy_speed_max=self.params["RTL_XY_SPEED"]
+            )
+        return self._position_control(x, self._hold_pos, None)
+
+    def _position_control(
+        self, x: FloatArray, p_sp: FloatArray, vz_sp: float | None, xy_speed_max: float | None = None
+    ) -> AttitudeThrustCommand:
+        """PX4-like cascaded P (position) -> P (velocity) -> acceleration -> attitude + thrust."""
+        g = self.cfg.params.gravity_mps2
+        v_sp = np.zeros(3)
+        v_sp[0:2] = 0.95 * (p_sp[0:2] - x[0:2])  # MPC_XY_P
+        vmax = min(self.params["MPC_XY_VEL_MAX"], xy_speed_max or math.inf, 5.0)
+        n = float(np.linalg.norm(v_sp[0:2]))
+        if n > vmax:
+            v_sp[0:2] *= vmax / n
+        v_sp[2] = vz_sp if vz_sp is not None else 1.0 * (p_sp[2] - x[2])  # MPC_Z_P
+        v_sp[2] = float(np.clip(v_sp[2], -self.params["MPC_Z_VEL_MAX_DN"], self.params["MPC_Z_VEL_MAX_UP"]))
+        a = np.array([1.8, 1.8, 4.0]) * (v_sp - x[3:6])  # MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+        a[2] = max(a[2], -0.7 * g)
+        tilt_max = math.radians(self.params["MPC_TILTMAX_AIR"])
+        t_vec = a + np.array([0.0, 0.0, g])
+        h = float(np.linalg.norm(t_vec[0:2]))
+        if h > t_vec[2] * math.tan(tilt_max):
+            t_vec[0:2] *= t_vec[2] * math.tan(tilt_max) / h
+        q = fast_quat_from_z_axis(t_vec, self._hold_yaw)
+        # thrust along body z: project onto the current body z like PX4 (attitude catches up)
+        thr = self.params["MPC_THR_HOVER"] * float(np.linalg.norm(t_vec)) / g
+        return AttitudeThrustCommand(q, float(np.clip(thr, 0.05, 1.0)))
+
+    def _land_detector(self, t: float) -> list[OutMsg]:
+        out: list[OutMsg] = []
+        if not self.landed:
+            if self.armed:
+                self.has_flown = True
+            self._landed_since = None
+            return out
+        if self._landed_since is None:
+            self._landed_since = t
+            if self.has_flown and self.armed:
+                self._log("landing detected")
+        if self.armed and self.has_flown and t - self._landed_since >= self.params["COM_DISARM_LAND"]:
+            self._disarm("by landing")
+            out.append(self._text(SEV_INFO, "Disarmed by landing"))
+            self._after_landing_status0 = True
+            if self.mode in (LAND, RTL) and self.mode_before_land is not None:
+                self._set_mode(self.mode_before_land, "landed: back to the mode before landing")
+            self.failsafe_from_offboard = False
+        return out
+
+    def _contact(self) -> list[OutMsg]:
+        v = self.vehicle
+        out: list[OutMsg] = []
+        if v.locked:
+            c = self._cmd
+            if self.armed and c is not None:
+                pad_acc_z = float(self.cfg.carrier.acceleration_mps2(self.t_s)[2])
+                need = v.true_mass_kg * (self.cfg.params.gravity_mps2 + pad_acc_z) * 1.05
+                if v.thrust_n_from_normalized(c.thrust_normalized) > need:
+                    v.lock_to(None)
+                    self.touchdown = False
+                    self._log("lift-off from the carrier pad")
+            return out
+        if v.on_ground and v.last_ground_impact_speed_mps > self.cfg.ground_crash_speed_mps:
+            out += self._crash(f"hit the ground at {v.last_ground_impact_speed_mps:.1f} m/s")
+            return out
+        v.last_ground_impact_speed_mps = 0.0 if v.on_ground else v.last_ground_impact_speed_mps
+        x = v.true_state
+        pad_p = self.carrier.pad_position_m(self.t_s)
+        if abs(x[2] - pad_p[2]) > 1.0:  # cheap pre-check
+            return out
+        r = check_contact(
+            x,
+            pad_p,
+            self.carrier.pad_velocity_mps(self.t_s),
+            self.cfg.params,
+            pad_radius_m=self.cfg.pad_radius_m,
+            max_touchdown_speed_mps=self.cfg.max_touchdown_speed_mps,
+            max_tilt_deg=self.cfg.max_tilt_deg,
+        )
+        if r.kind == "touchdown":
+            v.lock_to(self.carrier.pad_state)
+            self.touchdown = True
+            out.append(
+                self._text(
+                    SEV_INFO,
+                    f"touchdown on carrier pad: {r.relative_speed_mps:.2f} m/s, "
+                    f"{r.horizontal_error_m:.2f} m off centre",
+                )
+            )
+        elif r.kind == "crash":
+            out += self._crash(r.reason)
+        return out
+
+    def _crash(self, reason: str) -> list[OutMsg]:
+        self.crashed = True
+        self.crash_reason = reason
+        self.armed = False
+        self._cmd = None
+        return [self._text(SEV_CRITICAL, f"crash: {reason}"[:50])]
+
+    # ------------------------------------------------------------------ telemetry
+    def _due(self, streams: dict[int, _Stream], now_s: float) -> list[int]:
+        due = []
+        for mid, s in streams.items():
+            if now_s + 1e-9 >= s.next_due_s:
+                due.append(mid)
+                s.next_due_s = max(s.next_due_s + s.interval_s, now_s)
+        return due
+
+    def _telemetry(self, now_s: float) -> list[OutMsg]:
+        out: list[OutMsg] = []
+        for mid in self._due(self._lander_streams, now_s):
+            out.append(OutMsg(LANDER_SYSID, AUTOPILOT_COMPID, self._stream_msg(LANDER_SYSID, mid, now_s)))
+        for mid in self._due(self._carrier_streams, now_s):
+            out.append(OutMsg(CARRIER_SYSID, AUTOPILOT_COMPID, self._stream_msg(CARRIER_SYSID, mid, now_s)))
+        return out
+
+    def _lander_view(self) -> tuple[FloatArray, NedView]:
+        """Measured (noisy) lander state, sampled once per sim instant for all messages."""
+        if self._meas_cache is None or self._meas_cache[0] != self.t_s:
+            x = self.vehicle.measured_state()
+            self._meas_cache = (self.t_s, x, NedView.of(x))
+        return self._meas_cache[1], self._meas_cache[2]
+
+    def _stream_msg(self, sysid: int, mid: int, now_s: float) -> Msg:
+        t_ms = int(now_s * 1000)
+        t_us = int(now_s * 1e6)
+        d = self.cfg.disturbances
+        if sysid == LANDER_SYSID:
+            if mid == 0:
+                return tm.heartbeat(self.base_mode(), self.custom_mode(), self.system_status())
+            if mid == 245:
+                return tm.extended_sys_state(self.landed_state())
+            if mid == 1:
+                return tm.sys_status()
+            if mid == 242:
+                return self._home_msg(LANDER_SYSID, now_s)
+            x, v = self._lander_view()
+            origin, off = self.cfg.origin, np.zeros(3)
+            home_alt = origin.to_geodetic(self.home_enu_m)[2]
+        else:
+            if mid == 0:
+                return tm.heartbeat(
+                    MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE | MAV_MODE_FLAG_ARMED,
+                    (MAIN_OFFBOARD << 16),
+                    int(mavlink2.MAV_STATE_ACTIVE),
+                )
+            if mid == 245:
+                return tm.extended_sys_state(LANDED_IN_AIR)
+            if mid == 242:
+                return self._home_msg(CARRIER_SYSID, now_s)
+            if mid == 1:
+                return tm.sys_status()
+            off = np.asarray(self.cfg.carrier_origin_offset_enu_m, dtype=float)
+            x = self.carrier.state(now_s)
+            v = NedView.of(x, off)
+            origin = self.carrier_origin
+            home_alt = origin.to_geodetic(self.carrier.state(0.0)[0:3] - off)[2]
+        if mid == 30:
+            return tm.attitude(t_ms, v)
+        if mid == 31:
+            return tm.attitude_quaternion(t_ms, v)
+        if mid == 32:
+            return tm.local_position_ned(t_ms, v)
+        if mid == 331:
+            return tm.odometry(t_us, v, d.pos_noise_std_m, d.vel_noise_std_mps, d.att_noise_std_rad)
+        if mid == 33:
+            return tm.global_position_int(t_ms, origin, x[0:3] - off, v, home_alt)
+        if mid == 74:
+            alt = origin.to_geodetic(x[0:3] - off)[2]
+            thr = 0.0 if self._cmd is None else 100.0 * self._cmd.thrust_normalized
+            return tm.vfr_hud(v, alt, thr if sysid == LANDER_SYSID else 50.0)
+        raise KeyError(mid)
