@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from planning.carrier import CarrierMotion
-from planning.model import FloatArray, QuadrotorParams, quat_to_rotmat, tilt_rad
+from planning.model import FloatArray, QuadrotorParams, tilt_rad
 from planning.trajectory import Plan
 
 
@@ -38,7 +38,8 @@ class ReplannerLike(Protocol):
     def plan(
         self,
         start_state: FloatArray,
-        t_now: float,
+        t_now_s: float,
+        /,
         *,
         carrier: CarrierMotion,
         warm_start: Plan | None,
@@ -166,9 +167,7 @@ def run_closed_loop(
     dt = 1.0 / cfg.control_hz
     latency = float(getattr(vehicle.disturbances, "latency_s", 0.0))
     weight_n = params.mass_kg * params.gravity_mps2
-    estimator = HoverThrustEstimator(
-        ThrustMap(cfg.hover_thrust_nominal, weight_n), params.gravity_mps2
-    )
+    estimator = HoverThrustEstimator(ThrustMap(cfg.hover_thrust_nominal, weight_n), params.gravity_mps2)
     filt = StateFilter(params.mass_kg, params.gravity_mps2)
     events: list[str] = []
     log = LoopLog()
@@ -256,12 +255,10 @@ def run_closed_loop(
         cmd_queue.append((t + latency, cmd, thr, sp.thrust_n))
         # ---- log
         xt = vehicle.true_state
-        ref = current_plan.sample(t - current_plan.t0_s)
-        p_ref = ref.state[0:3].copy()
-        extra = t - (current_plan.t0_s + current_plan.t_f_s)
-        if extra > 0:
-            p_ref = p_ref + extra * ref.state[3:6]
-        sq_err.append(float(np.sum((xt[0:3] - p_ref) ** 2)))
+        t_rel = t - current_plan.t0_s
+        p_ref = current_plan.sample(t_rel).state[0:3].copy()
+        if t_rel <= current_plan.t_f_s:  # RMSE over the plan's span (not the final press-down)
+            sq_err.append(float(np.sum((xt[0:3] - p_ref) ** 2)))
         log.t_s.append(t)
         log.pos_true_m.append(xt[0:3].copy())
         log.pos_ref_m.append(p_ref)
@@ -289,9 +286,7 @@ def run_closed_loop(
             t = float(vehicle.t_s)
             xt = vehicle.true_state
             u = vehicle.rotor_thrust_n
-            thrust_violation = max(
-                thrust_violation, float(np.max(u - hi_n)), float(np.max(lo_n - u))
-            )
+            thrust_violation = max(thrust_violation, float(np.max(u - hi_n)), float(np.max(lo_n - u)))
             max_tilt = max(max_tilt, math.degrees(tilt_rad(xt[6:10])))
             pad = np.asarray(pad_position_m(t), dtype=float)
             padv = np.asarray(pad_velocity_mps(t), dtype=float)
@@ -345,6 +340,112 @@ def run_closed_loop(
     )
 
 
-def rotmat_z(q_wxyz: FloatArray) -> FloatArray:
-    """Body z axis in ENU (3,) of attitude ``q_wxyz``."""
-    return quat_to_rotmat(q_wxyz)[:, 2]
+def planning_scenario(scenario: Any, margin_n: float) -> Any:
+    """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor.
+
+    Why: PX4's mixer with airmode off cannot raise the thrust to make room for attitude torques, so
+    a plan that sits on ``T_min`` (the paper's objective drives rotors there) leaves the vehicle
+    unable to steer; the tracker also keeps its own margin. The vehicle keeps the true bounds.
+    """
+    import dataclasses
+
+    p = scenario.params
+    params = dataclasses.replace(
+        p,
+        rotor_thrust_min_n=p.rotor_thrust_min_n + margin_n,
+        rotor_thrust_max_n=p.rotor_thrust_max_n - margin_n,
+    )
+    return dataclasses.replace(
+        scenario,
+        params=params,
+        lc_thrust_min_n=max(scenario.lc_thrust_min_n, 4.0 * params.rotor_thrust_min_n),
+        lc_thrust_max_n=min(scenario.lc_thrust_max_n, 4.0 * params.rotor_thrust_max_n),
+    )
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """A closed-loop run of a scenario with what it was run with (for RUN.json and plots)."""
+
+    scenario_name: str
+    seed: int
+    replan: bool
+    disturbances: Any
+    result: LoopResult
+    initial_plan_ms: float
+    planner_setup_ms: float
+
+    def to_json(self) -> dict[str, Any]:
+        import dataclasses
+
+        d = {
+            "scenario": self.scenario_name,
+            "seed": self.seed,
+            "replan": self.replan,
+            "disturbances": dataclasses.asdict(self.disturbances),
+            "initial_plan_ms": self.initial_plan_ms,
+            "planner_setup_ms": self.planner_setup_ms,
+        }
+        d.update(self.result.to_json())
+        return d
+
+
+def simulate_scenario(
+    scenario: Any,
+    *,
+    seed: int = 0,
+    disturbances: Any = None,
+    replan: bool = True,
+    nmpc_config: Any = None,
+    loop_config: LoopConfig | None = None,
+    planner: Any = None,
+    planning_margin_n: float = 0.3,
+) -> ScenarioRun:
+    """Plan ``scenario`` (a :class:`planning.scenario.Scenario`) and fly it closed loop.
+
+    The vehicle's true hover thrust is the nominal one times ``1 + mass_error`` (same motors, more
+    mass: PX4's thrust is linear in the throttle here); the tracker starts from the nominal value
+    and refines it in flight. ``planner``: a prebuilt :class:`planning.planner.Planner` (reused
+    between runs of the same scenario) or None (built here from :func:`planning_scenario`).
+    """
+    from mav_link.mock.contact import check_contact
+    from mav_link.mock.vehicle import Disturbances, VehicleSim
+    from planning.planner import Planner
+    from tracking.nmpc import NmpcConfig, NmpcTracker
+
+    dist = Disturbances.mild() if disturbances is None else disturbances
+    lcfg = loop_config or LoopConfig()
+    ncfg = nmpc_config or NmpcConfig(post_plan_descent_mps=0.2)
+    params = scenario.params
+    t0 = time.perf_counter()
+    if planner is None:
+        planner = Planner(planning_scenario(scenario, planning_margin_n))
+        planner.warm_up()
+    setup_ms = (time.perf_counter() - t0) * 1e3
+    t0 = time.perf_counter()
+    first = planner.plan(scenario.start_state, 0.0)
+    initial_ms = (time.perf_counter() - t0) * 1e3
+    if not first.plan.usable:
+        from planning.errors import InputError
+
+        raise InputError(
+            f"scenario {scenario.name}: no usable initial plan ({first.plan.status}: {first.plan.message})"
+        )
+    rng = np.random.default_rng(seed)
+    hover_true = lcfg.hover_thrust_nominal * (1.0 + dist.mass_error_fraction)
+    vehicle = VehicleSim(params, scenario.start_state, rng, dist, hover_thrust_normalized=hover_true)
+    tracker = NmpcTracker(params, ncfg)
+    result = run_closed_loop(
+        params=params,
+        start_state=scenario.start_state,
+        carrier=scenario.carrier,
+        pad_position_m=scenario.pad_position_m,
+        pad_velocity_mps=scenario.pad_velocity_mps,
+        initial_plan=first.plan,
+        vehicle=vehicle,
+        tracker=tracker,
+        contact=check_contact,
+        planner=planner if replan else None,
+        config=lcfg,
+    )
+    return ScenarioRun(scenario.name, seed, replan, dist, result, initial_ms, setup_ms)

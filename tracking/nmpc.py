@@ -47,21 +47,31 @@ class NmpcConfig:
     model: ModelKind = "rate"
     qp_solver: str = "hpipm"
     qp_options: tuple[tuple[str, Any], ...] = (("hpipm", {"mode": "speed"}),)
-    weight_pos: tuple[float, float, float] = (200.0, 200.0, 300.0)
-    weight_vel: tuple[float, float, float] = (20.0, 20.0, 30.0)
+    weight_pos: tuple[float, float, float] = (300.0, 300.0, 500.0)
+    weight_vel: tuple[float, float, float] = (40.0, 40.0, 80.0)
     weight_quat: float = 20.0
-    weight_rate: float = 1.0
+    weight_rate: float = 5.0
     weight_thrust: float = 0.2
     weight_rotor: float = 0.2
     weight_du: float = 2.0  # penalty on the first input's change from the last applied input
     terminal_scale: float = 3.0
     max_tilt_deg: float = 35.0
     max_rate_radps: float = 3.0
-    thrust_margin_n: float = 0.4  # collective thrust kept this far inside 4*[T_min, T_max] (rate)
-    attitude_lookahead_s: float = 0.05  # attitude setpoint = predicted attitude this far ahead
+    # collective thrust kept this far inside 4*[T_min, T_max] (rate model): PX4's mixer (airmode
+    # off) needs rotor headroom to make attitude torques; at 4*T_min the vehicle cannot steer
+    thrust_margin_n: float = 1.0
+    # attitude setpoint = predicted attitude this far ahead of the (latency-compensated) state; 0
+    # because PX4 adds P * (q_sp - q) to the rate feed-forward: a lead here doubles the rate
+    attitude_lookahead_s: float = 0.0
+    # thrust setpoint = planned thrust this far ahead: the rotors lag the command (first order,
+    # ~30 ms), so the command leads by that much (measured: lower touchdown speed)
+    thrust_lead_s: float = 0.03
     plan_blend_s: float = 0.25  # reference blends from old to new plan over this time
     ref_table_dt_s: float = 0.01
     qp_feas_tol: float = 1e-3  # max primal violation of the QP solution accepted
+    # past the plan's end the reference keeps the final velocity plus this descent (m/s) relative
+    # to it, so the feet are pressed onto the pad (as PX4's land mode does) instead of hovering
+    post_plan_descent_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -91,9 +101,7 @@ class SetpointLimits:
     max_rate_radps: float
 
     @staticmethod
-    def from_params(
-        params: QuadrotorParams, max_tilt_deg: float, max_rate_radps: float
-    ) -> SetpointLimits:
+    def from_params(params: QuadrotorParams, max_tilt_deg: float, max_rate_radps: float) -> SetpointLimits:
         return SetpointLimits(
             max_tilt_rad=math.radians(max_tilt_deg),
             thrust_min_n=4.0 * params.rotor_thrust_min_n,
@@ -191,8 +199,10 @@ class _RefTable:
     rows: FloatArray  # (M, 17)
     t_end_abs: float
 
+    post_descent_mps: float = 0.0
+
     @staticmethod
-    def from_plan(plan: Plan, dt_s: float) -> _RefTable:
+    def from_plan(plan: Plan, dt_s: float, post_descent_mps: float = 0.0) -> _RefTable:
         t_rel = np.arange(0.0, plan.t_f_s + 1e-9, dt_s)
         if t_rel[-1] < plan.t_s[-1]:
             t_rel = np.append(t_rel, plan.t_s[-1])
@@ -201,11 +211,16 @@ class _RefTable:
             s = plan.sample(float(t))
             rows[i, :13] = s.state
             rows[i, 13:] = s.rotor_thrust_n
-        return _RefTable(t_abs=t_rel + plan.t0_s, rows=rows, t_end_abs=float(t_rel[-1] + plan.t0_s))
+        return _RefTable(
+            t_abs=t_rel + plan.t0_s,
+            rows=rows,
+            t_end_abs=float(t_rel[-1] + plan.t0_s),
+            post_descent_mps=post_descent_mps,
+        )
 
     def sample(self, t_abs: FloatArray) -> FloatArray:
         """(K, 17) references at absolute times; past the end: position extrapolated with the final
-        velocity (the carrier keeps moving), rest held."""
+        velocity (the carrier keeps moving) plus ``post_descent_mps`` downwards, rest held."""
         t = np.asarray(t_abs, dtype=float)
         tc = _clip(t, self.t_abs[0], self.t_abs[-1])
         j = _clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
@@ -214,7 +229,10 @@ class _RefTable:
         a = ((tc - t0) / np.maximum(t1 - t0, 1e-12))[:, None]
         out = (1.0 - a) * self.rows[j] + a * self.rows[j + 1]
         extra = np.maximum(t - self.t_end_abs, 0.0)[:, None]
-        out[:, 0:3] += extra * self.rows[-1, 3:6]
+        v_post = self.rows[-1, 3:6] - np.array([0.0, 0.0, self.post_descent_mps])
+        out[:, 0:3] += extra * v_post
+        past = extra[:, 0] > 0
+        out[past, 3:6] = v_post
         qn = np.sqrt(np.sum(out[:, 6:10] ** 2, axis=1, keepdims=True))
         out[:, 6:10] /= np.maximum(qn, 1e-12)
         return out
@@ -356,9 +374,7 @@ class NmpcTracker:
             if key in plugin_keys and key != c.qp_solver:
                 continue  # options meant for another QP plugin
             opts[key] = val
-        self._qp = ca.conic(
-            "nmpc_qp", c.qp_solver, {"h": hess.sparsity(), "a": jg.sparsity()}, opts
-        )
+        self._qp = ca.conic("nmpc_qp", c.qp_solver, {"h": hess.sparsity(), "a": jg.sparsity()}, opts)
         nw = w.shape[0]
         self._nw = nw
         lbw = np.full(nw, -np.inf)
@@ -426,7 +442,7 @@ class NmpcTracker:
     def set_plan(self, plan: Plan, t_now_s: float | None = None) -> None:
         """Track ``plan`` from now on. With a previous plan, the reference blends from the old to
         the new one over ``plan_blend_s`` (no jump in the setpoint)."""
-        table = _RefTable.from_plan(plan, self.config.ref_table_dt_s)
+        table = _RefTable.from_plan(plan, self.config.ref_table_dt_s, self.config.post_plan_descent_mps)
         if self._ref is not None and t_now_s is not None and self.config.plan_blend_s > 0:
             self._ref_old = self._ref
             self._blend_start = float(t_now_s)
@@ -528,11 +544,14 @@ class NmpcTracker:
         j = min(int(la), self.n - 1)
         a = la - j
         q_sp = (1 - a) * xs[j, 6:10] + a * xs[j + 1, 6:10]
+        lead = min(max(self.config.thrust_lead_s / self.dt, 0.0), float(self.n - 1))
+        jl = min(int(lead), self.n - 2)
+        al = lead - jl
         if self.config.model == "rate":
-            thrust = float(us[0, 0])
+            thrust = float((1 - al) * us[jl, 0] + al * us[jl + 1, 0])
             rate = us[0, 1:4]
         else:
-            thrust = float(us[0].sum())
+            thrust = float((1 - al) * us[jl].sum() + al * us[jl + 1].sum())
             rate = (1 - a) * xs[j, 10:13] + a * xs[j + 1, 10:13]
         ms = (time.perf_counter() - t_start) * 1e3
         return validate_setpoint(

@@ -114,18 +114,25 @@ def test_plan_switch_without_jump() -> None:
     cold.set_plan(b)
     sp_cold = cold.update(t_sw, x)
 
-    def att_change_deg(q1: np.ndarray, q2: np.ndarray) -> float:
-        return math.degrees(2 * math.acos(min(1.0, abs(float(np.dot(q1, q2))))))
+    def jump_of(a: AttitudeSetpoint, b: AttitudeSetpoint) -> float:
+        """Setpoint change: body-rate change (rad/s) + thrust change (N) + attitude change (rad)."""
+        dq = 2 * math.acos(min(1.0, abs(float(np.dot(a.q_enu_flu_wxyz, b.q_enu_flu_wxyz)))))
+        dw = float(np.linalg.norm(a.body_rate_flu_radps - b.body_rate_flu_radps))
+        return dw + abs(a.thrust_n - b.thrust_n) + dq
 
-    jump_cold = att_change_deg(sp_cold.q_enu_flu_wxyz, prev.q_enu_flu_wxyz)
-    jump = att_change_deg(sp.q_enu_flu_wxyz, prev.q_enu_flu_wxyz)
-    assert jump_cold > 1.0  # the test has teeth: a cold switch would jump
+    jump_cold = jump_of(sp_cold, prev)
+    jump = jump_of(sp, prev)
+    assert jump_cold > 0.5  # the test has teeth: a cold switch would jump
     assert jump < 0.25 * jump_cold
-    assert abs(sp.thrust_n - prev.thrust_n) < 0.1
-    # and it still gets there
+    # the blend keeps every tick-to-tick change small while the vehicle gets there
+    last = sp
+    worst = 0.0
     for k in range(150):
         sp = tr.update(t_sw + 0.02 * (k + 1), veh.measured_state())
+        worst = max(worst, jump_of(sp, last))
+        last = sp
         veh.step(0.02, _cmd(sp))
+    assert worst < 0.5 * jump_cold
     assert np.linalg.norm(veh.true_state[0:3] - [0.3, 0.0, 1.0]) < 0.02
 
 
