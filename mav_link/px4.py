@@ -7,7 +7,13 @@ param3 = sub.
 
 from __future__ import annotations
 
+import asyncio
 from enum import IntEnum
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mav_link.states import CommandAck
+    from mav_link.transport import Link
 
 
 class Px4MainMode(IntEnum):
@@ -68,3 +74,120 @@ OFFBOARD_MODE: tuple[int, int] = (Px4MainMode.OFFBOARD, 0)
 HOLD_MODE: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
 LAND_MODE: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
 RTL_MODE: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
+
+
+# ---------------------------------------------------------------------------------------------
+# Commands: COMMAND_LONG with COMMAND_ACK wait, timeout and bounded retries.
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+ARM_FORCE_MAGIC = 21196.0
+
+
+class CommandError(Exception):
+    """A command did not succeed."""
+
+    def __init__(self, command: int, message: str):
+        super().__init__(message)
+        self.command = command
+
+
+class CommandRejected(CommandError):
+    """PX4 answered with a MAV_RESULT other than ACCEPTED; ``result`` carries the code."""
+
+    def __init__(self, command: int, result: int, result_name: str):
+        super().__init__(command, f"command {command} rejected: {result_name} ({result})")
+        self.result = result
+        self.result_name = result_name
+
+
+class CommandTimeout(CommandError):
+    """No COMMAND_ACK after all attempts."""
+
+    def __init__(self, command: int, attempts: int, timeout_s: float):
+        super().__init__(
+            command, f"command {command}: no COMMAND_ACK after {attempts} attempts x {timeout_s} s"
+        )
+        self.attempts = attempts
+
+
+async def command_long(
+    link: Link,
+    command: int,
+    params: tuple[float, ...] = (),
+    *,
+    target_system: int | None = None,
+    target_component: int = 1,
+    timeout_s: float = 1.0,
+    retries: int = 3,
+    in_progress_timeout_s: float = 5.0,
+) -> CommandAck:
+    """Send COMMAND_LONG to PX4 (system = the link's vehicle, component 1 by default) and wait for
+    its COMMAND_ACK. Re-sends (confirmation 1, 2, ...) after each ``timeout_s``, ``retries`` re-sends
+    at most; MAV_RESULT_IN_PROGRESS extends the wait. Returns the accepting CommandAck; raises
+    CommandRejected (with the MAV_RESULT) or CommandTimeout."""
+    from mav_link.states import CommandAck as _Ack
+
+    if retries < 0 or not timeout_s > 0:
+        raise ValueError("retries must be >= 0 and timeout_s > 0")
+    sysid = target_system
+    if sysid is None:
+        sysid = link.decoder.vehicle_system_id or link.decoder.config.vehicle_system_id or 1
+
+    def is_ack(ev: Any) -> bool:
+        return isinstance(ev, _Ack) and ev.command == command and ev.system_id == sysid
+
+    async def wait_ack(timeout: float) -> _Ack | None:
+        ev = await link.wait_for(is_ack, timeout)
+        return ev if isinstance(ev, _Ack) else None
+
+    for attempt in range(retries + 1):
+        msg = link.encoder.command_long(command, params, sysid, target_component, confirmation=attempt)
+        waiter = asyncio.ensure_future(wait_ack(timeout_s))
+        await asyncio.sleep(0)  # register the waiter before the ACK can arrive
+        await link.send(msg)
+        ack = await waiter
+        while ack is not None and ack.result == MAV_RESULT_IN_PROGRESS:
+            ack = await wait_ack(in_progress_timeout_s)
+        if ack is None:
+            continue
+        if ack.result != MAV_RESULT_ACCEPTED:
+            raise CommandRejected(command, ack.result, ack.result_name)
+        return ack
+    raise CommandTimeout(command, retries + 1, timeout_s)
+
+
+async def arm(link: Link, force: bool = False, **kw: Any) -> CommandAck:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (param2 = 21196 forces it)."""
+    return await command_long(
+        link, MAV_CMD_COMPONENT_ARM_DISARM, (1.0, ARM_FORCE_MAGIC if force else 0.0), **kw
+    )
+
+
+async def disarm(link: Link, force: bool = False, **kw: Any) -> CommandAck:
+    return await command_long(
+        link, MAV_CMD_COMPONENT_ARM_DISARM, (0.0, ARM_FORCE_MAGIC if force else 0.0), **kw
+    )
+
+
+async def set_mode(link: Link, main: int, sub: int = 0, **kw: Any) -> CommandAck:
+    """MAV_CMD_DO_SET_MODE: param1 = 1 (custom mode), param2 = main, param3 = sub. PX4 answers
+    with two identical ACKs; the second is harmless (waiters only match ACKs after their send)."""
+    return await command_long(
+        link, MAV_CMD_DO_SET_MODE, (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)), **kw
+    )
+
+
+async def set_offboard(link: Link, **kw: Any) -> CommandAck:
+    return await set_mode(link, *OFFBOARD_MODE, **kw)
+
+
+async def set_hold(link: Link, **kw: Any) -> CommandAck:
+    return await set_mode(link, *HOLD_MODE, **kw)
+
+
+async def set_land(link: Link, **kw: Any) -> CommandAck:
+    return await set_mode(link, *LAND_MODE, **kw)
