@@ -1,0 +1,231 @@
+"""``avc-lander mock``: the PX4-like MAVLink mock (lander system 1 + carrier system 2) over UDP.
+
+Kept light at import time (``--help`` imports every command module): numpy, pymavlink and the
+simulator are imported inside :func:`run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from planning.errors import InputError
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "127.0.0.1", text
+    try:
+        p = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT") from None
+    if not (1 <= p <= 65535) or not host:
+        raise argparse.ArgumentTypeError(f"{text!r}: port must be 1..65535 and host non-empty")
+    return host, p
+
+
+def _port(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a port number") from None
+    if not (0 <= p <= 65535):
+        raise argparse.ArgumentTypeError(f"{text!r}: port must be 0..65535")
+    return p
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected E,N,U in metres") from None
+    if len(vals) != 3 or not all(abs(v) < 1e5 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected three finite numbers E,N,U")
+    return vals[0], vals[1], vals[2]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--scenario", default="paper-4", help="shipped scenario name or TOML file (default paper-4)"
+    )
+    parser.add_argument(
+        "--target",
+        type=_host_port,
+        default=("127.0.0.1", 14540),
+        help="HOST:PORT to send to, like PX4 SITL's onboard link (127.0.0.1:14540)",
+    )
+    parser.add_argument(
+        "--bind",
+        type=_port,
+        default=14580,
+        help="local UDP port to bind (default 14580); peers that send here are answered too",
+    )
+    parser.add_argument("--bind-host", default="0.0.0.0", help="local address (default 0.0.0.0)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (gusts, sensor noise)")
+    parser.add_argument(
+        "--wind",
+        type=float,
+        default=0.0,
+        metavar="M/S",
+        help="mean wind speed blowing toward +east (ENU x), m/s",
+    )
+    parser.add_argument(
+        "--gust",
+        type=float,
+        default=None,
+        metavar="M/S",
+        help="gust standard deviation (Ornstein-Uhlenbeck), m/s (default wind/4)",
+    )
+    parser.add_argument(
+        "--mass-error", type=float, default=0.0, help="true mass = nominal * (1 + this), e.g. 0.05"
+    )
+    parser.add_argument(
+        "--latency-ms", type=float, default=0.0, help="extra command latency applied to setpoints (ms)"
+    )
+    parser.add_argument(
+        "--noise", type=float, default=1.0, help="sensor noise scale (1 = 1 cm / 1 cm/s / 0.1 deg; 0 = none)"
+    )
+    parser.add_argument(
+        "--hover-thrust",
+        type=float,
+        default=0.5,
+        help="normalized thrust that holds hover (MPC_THR_HOVER), default 0.5",
+    )
+    parser.add_argument("--speed", type=float, default=1.0, help="sim speed x real time (default 1)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S simulated seconds (default: run until SIGINT/SIGTERM)",
+    )
+    parser.add_argument(
+        "--start-on-ground",
+        action="store_true",
+        help="start disarmed on the ground below the scenario start (default: "
+        "airborne at the start state, armed in AUTO.LOITER)",
+    )
+    parser.add_argument(
+        "--carrier-origin-offset",
+        type=_vec3,
+        default=None,
+        metavar="E,N,U",
+        help="give the carrier its own local origin this far from the lander's "
+        "(m), to exercise the GLOBAL_POSITION_INT path",
+    )
+    parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
+
+
+def _default_scenario() -> Any:
+    """Fallback when planning.scenario is not there: lander hovering at 2 m, static carrier."""
+    import numpy as np
+
+    from planning.carrier import StaticCarrier
+    from planning.model import QuadrotorParams
+
+    class _S:
+        name = "builtin-hover"
+        params = QuadrotorParams()
+        start_state = QuadrotorParams().hover_state([0.0, 0.0, 2.0])
+        carrier = StaticCarrier((3.0, 0.0, 2.0))
+        pad_offset_m = np.zeros(3)
+
+    return _S()
+
+
+def _load(name: str) -> Any:
+    try:
+        from planning.scenario import load_scenario
+    except ModuleNotFoundError:
+        return _default_scenario()
+    return load_scenario(name)
+
+
+def build_world(args: argparse.Namespace, log: Any) -> Any:
+    """MockWorld from parsed arguments (raises InputError on bad values)."""
+    import math
+
+    import numpy as np
+
+    from mav_link.mock.px4_behaviour import MockConfig, MockWorld
+    from mav_link.mock.vehicle import Disturbances
+
+    for name in ("wind", "mass_error", "latency_ms", "noise", "hover_thrust", "speed"):
+        v = getattr(args, name)
+        if not math.isfinite(v):
+            raise InputError(f"--{name.replace('_', '-')} = {v}: must be finite")
+    if args.speed <= 0 or args.speed > 100:
+        raise InputError(f"--speed = {args.speed}: must be in (0, 100]")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f"--duration = {args.duration}: must be > 0")
+    if not (0.1 <= args.hover_thrust <= 0.9):
+        raise InputError(f"--hover-thrust = {args.hover_thrust}: must be in [0.1, 0.9]")
+    if not (-0.3 <= args.mass_error <= 0.5):
+        raise InputError(f"--mass-error = {args.mass_error}: must be in [-0.3, 0.5]")
+    if not (0.0 <= args.latency_ms <= 1000.0):
+        raise InputError(f"--latency-ms = {args.latency_ms}: must be in [0, 1000]")
+    if not (0.0 <= args.noise <= 100.0) or abs(args.wind) > 30.0:
+        raise InputError("--noise must be in [0, 100] and |--wind| <= 30 m/s")
+    gust = abs(args.wind) / 4.0 if args.gust is None else args.gust
+    if not (math.isfinite(gust) and 0.0 <= gust <= 20.0):
+        raise InputError(f"--gust = {gust}: must be in [0, 20]")
+    sc = _load(args.scenario)
+    n = args.noise
+    dist = Disturbances(
+        wind_mean_enu_mps=(args.wind, 0.0, 0.0),
+        gust_std_mps=gust,
+        gust_time_constant_s=2.0,
+        drag_coeff_n_per_mps=0.05,
+        motor_time_constant_s=0.03,
+        mass_error_fraction=args.mass_error,
+        pos_noise_std_m=0.01 * n,
+        vel_noise_std_mps=0.01 * n,
+        att_noise_std_rad=0.0017 * n,
+        rate_noise_std_radps=0.005 * n,
+        latency_s=args.latency_ms / 1000.0,
+    )
+    off = np.zeros(3) if args.carrier_origin_offset is None else np.array(args.carrier_origin_offset)
+    cfg = MockConfig(
+        params=sc.params,
+        start_state=np.asarray(sc.start_state, dtype=float),
+        carrier=sc.carrier,
+        pad_offset_enu_m=np.asarray(sc.pad_offset_m, dtype=float),
+        disturbances=dist,
+        seed=args.seed,
+        hover_thrust_normalized=args.hover_thrust,
+        start_on_ground=args.start_on_ground,
+        carrier_origin_offset_enu_m=off,
+        scenario_name=str(sc.name),
+    )
+    return MockWorld(cfg, log=log)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from mav_link.mock.server import MockServer
+
+    def log(text: str) -> None:
+        if not args.quiet or "crash" in text or "STATUSTEXT 2" in text:
+            print(text, file=sys.stderr, flush=True)
+
+    world = build_world(args, log)
+    server = MockServer(
+        world,
+        (args.bind_host, args.bind),
+        args.target,
+        speed=args.speed,
+        duration_s=args.duration,
+        log=lambda s: print(s, file=sys.stderr, flush=True),
+    )
+    try:
+        stats = asyncio.run(server.run())
+    except OSError as exc:
+        raise InputError(f"cannot bind udp {args.bind_host}:{args.bind}: {exc.strerror}") from None
+    print(f"mock: stopped. {stats.summary()}", file=sys.stderr, flush=True)
+    if world.crashed:
+        print(f"mock: the lander crashed: {world.crash_reason}", file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,248 @@
+"""UDP edge of the mock: real MAVLink 2 bytes on a real socket, paced in real time.
+
+Like PX4 SITL's onboard link it binds one local port (default 14580), sends everything to a
+configured target (default 127.0.0.1:14540) and also to every peer that has sent it something in
+the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). All behaviour lives in the
+sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module only moves bytes and time.
+
+Incoming datagrams are parsed with pymavlink's MAVLink 2 ``common`` dialect (robust parsing, one
+parser per peer); anything malformed is counted and dropped, never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mav_link.mock.px4_behaviour import MockWorld, OutMsg
+
+PEER_TIMEOUT_S = 10.0
+MAX_PEERS = 16
+
+
+@dataclass
+class ServerStats:
+    """Counters and timing of one server run."""
+
+    datagrams_in: int = 0
+    messages_in: int = 0
+    bad_data: int = 0
+    unknown_msgid: int = 0
+    parse_errors: int = 0
+    datagrams_out: int = 0
+    send_errors: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    cpu_world_s: float = 0.0
+    max_lag_s: float = 0.0
+    types_in: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def realtime_factor_capacity(self) -> float:
+        """Sim seconds the world could simulate per CPU second spent on it."""
+        return self.sim_time_s / self.cpu_world_s if self.cpu_world_s > 0 else math.inf
+
+    def summary(self) -> str:
+        return (
+            f"sim {self.sim_time_s:.1f} s in {self.wall_time_s:.1f} s wall; world CPU "
+            f"{self.cpu_world_s:.2f} s (capacity {self.realtime_factor_capacity:.1f}x real time); "
+            f"max lag {self.max_lag_s * 1000:.1f} ms; in: {self.datagrams_in} datagrams, "
+            f"{self.messages_in} messages, {self.bad_data} bad, {self.unknown_msgid} unknown id, "
+            f"{self.parse_errors} parse errors; out: {self.datagrams_out} datagrams, "
+            f"{self.send_errors} send errors"
+        )
+
+
+class _Encoder:
+    """One MAVLink 2 encoder per (system, component): own sequence numbers, explicit ids."""
+
+    def __init__(self) -> None:
+        self._mavs: dict[tuple[int, int], Any] = {}
+
+    def encode(self, out: OutMsg) -> bytes:
+        key = (out.src_system, out.src_component)
+        mav = self._mavs.get(key)
+        if mav is None:
+            mav = mavlink2.MAVLink(None, srcSystem=out.src_system, srcComponent=out.src_component)
+            self._mavs[key] = mav
+        buf: bytes = out.msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, server: MockServer) -> None:
+        self.server = server
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.server.on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        self.server.stats.send_errors += 1
+
+
+class MockServer:
+    """Runs a :class:`MockWorld` on a UDP socket in (scaled) real time."""
+
+    def __init__(
+        self,
+        world: MockWorld,
+        bind: tuple[str, int],
+        target: tuple[str, int] | None,
+        *,
+        speed: float = 1.0,
+        duration_s: float | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError("speed must be > 0")
+        self.world = world
+        self.bind = bind
+        self.target = target
+        self.speed = speed
+        self.duration_s = duration_s
+        self.stats = ServerStats()
+        self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self._enc = _Encoder()
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self._peers: dict[tuple[str, int], float] = {}
+        self._transport: asyncio.DatagramTransport | None = None
+        self._stop = asyncio.Event()
+        self._t0_wall = 0.0
+        self._sim_offset = 0.0
+
+    # time ---------------------------------------------------------------------------------------
+    def sim_now(self) -> float:
+        return (time.monotonic() - self._t0_wall) * self.speed + self._sim_offset
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # input --------------------------------------------------------------------------------------
+    def _parser(self, addr: tuple[str, int]) -> Any:
+        p = self._parsers.get(addr)
+        if p is None:
+            if len(self._parsers) >= 4 * MAX_PEERS:
+                self._parsers.clear()
+            p = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+            p.robust_parsing = True
+            self._parsers[addr] = p
+        return p
+
+    def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        st = self.stats
+        st.datagrams_in += 1
+        now_wall = time.monotonic()
+        if addr not in self._peers and len(self._peers) >= MAX_PEERS:
+            oldest = min(self._peers, key=lambda a: self._peers[a])
+            del self._peers[oldest]
+        self._peers[addr] = now_wall
+        try:
+            msgs = self._parser(addr).parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            st.parse_errors += 1
+            self._parsers.pop(addr, None)
+            return
+        now = self.sim_now()
+        outs: list[OutMsg] = []
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                reason = str(getattr(m, "reason", ""))
+                if "unknown MAVLink message ID" in reason or "Unknown" in reason:
+                    st.unknown_msgid += 1
+                else:
+                    st.bad_data += 1
+                continue
+            if t.startswith("UNKNOWN_"):
+                st.unknown_msgid += 1
+                continue
+            st.messages_in += 1
+            st.types_in[t] = st.types_in.get(t, 0) + 1
+            try:
+                outs += self.world.handle(m, now)
+            except Exception as exc:  # a bug must not kill the link: count and log it
+                st.parse_errors += 1
+                self._log(f"mock: error handling {t}: {exc!r}")
+        self._send(outs)
+
+    # output -------------------------------------------------------------------------------------
+    def _destinations(self) -> list[tuple[str, int]]:
+        now = time.monotonic()
+        for a in [a for a, t in self._peers.items() if now - t > PEER_TIMEOUT_S]:
+            del self._peers[a]
+        dests = list(self._peers)
+        if self.target is not None and self.target not in self._peers:
+            dests.append(self.target)
+        return dests
+
+    def _send(self, outs: list[OutMsg]) -> None:
+        if not outs or self._transport is None:
+            return
+        dests = self._destinations()
+        for o in outs:
+            try:
+                buf = self._enc.encode(o)
+            except Exception as exc:  # a message that cannot be packed is a bug: log, go on
+                self._log(f"mock: cannot encode {o.msg.get_type()}: {exc!r}")
+                continue
+            for d in dests:
+                try:
+                    self._transport.sendto(buf, d)
+                    self.stats.datagrams_out += 1
+                except OSError:
+                    self.stats.send_errors += 1
+
+    # main loop ----------------------------------------------------------------------------------
+    async def run(self) -> ServerStats:
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.bind)
+        self._transport = transport
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, self.stop)
+        self._log(
+            f"mock: bound udp {self.bind[0]}:{self.bind[1]}, target "
+            f"{self.target[0] + ':' + str(self.target[1]) if self.target else 'none'}, "
+            f"speed {self.speed}x"
+        )
+        self._t0_wall = time.monotonic()
+        t_start_wall = self._t0_wall
+        tick_wall = 0.002
+        try:
+            while not self._stop.is_set():
+                now = self.sim_now()
+                if self.duration_s is not None and now >= self.duration_s:
+                    now = self.duration_s
+                c0 = time.process_time()
+                outs = self.world.advance(now)
+                self.stats.cpu_world_s += time.process_time() - c0
+                self._send(outs)
+                lag = self.sim_now() - self.world.t_s
+                self.stats.max_lag_s = max(self.stats.max_lag_s, lag / self.speed)
+                if lag > 0.5 * self.speed:  # cannot keep up: drop the time rather than spiral
+                    self._sim_offset -= lag
+                    self._log(f"mock: falling behind real time by {lag:.2f} s sim; time skipped")
+                if self.duration_s is not None and self.world.t_s >= self.duration_s - 1e-6:
+                    break
+                await asyncio.sleep(tick_wall)
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.remove_signal_handler(sig)
+            transport.close()
+            self.stats.sim_time_s = self.world.t_s
+            self.stats.wall_time_s = time.monotonic() - t_start_wall
+        return self.stats
