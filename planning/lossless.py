@@ -30,6 +30,12 @@ from planning.scenario import Scenario
 
 LcStatus = Literal["optimal", "infeasible", "failed"]
 
+# Clarabel's iterative refinement of each KKT solve costs more than half of its time on these
+# problems and changes neither the iteration count nor the optimum beyond solver tolerance
+# (measured on paper-1: 33.6 -> 14.2 ms per SCP subproblem); feasibility is still checked to
+# Clarabel's default tolerances, and the tests re-check every plan independently.
+CLARABEL_SETTINGS: dict[str, object] = {"iterative_refinement_enable": False}
+
 
 @dataclass(frozen=True)
 class PointMassPlan:
@@ -162,7 +168,7 @@ class LosslessProblem:
         try:
             with warnings.catch_warnings():  # inaccurate solutions are handled by status
                 warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=cp.CLARABEL)
+                self.problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
             status = self.problem.status
         except cp.error.SolverError:
             status = "solver_error"

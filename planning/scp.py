@@ -23,7 +23,7 @@ import numpy as np
 
 from planning.carrier import CarrierMotion
 from planning.discretize import discretize
-from planning.lossless import PointMassPlan
+from planning.lossless import CLARABEL_SETTINGS, PointMassPlan
 from planning.model import NU, NX, FloatArray, quat_from_z_axis
 from planning.scenario import Scenario
 from planning.trajectory import PlanStatus
@@ -98,9 +98,10 @@ class ScpProblem:
         self.T2 = cp.Variable(name="T2")
         self.nu = cp.Variable((k, NX), name="nu")
 
-        self.A = [cp.Parameter((NX, NX), name=f"A{i}") for i in range(k)]
-        self.Bm = [cp.Parameter((NX, NU), name=f"Bm{i}") for i in range(k)]
-        self.Bp = [cp.Parameter((NX, NU), name=f"Bp{i}") for i in range(k)]
+        # the K interval matrices stacked row-wise (one Parameter each: setting values is cheaper)
+        self.A = cp.Parameter((k * NX, NX), name="A")
+        self.Bm = cp.Parameter((k * NX, NU), name="Bm")
+        self.Bp = cp.Parameter((k * NX, NU), name="Bp")
         self.S = cp.Parameter((k, NX), name="S")
         self.C = cp.Parameter((k, NX), name="C")
         self.x0 = cp.Parameter(NX, name="x0")
@@ -132,11 +133,12 @@ class ScpProblem:
         cons: list[cp.Constraint] = []
         for i in range(k):
             tp = T1 if i < l - 1 else T2
+            rows = slice(i * NX, (i + 1) * NX)
             cons.append(
                 X[i + 1]
-                == self.A[i] @ X[i]
-                + self.Bm[i] @ U[i]
-                + self.Bp[i] @ U[i + 1]
+                == self.A[rows, :] @ X[i]
+                + self.Bm[rows, :] @ U[i]
+                + self.Bp[rows, :] @ U[i + 1]
                 + self.S[i] * tp
                 + self.C[i]
                 + self.nu[i]
@@ -200,10 +202,9 @@ class ScpProblem:
         t0 = time.perf_counter()
         disc = discretize(sc.params, ref.x, ref.u, phase, share)
         d_ms = (time.perf_counter() - t0) * 1e3
-        for i in range(n - 1):
-            self.A[i].value = disc.a[i]
-            self.Bm[i].value = disc.b_minus[i]
-            self.Bp[i].value = disc.b_plus[i]
+        self.A.value = disc.a.reshape(-1, NX)
+        self.Bm.value = disc.b_minus.reshape(-1, NU)
+        self.Bp.value = disc.b_plus.reshape(-1, NU)
         self.S.value = disc.s
         self.C.value = disc.c
         self.x0.value = x0
@@ -298,7 +299,7 @@ class ScpProblem:
             try:
                 with warnings.catch_warnings():  # inaccurate solutions are handled by status
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=cp.CLARABEL)
+                    self.problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
                 status = self.problem.status
             except cp.error.SolverError as exc:
                 status = f"solver_error: {exc}"
