@@ -202,6 +202,18 @@ def _param_from_wire(value: float, ptype: int) -> float:
     return float(value)
 
 
+def _as_int(v: Any, default: int = -1) -> int:
+    """A MAVLink float parameter as int; NaN / inf / out of range (clients send NaN for unused
+    params) -> ``default``."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return default
+    if not math.isfinite(f) or abs(f) > 2**31:
+        return default
+    return round(f)
+
+
 def _name(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
@@ -518,6 +530,17 @@ class MockWorld:
         )
 
     def _on_command(self, msg: Msg, now_s: float) -> list[OutMsg]:
+        out = self._dispatch_command(msg, now_s)
+        for o in out:
+            if o.msg.get_type() == "COMMAND_ACK":
+                self._log(
+                    f"command {int(msg.command)} to {int(msg.target_system)} from "
+                    f"{msg.get_srcSystem()}/{msg.get_srcComponent()}: result {int(o.msg.result)}"
+                )
+                break
+        return out
+
+    def _dispatch_command(self, msg: Msg, now_s: float) -> list[OutMsg]:
         ts = int(msg.target_system)
         if ts == CARRIER_SYSID:
             return self._carrier_command(msg)
@@ -543,7 +566,7 @@ class MockWorld:
             res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_TAKEOFF, now_s)
             return [*texts, self._ack(LANDER_SYSID, msg, res)]
         if cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
+            mid = _as_int(p1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
             m = self._one_off(LANDER_SYSID, mid, now_s)
             res = mavlink2.MAV_RESULT_ACCEPTED if m is not None else mavlink2.MAV_RESULT_DENIED
             out = [] if m is None else [self._out(LANDER_SYSID, m)]
@@ -556,7 +579,7 @@ class MockWorld:
     def _carrier_command(self, msg: Msg) -> list[OutMsg]:
         cmd = int(msg.command)
         if cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(msg.param1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
+            mid = _as_int(msg.param1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
             m = self._one_off(CARRIER_SYSID, mid, self.t_s)
             res = mavlink2.MAV_RESULT_ACCEPTED if m is not None else mavlink2.MAV_RESULT_DENIED
             out = [] if m is None else [self._out(CARRIER_SYSID, m)]
@@ -569,7 +592,7 @@ class MockWorld:
     def _message_interval(
         self, sysid: int, streams: dict[int, _Stream], msg: Msg, now_s: float
     ) -> list[OutMsg]:
-        mid = int(msg.param1) if math.isfinite(float(msg.param1)) else -1
+        mid = _as_int(msg.param1)
         if int(msg.command) == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
             s = streams.get(mid)
             iv = -1 if s is None or not math.isfinite(s.interval_s) else int(s.interval_s * 1e6)
@@ -592,7 +615,7 @@ class MockWorld:
         return [self._ack(sysid, msg, mavlink2.MAV_RESULT_ACCEPTED)]
 
     def _arm_disarm(self, msg: Msg, p1: float, p2: float, now_s: float) -> list[OutMsg]:
-        force = int(p2) == 21196
+        force = _as_int(p2) == 21196
         if p1 == 1.0:
             if self.armed:
                 return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]

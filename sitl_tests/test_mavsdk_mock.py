@@ -1,0 +1,169 @@
+"""Proof with a client nobody here wrote: MAVSDK 4.1.0 flies the mock like it flies PX4 SITL.
+
+The mock runs as a subprocess (``python -m companion.cli mock``) on free loopback ports, sending to
+the port MAVSDK listens on (``udpin://``), exactly like PX4 SITL's onboard link. MAVSDK discovers
+the autopilot, reads position / attitude / flight mode, arms, starts OFFBOARD with attitude +
+thrust, sees the vehicle climb in OFFBOARD; then its setpoint stream stops (the Offboard plugin is
+destroyed, telemetry stays) and the mock must leave OFFBOARD for its failsafe after COM_OF_LOSS_T.
+Every wait is bounded; the subprocess is always stopped in ``finally``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import pytest
+
+mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+T = TypeVar("T")
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _latest(gen: AsyncIterator[T], timeout_s: float) -> T:
+    """First item of a MAVSDK subscription, bounded in time."""
+    return await asyncio.wait_for(gen.__anext__(), timeout_s)
+
+
+async def _until(
+    probe: Callable[[], Awaitable[Any]], ok: Callable[[Any], bool], timeout_s: float, what: str
+) -> Any:
+    """Poll ``probe`` until ``ok(value)``; fail with the last value after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    last: Any = None
+    while time.monotonic() < deadline:
+        with contextlib.suppress(TimeoutError):
+            last = await asyncio.wait_for(probe(), 2.0)
+            if ok(last):
+                return last
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last value {last!r}")
+
+
+@pytest.mark.sitl
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> None:
+    bind_port, mavsdk_port = _free_udp_port(), _free_udp_port()
+    log_path = tmp_path / "mock.log"
+    cmd = [
+        sys.executable,
+        "-m",
+        "companion.cli",
+        "mock",
+        "--scenario",
+        "paper-4",
+        "--start-on-ground",
+        "--bind-host",
+        "127.0.0.1",
+        "--bind",
+        str(bind_port),
+        "--target",
+        f"127.0.0.1:{mavsdk_port}",
+        "--duration",
+        "110",
+    ]
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    try:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{mavsdk_port}")
+
+        async def lander() -> Any:
+            for s in await mavsdk.get_systems():
+                if await s.get_system_id() == 1 and await s.has_autopilot():
+                    return s
+            return None
+
+        system = await _until(lander, lambda s: s is not None, 20.0, "the autopilot, system 1")
+        assert await system.is_connected()
+        tel = TelemetryAsync(system)
+        action = ActionAsync(system)
+
+        # reads: position (GLOBAL_POSITION_INT at PX4's SITL origin), attitude, flight mode
+        pos = await _latest(tel.subscribe_position(), 10.0)
+        assert pos.latitude_deg == pytest.approx(47.3977459, abs=1e-3)
+        assert pos.longitude_deg == pytest.approx(8.5455930, abs=1e-3)
+        assert abs(pos.relative_altitude_m) < 0.2  # on the ground at home
+        att = await _latest(tel.subscribe_attitude_euler(), 10.0)
+        assert abs(att.roll_deg) < 2.0 and abs(att.pitch_deg) < 2.0
+        mode = await _latest(tel.subscribe_flight_mode(), 10.0)
+        assert mode == FlightMode.HOLD  # PX4 boots in AUTO.LOITER
+        assert not await _latest(tel.subscribe_armed(), 5.0)
+
+        await action.arm()
+        await _until(lambda: _latest(tel.subscribe_armed(), 3.0), bool, 10.0, "armed")
+
+        # OFFBOARD with attitude + thrust: MAVSDK streams the setpoint at 20 Hz by itself
+        offboard = OffboardAsync(system)
+        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.65))
+        await asyncio.sleep(1.5)
+        await offboard.start()
+        await _until(
+            lambda: _latest(tel.subscribe_flight_mode(), 3.0),
+            lambda m: m == FlightMode.OFFBOARD,
+            10.0,
+            "flight mode OFFBOARD",
+        )
+        climbed = await _until(
+            lambda: _latest(tel.subscribe_position(), 3.0),
+            lambda p: p.relative_altitude_m > 2.0,
+            10.0,
+            "a climb above 2 m",
+        )
+        assert await _latest(tel.subscribe_in_air(), 5.0)
+        # level hover thrust: still OFFBOARD, still flying
+        await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
+        await asyncio.sleep(1.0)
+        assert await _latest(tel.subscribe_flight_mode(), 5.0) == FlightMode.OFFBOARD
+        assert (
+            await _latest(tel.subscribe_position(), 5.0)
+        ).relative_altitude_m > climbed.relative_altitude_m
+
+        # stop streaming (destroy the Offboard plugin; telemetry keeps running)
+        offboard._plugin.destroy()
+        t_stop = time.monotonic()
+        mode = await _until(
+            lambda: _latest(tel.subscribe_flight_mode(), 3.0),
+            lambda m: m != FlightMode.OFFBOARD,
+            8.0,
+            "leaving OFFBOARD",
+        )
+        waited = time.monotonic() - t_stop
+        assert mode == FlightMode.RETURN_TO_LAUNCH  # no RC: NAV_RCL_ACT = Return, as recorded
+        assert waited >= 0.9  # COM_OF_LOSS_T = 1 s, not earlier
+    finally:
+        mavsdk.destroy()
+        rc: int | None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                rc = proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+                rc = None
+        else:
+            rc = proc.returncode
+        print(log_path.read_text()[-3000:])
+    assert rc == 0, f"mock exited with {rc}"
