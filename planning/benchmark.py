@@ -78,6 +78,6 @@ def bench_case(name: str, repeat: int) -> CaseFigures:
         fig.solver_ms += r.scp.solver_ms
         fig.scp_iterations = r.scp.iterations
     for init in ("lc", "straight", "zero"):
-        ri = planner.plan(x0, 0.0, init=init)  # type: ignore[arg-type]
+        ri = planner.plan(x0, 0.0, init=init)
         fig.iterations_by_init[init] = ri.scp.iterations if ri.plan.status == "converged" else None
     return fig
