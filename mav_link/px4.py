@@ -7,7 +7,6 @@ param3 = sub.
 
 from __future__ import annotations
 
-import asyncio
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
@@ -126,7 +125,8 @@ async def command_long(
     in_progress_timeout_s: float = 5.0,
 ) -> CommandAck:
     """Send COMMAND_LONG to PX4 (system = the link's vehicle, component 1 by default) and wait for
-    its COMMAND_ACK. Re-sends (confirmation 1, 2, ...) after each ``timeout_s``, ``retries`` re-sends
+    its COMMAND_ACK (any matching ACK after the first send counts, so a late answer to an earlier
+    attempt is accepted). Re-sends (confirmation 1, 2, ...) after each ``timeout_s``, ``retries`` re-sends
     at most; MAV_RESULT_IN_PROGRESS extends the wait. Returns the accepting CommandAck; raises
     CommandRejected (with the MAV_RESULT) or CommandTimeout."""
     from mav_link.states import CommandAck as _Ack
@@ -140,23 +140,24 @@ async def command_long(
     def is_ack(ev: Any) -> bool:
         return isinstance(ev, _Ack) and ev.command == command and ev.system_id == sysid
 
-    async def wait_ack(timeout: float) -> _Ack | None:
-        ev = await link.wait_for(is_ack, timeout)
-        return ev if isinstance(ev, _Ack) else None
+    with link.subscribe(is_ack, maxsize=16) as acks:  # every matching ACK from the first send on
 
-    for attempt in range(retries + 1):
-        msg = link.encoder.command_long(command, params, sysid, target_component, confirmation=attempt)
-        waiter = asyncio.ensure_future(wait_ack(timeout_s))
-        await asyncio.sleep(0)  # register the waiter before the ACK can arrive
-        await link.send(msg)
-        ack = await waiter
-        while ack is not None and ack.result == MAV_RESULT_IN_PROGRESS:
-            ack = await wait_ack(in_progress_timeout_s)
-        if ack is None:
-            continue
-        if ack.result != MAV_RESULT_ACCEPTED:
-            raise CommandRejected(command, ack.result, ack.result_name)
-        return ack
+        async def next_ack(timeout: float) -> _Ack | None:
+            ev = await acks.get(timeout)
+            return ev if isinstance(ev, _Ack) else None
+
+        for attempt in range(retries + 1):
+            await link.send(
+                link.encoder.command_long(command, params, sysid, target_component, confirmation=attempt)
+            )
+            ack = await next_ack(timeout_s)
+            while ack is not None and ack.result == MAV_RESULT_IN_PROGRESS:
+                ack = await next_ack(in_progress_timeout_s)
+            if ack is None:
+                continue
+            if ack.result != MAV_RESULT_ACCEPTED:
+                raise CommandRejected(command, ack.result, ack.result_name)
+            return ack
     raise CommandTimeout(command, retries + 1, timeout_s)
 
 

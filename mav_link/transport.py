@@ -68,11 +68,65 @@ class Link(Protocol):
 
     async def wait_for(self, predicate: Callable[[Event], bool], timeout_s: float | None) -> Event | None: ...
 
+    def subscribe(self, predicate: Callable[[Event], bool], maxsize: int = 64) -> Subscription: ...
+
     async def send(self, msg: MAVLinkMessage) -> None: ...
 
     def counters(self) -> LinkCounters: ...
 
     async def close(self) -> None: ...
+
+
+class Subscription:
+    """Every event matching ``predicate`` from subscription on, in a bounded queue (oldest dropped,
+    counted in ``dropped``). Use as a context manager so it unsubscribes."""
+
+    def __init__(self, link: _LinkBase, predicate: Callable[[Event], bool], maxsize: int):
+        self._link = link
+        self.predicate = predicate
+        self._q: deque[Event] = deque()
+        self._maxsize = max(1, maxsize)
+        self._ready = asyncio.Event()
+        self.dropped = 0
+
+    def _offer(self, ev: Event) -> None:
+        try:
+            hit = self.predicate(ev)
+        except Exception:  # a bad predicate must not break the link's receive path
+            return
+        if hit:
+            if len(self._q) >= self._maxsize:
+                self._q.popleft()
+                self.dropped += 1
+            self._q.append(ev)
+            self._ready.set()
+
+    async def get(self, timeout_s: float | None) -> Event | None:
+        """Next matching event, None on timeout (or when the link closed)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._q:
+            if self._link._closed:
+                return None
+            self._ready.clear()
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                return None
+            try:
+                await asyncio.wait_for(self._ready.wait(), remaining)
+            except TimeoutError:
+                return None
+        return self._q.popleft()
+
+    def close(self) -> None:
+        if self in self._link._subs:
+            self._link._subs.remove(self)
+        self._ready.set()
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class _LinkBase:
@@ -96,7 +150,7 @@ class _LinkBase:
         self._events: deque[Event] = deque()
         self._event_queue_len = max(1, event_queue_len)
         self._event_ready = asyncio.Event()
-        self._waiters: list[tuple[Callable[[Event], bool], asyncio.Future[Event]]] = []
+        self._subs: list[Subscription] = []
         self._tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         self._closed = False
         self._datagrams_in = 0
@@ -147,24 +201,14 @@ class _LinkBase:
                     self._events_dropped += 1
                 self._events.append(ev)
                 self._event_ready.set()
-            if self._waiters:
-                self._resolve_waiters(ev)
+            for sub in tuple(self._subs):
+                sub._offer(ev)
 
-    def _resolve_waiters(self, ev: Event) -> None:
-        keep = []
-        for pred, fut in self._waiters:
-            if fut.done():
-                continue
-            try:
-                hit = pred(ev)
-            except Exception as exc:  # a bad predicate fails its own waiter, not the link
-                fut.set_exception(exc)
-                continue
-            if hit:
-                fut.set_result(ev)
-            else:
-                keep.append((pred, fut))
-        self._waiters = keep
+    def subscribe(self, predicate: Callable[[Event], bool], maxsize: int = 64) -> Subscription:
+        """Receive every event (state updates included) matching predicate from now on."""
+        sub = Subscription(self, predicate, maxsize)
+        self._subs.append(sub)
+        return sub
 
     async def recv(self, timeout_s: float | None = None) -> Event | None:
         """Next discrete event (CommandAck, StatusText), None on timeout; LinkClosed at the end."""
@@ -184,15 +228,8 @@ class _LinkBase:
 
     async def wait_for(self, predicate: Callable[[Event], bool], timeout_s: float | None) -> Event | None:
         """First event (state updates included) received from now on that satisfies predicate."""
-        fut: asyncio.Future[Event] = asyncio.get_running_loop().create_future()
-        self._waiters.append((predicate, fut))
-        try:
-            return await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            return None
-        finally:
-            if not fut.done():
-                fut.cancel()
+        with self.subscribe(predicate, maxsize=1) as sub:
+            return await sub.get(timeout_s)
 
     async def wait_vehicle(self, timeout_s: float | None = None) -> VehicleState | None:
         """The next vehicle state update (None on timeout)."""
@@ -217,10 +254,8 @@ class _LinkBase:
     async def close(self) -> None:
         self._closed = True
         self._event_ready.set()
-        for _, fut in self._waiters:
-            if not fut.done():
-                fut.cancel()
-        self._waiters = []
+        for sub in tuple(self._subs):
+            sub.close()
         if self._tlog is not None:
             self._tlog.close()
 
