@@ -595,7 +595,7 @@ class MockWorld:
         mid = _as_int(msg.param1)
         if int(msg.command) == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
             s = streams.get(mid)
-            iv = -1 if s is None or not math.isfinite(s.interval_s) else int(s.interval_s * 1e6)
+            iv = -1 if s is None or not math.isfinite(s.interval_s) else round(s.interval_s * 1e6)
             return [
                 self._out(sysid, mavlink2.MAVLink_message_interval_message(mid, iv)),
                 self._ack(sysid, msg, mavlink2.MAV_RESULT_ACCEPTED),
