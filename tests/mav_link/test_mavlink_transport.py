@@ -413,7 +413,8 @@ async def test_command_answered_on_retry_and_in_progress() -> None:
 # ------------------------------------------------------------------ serial (pty)
 @pytest.mark.asyncio
 async def test_serial_link_over_a_pty() -> None:
-    pytest.importorskip("serial")
+    import serial  # noqa: F401  (pyserial: installed with MAVProxy; the link needs it)
+
     master, slave = os.openpty()
     try:
         link = await open_link(f"serial://{os.ttyname(slave)}:921600")
