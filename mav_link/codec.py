@@ -197,6 +197,7 @@ class Decoder:
         self.carrier: CarrierState | None = None
         self._veh = _Kin()
         self._car = _Kin()
+        self._shared_cache: tuple[tuple[GeoPoint, GeoPoint], bool] | None = None
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
             "ODOMETRY": self._on_odometry,
@@ -535,6 +536,14 @@ class Decoder:
         a, b = self._veh.origin, self._car.origin
         if a is None or b is None:
             return False
+        key = (a, b)
+        if self._shared_cache is not None and self._shared_cache[0] == key:
+            return self._shared_cache[1]
+        shared = self._origins_within_tol(a, b)
+        self._shared_cache = (key, shared)
+        return shared
+
+    def _origins_within_tol(self, a: GeoPoint, b: GeoPoint) -> bool:
         e, n, u = pymap3d.geodetic2enu(
             b.lat_deg, b.lon_deg, b.alt_amsl_m, a.lat_deg, a.lon_deg, a.alt_amsl_m
         )
