@@ -26,11 +26,17 @@ def run(args: argparse.Namespace) -> int:
 
     cases = args.cases or list(PAPER)
     out: dict[str, Any] = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
         "repeat": args.repeat,
         "cases": {},
     }
-    print(f"avc-lander bench: {args.repeat} solves per case on {os.cpu_count()} CPUs (paper: i5-1250P, MOSEK)")
+    print(
+        f"avc-lander bench: {args.repeat} solves per case on {os.cpu_count()} CPUs (paper: i5-1250P, MOSEK)"
+    )
     hdr = (
         f"{'case':8} {'LC p50':>8} {'paper':>7} {'SCP p50':>8} {'p99':>7} {'paper':>7} {'it/iter ms':>11}"
         f" {'setup':>7}  iterations lc/straight/zero (paper)"
@@ -47,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{name:8} {d['lc_ms']['p50']:7.2f}  {paper.get('lc_ms', float('nan')):6.2f} "
             f"{d['scp_ms']['p50']:7.1f}  {d['scp_ms']['p99']:6.1f} {paper.get('scp_ms', float('nan')):7.1f}"
-            f" {f.scp_iterations:>3}/{d['scp_iteration_ms']['p50']:6.1f} {f.setup_ms / 1e3:6.2f}s  {ours} ({theirs})"
+            f" {f.scp_iterations:>3}/{d['scp_iteration_ms']['p50']:6.1f} {f.setup_ms / 1e3:6.2f}s"
+            f"  {ours} ({theirs})"
         )
         print(
             f"{'':8} where an SCP iteration goes (p50 ms): discretization {d['discretize_ms']['p50']:.1f},"
@@ -61,7 +68,10 @@ def run(args: argparse.Namespace) -> int:
         else:
             out["nmpc_ms"] = nmpc_timing(max(200, args.repeat * 20))
             n = out["nmpc_ms"]
-            print(f"NMPC per tick: p50 {n['p50']:.2f} ms, p99 {n['p99']:.2f} ms (paper: 1.0-2.2 ms mean, acados)")
+            print(
+                f"NMPC per tick: p50 {n['p50']:.2f} ms, p99 {n['p99']:.2f} ms"
+                " (paper: 1.0-2.2 ms mean, acados)"
+            )
     if args.out:
         args.out.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.out}")
