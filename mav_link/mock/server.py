@@ -5,8 +5,8 @@ configured target (default 127.0.0.1:14540) and also to every peer that has sent
 the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). All behaviour lives in the
 sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module only moves bytes and time.
 
-Incoming datagrams are parsed with pymavlink's MAVLink 2 ``common`` dialect (robust parsing, one
-parser per peer); anything malformed is counted and dropped, never raised.
+Incoming datagrams are parsed with pymavlink's MAVLink 2 ``common`` dialect (robust parsing, a
+fresh parser per datagram); anything malformed is counted and dropped, never raised.
 """
 
 from __future__ import annotations
@@ -116,10 +116,11 @@ class MockServer:
         self.stats = ServerStats()
         self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self._enc = _Encoder()
-        self._parsers: dict[tuple[str, int], Any] = {}
         self._peers: dict[tuple[str, int], float] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self._stop = asyncio.Event()
+        self.ready = asyncio.Event()  # set once the socket is bound (see ``bound``)
+        self.bound: tuple[str, int] = bind
         self._t0_wall = 0.0
         self._sim_offset = 0.0
 
@@ -131,14 +132,12 @@ class MockServer:
         self._stop.set()
 
     # input --------------------------------------------------------------------------------------
-    def _parser(self, addr: tuple[str, int]) -> Any:
-        p = self._parsers.get(addr)
-        if p is None:
-            if len(self._parsers) >= 4 * MAX_PEERS:
-                self._parsers.clear()
-            p = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-            p.robust_parsing = True
-            self._parsers[addr] = p
+    @staticmethod
+    def _parser() -> Any:
+        """A fresh parser per datagram: over UDP a frame never spans datagrams, so the leftovers
+        of a truncated or corrupt datagram must not swallow the next, valid one."""
+        p = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        p.robust_parsing = True
         return p
 
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -150,10 +149,9 @@ class MockServer:
             del self._peers[oldest]
         self._peers[addr] = now_wall
         try:
-            msgs = self._parser(addr).parse_buffer(data) or []
+            msgs = self._parser().parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input even when robust
             st.parse_errors += 1
-            self._parsers.pop(addr, None)
             return
         now = self.sim_now()
         outs: list[OutMsg] = []
@@ -210,11 +208,13 @@ class MockServer:
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.bind)
         self._transport = transport
+        self.bound = transport.get_extra_info("sockname")[:2]
+        self.ready.set()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.stop)
         self._log(
-            f"mock: bound udp {self.bind[0]}:{self.bind[1]}, target "
+            f"mock: bound udp {self.bound[0]}:{self.bound[1]}, target "
             f"{self.target[0] + ':' + str(self.target[1]) if self.target else 'none'}, "
             f"speed {self.speed}x"
         )

@@ -1,0 +1,170 @@
+"""The mock's UDP edge on real loopback sockets, and the ``avc-lander mock`` command line."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as m
+
+from mav_link.mock.px4_behaviour import MockConfig, MockWorld
+from mav_link.mock.server import MockServer
+from mav_link.mock.vehicle import Disturbances
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class _Collector(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.parser = m.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.msgs: list[Any] = []
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.msgs += [x for x in (self.parser.parse_buffer(data) or []) if x.get_type() != "BAD_DATA"]
+
+
+def _valid(msg: Any, sysid: int = 1, compid: int = 191) -> bytes:
+    tx = m.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    buf: bytes = msg.pack(tx)
+    return buf
+
+
+@pytest.mark.asyncio
+async def test_udp_telemetry_answers_peers_and_counts_malformed_input() -> None:
+    loop = asyncio.get_running_loop()
+    target_t, target = await loop.create_datagram_endpoint(_Collector, local_addr=("127.0.0.1", 0))
+    peer_t, peer = await loop.create_datagram_endpoint(_Collector, local_addr=("127.0.0.1", 0))
+    world = MockWorld(MockConfig(disturbances=Disturbances.none(), start_on_ground=True))
+    server = MockServer(
+        world, ("127.0.0.1", 0), target_t.get_extra_info("sockname")[:2], duration_s=2.0, log=lambda s: None
+    )
+    task = asyncio.create_task(server.run())
+    try:
+        await asyncio.wait_for(server.ready.wait(), 5.0)
+        dest = server.bound
+        good = _valid(m.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        peer_t.sendto(b"\xfd\x09garbage-not-mavlink", dest)
+        peer_t.sendto(bytes(bad_crc), dest)
+        peer_t.sendto(good[:7], dest)  # truncated
+        peer_t.sendto(os.urandom(300), dest)
+        peer_t.sendto(good, dest)  # a real request from a peer that is not the target
+        stats = await asyncio.wait_for(task, 10.0)
+    finally:
+        if not task.done():
+            server.stop()
+            await task
+        target_t.close()
+        peer_t.close()
+    # the peer that talked to the mock got its answer, from system 1 component 1
+    answers = [x for x in peer.msgs if x.get_type() in ("AUTOPILOT_VERSION", "COMMAND_ACK")]
+    assert [x.get_type() for x in answers][:2] == ["AUTOPILOT_VERSION", "COMMAND_ACK"]
+    assert {(x.get_srcSystem(), x.get_srcComponent()) for x in answers} == {(1, 1)}
+    # the target got the full telemetry set from both systems, at PX4's rates
+    c = Counter((x.get_srcSystem(), x.get_type()) for x in target.msgs)
+    assert c[(1, "HEARTBEAT")] >= 2 and c[(2, "HEARTBEAT")] >= 2
+    assert c[(1, "ATTITUDE")] == pytest.approx(100 * stats.sim_time_s, rel=0.1)
+    assert c[(2, "ODOMETRY")] == pytest.approx(30 * stats.sim_time_s, rel=0.1)
+    # one sequence counter per system: on loopback the carrier's seq numbers step by exactly one
+    seqs = [x.get_seq() for x in target.msgs if x.get_srcSystem() == 2]
+    assert len(seqs) > 100
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+    # malformed input was counted, nothing raised, the valid request was handled
+    assert stats.bad_data >= 2
+    assert stats.datagrams_in == 5
+    assert stats.messages_in == 1
+    assert stats.sim_time_s == pytest.approx(2.0, abs=0.01)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _mock_cmd(*extra: str) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", "mock", "--bind-host", "127.0.0.1", *extra]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_streams_and_stops_cleanly_on_signal(sig: signal.Signals) -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(15.0)
+    port = rx.getsockname()[1]
+    proc = subprocess.Popen(
+        _mock_cmd("--bind", str(_free_port()), "--target", f"127.0.0.1:{port}", "--quiet"),
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        data, _ = rx.recvfrom(4096)  # telemetry flows
+        parser = m.MAVLink(None)
+        parser.robust_parsing = True
+        assert any(x.get_type() != "BAD_DATA" for x in parser.parse_buffer(data) or [])
+        time.sleep(0.3)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        rx.close()
+    assert proc.returncode == 0, err
+    assert "mock: stopped" in err and "capacity" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--speed", "0"], "--speed"),
+        (["--scenario", "no-such-scenario"], "no-such-scenario"),
+        (["--hover-thrust", "nan"], "--hover-thrust"),
+        (["--target", "127.0.0.1:99999"], "port"),
+    ],
+)
+def test_cli_bad_input_is_one_clear_error(args: list[str], needle: str) -> None:
+    r = subprocess.run(
+        _mock_cmd("--bind", str(_free_port()), *args), cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_cli_duration_ends_by_itself() -> None:
+    r = subprocess.run(
+        _mock_cmd(
+            "--bind",
+            str(_free_port()),
+            "--target",
+            f"127.0.0.1:{_free_port()}",
+            "--duration",
+            "0.5",
+            "--speed",
+            "2",
+            "--scenario",
+            "paper-1",
+            "--quiet",
+        ),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "sim 0.5 s" in r.stderr
