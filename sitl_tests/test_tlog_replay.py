@@ -61,8 +61,15 @@ class Replay:
     other_events: int = 0
 
 
-@cache
 def replay(name: str, vehicle_id: int = 1, carrier_id: int | None = None) -> Replay:
+    """Decode a log once per configuration (the two-vehicle log always with its carrier, sysid 2)."""
+    if vehicle_id == 1 and carrier_id is None and name == "px4_sih_carrier_and_lander.tlog":
+        carrier_id = 2
+    return _replay(name, vehicle_id, carrier_id)
+
+
+@cache
+def _replay(name: str, vehicle_id: int, carrier_id: int | None) -> Replay:
     dec = Decoder(DecoderConfig(vehicle_system_id=vehicle_id, carrier_system_id=carrier_id))
     records = junk = 0
     out = Replay(0, 0, dec.counters)
