@@ -1,0 +1,246 @@
+"""Typed service configuration (TOML), with defaults that fly the mock.
+
+Every section and key is optional; unknown keys are errors (a typo must not silently fall back to a
+default). A bad value raises :class:`planning.errors.InputError` naming the field, the value and the
+rule, e.g. ``timeouts.vehicle_s = -1: must be > 0``.
+
+Example (all defaults)::
+
+    scenario = "paper-4"          # vehicle params + landing parameters (cone, NFZ, nodes, SCP)
+    [vehicle]  system_id = 1, component_id = 1, hover_thrust = 0.5, motor_curve_k = 0.0
+    [carrier]  system_id = 2, frame = "auto"
+    [rates]    control_hz = 50, replan_hz = 10, heartbeat_hz = 1, status_hz = 1
+    [limits]   max_tilt_deg = 35, planning_margin_n = 0.3
+    [timeouts] vehicle_s = 0.3, carrier_s = 0.5, replan_deadline_s = 0.6, max_replan_failures = 3 ...
+    [mission]  go_around_attempts = 1, go_around_height_m = 1.0, carrier_deviation_m = 0.35 ...
+    [signing]  key_file = ""     # MAVLink 2 signing key (32 bytes, hex or raw); "" = off
+    [faults]   planner_fail_after = -1   # test hook: the worker fails every replan after N
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from planning.errors import InputError
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """PX4 identity and its thrust map (normalized thrust that holds hover, motor curve)."""
+
+    system_id: int = 1
+    component_id: int = 1
+    hover_thrust: float = 0.5
+    motor_curve_k: float = 0.0
+    estimate_hover_thrust: bool = True
+
+
+@dataclass(frozen=True)
+class CarrierConfig:
+    """Carrier identity; ``frame``: "auto" | "local" | "global" (see mav_link.codec.DecoderConfig)."""
+
+    system_id: int = 2
+    frame: str = "auto"
+    model: str = "auto"  # "cv" | "ct" | "auto" (coordinated turn when the turn rate is significant)
+
+
+@dataclass(frozen=True)
+class RatesConfig:
+    """Loop rates (Hz). The control loop ticks on fresh telemetry, at least at ``control_hz``."""
+
+    control_hz: float = 50.0
+    replan_hz: float = 10.0
+    heartbeat_hz: float = 1.0
+    status_hz: float = 1.0
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Setpoint limits (tilt, deg) and the planner's rotor-thrust margin (N per rotor)."""
+
+    max_tilt_deg: float = 35.0
+    max_rate_radps: float = 3.0
+    planning_margin_n: float = 0.3
+
+
+@dataclass(frozen=True)
+class TimeoutsConfig:
+    """Watchdogs (s). ``vehicle_s``: telemetry older -> HOLD; ``carrier_s``: carrier older -> ABORT;
+    ``replan_deadline_s``: a plan later than this is late; ``max_replan_failures`` in a row -> ABORT."""
+
+    vehicle_s: float = 0.3
+    carrier_s: float = 0.5
+    replan_deadline_s: float = 0.6
+    max_replan_failures: int = 3
+    first_plan_s: float = 3.0  # after engagement, no usable plan within this -> ABORT
+    wait_vehicle_s: float = 30.0
+    wait_carrier_s: float = 30.0
+    command_ack_s: float = 1.0
+    planner_start_s: float = 60.0
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Mission thresholds (SI). Touchdown = landed state ON_GROUND (or feet on the pad) with the
+    relative position/velocity within these; disarm only then."""
+
+    stream_before_offboard_s: float = 1.0
+    go_around_attempts: int = 1
+    go_around_height_m: float = 1.0  # above the pad, on top of the scenario's safe height
+    go_around_time_s: float = 2.5
+    carrier_deviation_m: float = 0.35  # carrier off the planned-for path during DESCEND -> ABORT
+    carrier_reacquire_s: float = 3.0  # after a go-around, wait this long for the carrier, then HOLD
+    touchdown_max_offset_m: float = 0.25
+    touchdown_max_rel_speed_mps: float = 0.3
+    touchdown_height_m: float = 0.08  # feet this close above the pad count as contact
+    touchdown_confirm_s: float = 0.3
+    replan_min_remaining_s: float = 0.6
+    hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end
+    final_linger_s: float = 1.0  # keep running this long after a final state (report the aftermath)
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    key_file: str = ""
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    """Test hooks (off by default): the planner worker fails every request after this many."""
+
+    planner_fail_after: int = -1
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    scenario: str = "paper-4"
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    carrier: CarrierConfig = field(default_factory=CarrierConfig)
+    rates: RatesConfig = field(default_factory=RatesConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    timeouts: TimeoutsConfig = field(default_factory=TimeoutsConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
+
+
+# ---------------------------------------------------------------------------------------- rules
+# (section, key) -> (predicate, rule text)
+_Rule = tuple[Any, str]
+_RULES: dict[tuple[str, str], _Rule] = {
+    ("vehicle", "system_id"): (lambda v: 1 <= v <= 255, "must be in 1..255"),
+    ("vehicle", "component_id"): (lambda v: 0 <= v <= 255, "must be in 0..255"),
+    ("vehicle", "hover_thrust"): (lambda v: 0.05 <= v <= 0.95, "must be in [0.05, 0.95]"),
+    ("vehicle", "motor_curve_k"): (lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]"),
+    ("carrier", "system_id"): (lambda v: 1 <= v <= 255, "must be in 1..255"),
+    ("carrier", "frame"): (lambda v: v in ("auto", "local", "global"), 'must be "auto", "local" or "global"'),
+    ("carrier", "model"): (lambda v: v in ("auto", "cv", "ct"), 'must be "auto", "cv" or "ct"'),
+    ("rates", "control_hz"): (lambda v: 20.0 <= v <= 500.0, "must be in [20, 500]"),
+    ("rates", "replan_hz"): (lambda v: 0.5 <= v <= 50.0, "must be in [0.5, 50]"),
+    ("rates", "heartbeat_hz"): (lambda v: 0.2 <= v <= 10.0, "must be in [0.2, 10]"),
+    ("rates", "status_hz"): (lambda v: 0.1 <= v <= 20.0, "must be in [0.1, 20]"),
+    ("limits", "max_tilt_deg"): (lambda v: 5.0 <= v <= 60.0, "must be in [5, 60]"),
+    ("limits", "max_rate_radps"): (lambda v: 0.1 <= v <= 10.0, "must be in [0.1, 10]"),
+    ("limits", "planning_margin_n"): (lambda v: 0.0 <= v <= 2.0, "must be in [0, 2]"),
+    ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
+    ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
+    ("faults", "planner_fail_after"): (lambda v: v >= -1, "must be >= -1 (-1 = off)"),
+}
+_POSITIVE_SECTIONS = ("timeouts", "mission")  # every float there must be > 0 (unless ruled above)
+
+
+def _check_value(section: str, key: str, value: Any, expected: type) -> Any:
+    name = f"{section}.{key}" if section else key
+    if expected is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"{name} = {value!r}: must be true or false")
+        return value
+    if expected is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{name} = {value!r}: must be an integer")
+    elif expected is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(f"{name} = {value!r}: must be a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise InputError(f"{name} = {value!r}: must be finite")
+    elif expected is str and not isinstance(value, str):
+        raise InputError(f"{name} = {value!r}: must be a string")
+    rule = _RULES.get((section, key))
+    if rule is not None:
+        pred, text = rule
+        if not pred(value):
+            raise InputError(f"{name} = {value!r}: {text}")
+    elif section in _POSITIVE_SECTIONS and expected in (int, float) and not value > 0:
+        raise InputError(f"{name} = {value!r}: must be > 0")
+    return value
+
+
+def _build(cls: Any, section: str, data: Any) -> Any:
+    if not isinstance(data, dict):
+        raise InputError(f"[{section}] must be a table, got {data!r}")
+    known = {f.name: f for f in fields(cls)}
+    for k in data:
+        if k not in known:
+            raise InputError(f"{section}.{k}: unknown key (known: {', '.join(sorted(known))})")
+    kw = {}
+    for k, v in data.items():
+        kw[k] = _check_value(section, k, v, type(getattr(cls(), k)))
+    return cls(**kw)
+
+
+_SECTIONS: dict[str, Any] = {
+    "vehicle": VehicleConfig,
+    "carrier": CarrierConfig,
+    "rates": RatesConfig,
+    "limits": LimitsConfig,
+    "timeouts": TimeoutsConfig,
+    "mission": MissionConfig,
+    "signing": SigningConfig,
+    "faults": FaultsConfig,
+}
+
+
+def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
+    """Validate a parsed TOML document into a :class:`ServiceConfig` (InputError on any fault)."""
+    kw: dict[str, Any] = {}
+    for k, v in data.items():
+        if k == "scenario":
+            if not isinstance(v, str) or not v:
+                raise InputError(f"scenario = {v!r}: must be a scenario name or TOML path")
+            kw["scenario"] = v
+        elif k in _SECTIONS:
+            kw[k] = _build(_SECTIONS[k], k, v)
+        else:
+            raise InputError(f"{k}: unknown key (known: scenario, {', '.join(_SECTIONS)})")
+    cfg = ServiceConfig(**kw)
+    if cfg.vehicle.system_id == cfg.carrier.system_id:
+        raise InputError(f"carrier.system_id = {cfg.carrier.system_id}: must differ from vehicle.system_id")
+    return cfg
+
+
+def load_config(path: str | Path | None) -> ServiceConfig:
+    """Read ``path`` (TOML) or return the defaults when None."""
+    if path is None:
+        return ServiceConfig()
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"config file {p} does not exist")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"config file {p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"config file {p}: not UTF-8 text") from None
+    return config_from_dict(data)
+
+
+def with_overrides(cfg: ServiceConfig, **changes: Any) -> ServiceConfig:
+    """Copy with top-level fields replaced (e.g. ``vehicle=...``)."""
+    from dataclasses import replace
+
+    return replace(cfg, **changes)

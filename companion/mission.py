@@ -1,0 +1,359 @@
+"""Mission state machine (sans-I/O): typed observations in, typed actions out.
+
+::
+
+    WAIT_VEHICLE -> WAIT_CARRIER -> READY -(engaged: OFFBOARD)-> APPROACH -> DESCEND -> TOUCHDOWN
+        -> DISARM -> LANDED
+    faults while landing -> ABORT -> GO_AROUND (bounded attempts) -> APPROACH ...   or   -> HOLD
+    vehicle telemetry lost -> HOLD (request PX4 hold, stop streaming)
+    PX4 leaves OFFBOARD while engaged -> PILOT (stop commanding at once, never re-engage)
+
+Final states: LANDED ("landed"), HOLD ("holding"), PILOT ("aborted").
+
+The service calls :meth:`Mission.step` once per control tick with an :class:`Observation` (facts it
+measured: ages, modes, relative state, watchdog results) and executes the returned actions; what to
+stream (:attr:`Mission.stream`) follows from the state. Engagement: with ``auto_start`` the mission
+asks to arm and to switch to OFFBOARD once the setpoint stream has run long enough; without it, it
+streams a hold-here setpoint while armed and airborne and starts when PX4 reports OFFBOARD.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from companion.safety import Fault
+from planning.model import FloatArray
+
+
+class State(Enum):
+    WAIT_VEHICLE = "WAIT_VEHICLE"
+    WAIT_CARRIER = "WAIT_CARRIER"
+    READY = "READY"
+    APPROACH = "APPROACH"
+    DESCEND = "DESCEND"
+    TOUCHDOWN = "TOUCHDOWN"
+    DISARM = "DISARM"
+    LANDED = "LANDED"
+    ABORT = "ABORT"
+    GO_AROUND = "GO_AROUND"
+    HOLD = "HOLD"
+    PILOT = "PILOT"
+
+
+FINAL_STATE_NAMES = {State.LANDED: "landed", State.HOLD: "holding", State.PILOT: "aborted"}
+ENGAGED = frozenset({State.APPROACH, State.DESCEND, State.TOUCHDOWN, State.GO_AROUND, State.ABORT})
+LANDING = frozenset({State.APPROACH, State.DESCEND})
+
+
+class Stream(Enum):
+    """What the setpoint stream carries in a state."""
+
+    NONE = "none"  # nothing (not streaming)
+    HOLD = "hold"  # hold the current position (NMPC on a hover plan)
+    PLAN = "plan"  # NMPC on the latest landing plan
+    GO_AROUND = "go_around"  # NMPC on the go-around plan
+    IDLE = "idle"  # level attitude, minimum thrust (on the pad or on the ground)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the service knows at ``t_s`` (its clock). Relative state = vehicle - pad (ENU)."""
+
+    t_s: float
+    vehicle_fresh: bool
+    armed: bool
+    offboard: bool
+    in_air: bool
+    on_ground: bool
+    carrier_ready: bool
+    planner_ready: bool
+    has_landing_plan: bool
+    inside_cone: bool
+    touchdown_safe: bool
+    touchdown_reason: str = ""
+    near_go_around_target: bool = False
+    faults: frozenset[Fault] = frozenset()
+    rel_pos_m: FloatArray | None = None
+
+
+# ----------------------------------------------------------------------------- actions
+@dataclass(frozen=True)
+class RequestArm:
+    pass
+
+
+@dataclass(frozen=True)
+class RequestOffboard:
+    pass
+
+
+@dataclass(frozen=True)
+class RequestHold:
+    pass
+
+
+@dataclass(frozen=True)
+class RequestDisarm:
+    pass
+
+
+@dataclass(frozen=True)
+class StartLanding:
+    """Plan afresh from the current state (no warm start) and track it when it arrives."""
+
+
+@dataclass(frozen=True)
+class StartGoAround:
+    """Climb to a safe point above the carrier's predicted position."""
+
+    attempt: int
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    """A failsafe decision (reported in ``failsafes``)."""
+
+    fault: Fault
+    decision: str
+
+
+@dataclass(frozen=True)
+class Transition:
+    old: State
+    new: State
+    why: str
+
+
+Action = (
+    RequestArm
+    | RequestOffboard
+    | RequestHold
+    | RequestDisarm
+    | StartLanding
+    | StartGoAround
+    | Failsafe
+    | Transition
+)
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    auto_start: bool = False
+    stream_before_offboard_s: float = 1.0
+    go_around_attempts: int = 1
+    go_around_min_s: float = 1.5
+    carrier_reacquire_s: float = 3.0
+    first_plan_s: float = 3.0
+    command_retry_s: float = 1.0
+    max_command_tries: int = 5
+    touchdown_unsafe_s: float = 5.0  # on the pad but unsafe to disarm this long -> HOLD
+
+
+@dataclass
+class Mission:
+    """The state machine. ``history``: every transition with its time and reason."""
+
+    config: MissionSettings = field(default_factory=MissionSettings)
+    state: State = State.WAIT_VEHICLE
+    entered_s: float = 0.0
+    go_arounds: int = 0
+    history: list[tuple[float, Transition]] = field(default_factory=list)
+    _last_cmd_s: dict[str, float] = field(default_factory=dict)
+    _cmd_tries: dict[str, int] = field(default_factory=dict)
+    _ready_stream_since: float | None = None
+    _reached_target_s: float | None = None
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def stream(self) -> Stream:
+        return _STREAM[self.state]
+
+    @property
+    def final(self) -> bool:
+        return self.state in FINAL_STATE_NAMES
+
+    @property
+    def final_state_name(self) -> str | None:
+        return FINAL_STATE_NAMES.get(self.state)
+
+    @property
+    def engaged(self) -> bool:
+        return self.state in ENGAGED
+
+    # ------------------------------------------------------------------ helpers
+    def _go(self, new: State, t: float, why: str, out: list[Action]) -> None:
+        tr = Transition(self.state, new, why)
+        self.history.append((t, tr))
+        out.append(tr)
+        self.state = new
+        self.entered_s = t
+        self._last_cmd_s.clear()
+        self._cmd_tries.clear()
+        if new == State.GO_AROUND:
+            self._reached_target_s = None
+
+    def _command(self, name: str, action: Action, t: float, out: list[Action]) -> None:
+        """Issue ``action`` now and then every ``command_retry_s`` (bounded tries)."""
+        last = self._last_cmd_s.get(name, -math.inf)
+        tries = self._cmd_tries.get(name, 0)
+        if t - last >= self.config.command_retry_s and tries < self.config.max_command_tries:
+            self._last_cmd_s[name] = t
+            self._cmd_tries[name] = tries + 1
+            out.append(action)
+
+    def _abort(self, fault: Fault, t: float, out: list[Action]) -> None:
+        self._go(State.ABORT, t, fault.value, out)
+        if self.go_arounds < self.config.go_around_attempts:
+            self.go_arounds += 1
+            out.append(Failsafe(fault, f"go-around {self.go_arounds}/{self.config.go_around_attempts}"))
+            self._go(State.GO_AROUND, t, f"go-around attempt {self.go_arounds}", out)
+            out.append(StartGoAround(self.go_arounds))
+        else:
+            out.append(Failsafe(fault, "hold (no go-around left)"))
+            self._go(State.HOLD, t, "no go-around attempts left", out)
+            out.append(RequestHold())
+            self._last_cmd_s["hold"] = t
+            self._cmd_tries["hold"] = 1
+
+    def _hold_now(self, fault: Fault, t: float, out: list[Action]) -> None:
+        out.append(Failsafe(fault, "request HOLD, stop streaming"))
+        self._go(State.HOLD, t, fault.value, out)
+        out.append(RequestHold())
+        self._last_cmd_s["hold"] = t
+        self._cmd_tries["hold"] = 1
+
+    # ------------------------------------------------------------------ step
+    def step(self, obs: Observation) -> list[Action]:
+        """Advance on one observation; returns the actions to carry out (in order)."""
+        out: list[Action] = []
+        t = obs.t_s
+        s = self.state
+        c = self.config
+        if s in (State.LANDED, State.PILOT):
+            return out
+        if s == State.HOLD:
+            if obs.vehicle_fresh and obs.offboard:
+                self._command("hold", RequestHold(), t, out)  # our HOLD request not taken yet
+            return out
+        if s == State.DISARM:
+            if obs.vehicle_fresh and not obs.armed:
+                self._go(State.LANDED, t, "disarmed on the pad", out)
+            else:
+                self._command("disarm", RequestDisarm(), t, out)
+            return out
+
+        # --- failsafes that take precedence in engaged states
+        if s in ENGAGED:
+            if Fault.VEHICLE_STALE in obs.faults:
+                self._hold_now(Fault.VEHICLE_STALE, t, out)
+                return out
+            if not obs.offboard:
+                out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))
+                self._go(State.PILOT, t, "PX4 left OFFBOARD", out)
+                return out
+        if s in LANDING:
+            for f in (Fault.CARRIER_STALE, Fault.REPLAN_FAILURES):
+                if f in obs.faults:
+                    self._abort(f, t, out)
+                    return out
+            if s == State.DESCEND and Fault.CARRIER_DEVIATION in obs.faults:
+                self._abort(Fault.CARRIER_DEVIATION, t, out)
+                return out
+            if s == State.APPROACH and not obs.has_landing_plan and t - self.entered_s > c.first_plan_s:
+                self._abort(Fault.FIRST_PLAN_TIMEOUT, t, out)
+                return out
+
+        # --- progression
+        if s == State.WAIT_VEHICLE:
+            if obs.vehicle_fresh:
+                self._go(State.WAIT_CARRIER, t, "vehicle telemetry", out)
+        elif s == State.WAIT_CARRIER:
+            if not obs.vehicle_fresh:
+                self._go(State.WAIT_VEHICLE, t, "vehicle telemetry lost", out)
+            elif obs.carrier_ready:
+                self._go(State.READY, t, "carrier estimate", out)
+                self._ready_stream_since = t
+        elif s == State.READY:
+            self._ready(obs, out)
+        elif s == State.APPROACH:
+            if obs.inside_cone and obs.has_landing_plan:
+                self._go(State.DESCEND, t, "inside the landing cone", out)
+            elif obs.on_ground:
+                self._go(State.TOUCHDOWN, t, "landed state ON_GROUND", out)
+        elif s == State.DESCEND:
+            if obs.on_ground:
+                self._go(State.TOUCHDOWN, t, "landed state ON_GROUND", out)
+        elif s == State.TOUCHDOWN:
+            if obs.touchdown_safe:
+                self._go(State.DISARM, t, "touchdown confirmed, relative state safe", out)
+                self._command("disarm", RequestDisarm(), t, out)
+            elif obs.in_air and not obs.on_ground:
+                self._abort(Fault.CARRIER_DEVIATION, t, out)  # bounced off / lost the pad
+            elif t - self.entered_s > c.touchdown_unsafe_s:
+                out.append(Failsafe(Fault.CARRIER_DEVIATION, f"unsafe to disarm: {obs.touchdown_reason}"))
+                self._go(State.HOLD, t, "touchdown never became safe", out)
+                out.append(RequestHold())
+        elif s == State.GO_AROUND:
+            self._go_around(obs, out)
+        return out
+
+    def _go_around(self, obs: Observation, out: list[Action]) -> None:
+        t = obs.t_s
+        c = self.config
+        if not (obs.near_go_around_target and t - self.entered_s >= c.go_around_min_s):
+            return
+        if self._reached_target_s is None:
+            self._reached_target_s = t
+        if obs.carrier_ready and Fault.CARRIER_STALE not in obs.faults:
+            self._go(State.APPROACH, t, "re-approach after go-around", out)
+            out.append(StartLanding())
+        elif t - self._reached_target_s > c.carrier_reacquire_s:
+            out.append(Failsafe(Fault.CARRIER_STALE, "hold (carrier not reacquired)"))
+            self._go(State.HOLD, t, "carrier not reacquired after go-around", out)
+            out.append(RequestHold())
+
+    def _ready(self, obs: Observation, out: list[Action]) -> None:
+        t = obs.t_s
+        c = self.config
+        if not obs.vehicle_fresh:
+            self._go(State.WAIT_VEHICLE, t, "vehicle telemetry lost", out)
+            return
+        if not obs.carrier_ready:
+            self._go(State.WAIT_CARRIER, t, "carrier estimate lost", out)
+            return
+        if self._ready_stream_since is None:
+            self._ready_stream_since = t
+        engage_ok = obs.planner_ready and obs.armed and obs.in_air
+        if obs.offboard and engage_ok:
+            self._go(State.APPROACH, t, "OFFBOARD: landing starts", out)
+            out.append(StartLanding())
+            return
+        if not c.auto_start:
+            return
+        if not obs.armed:
+            self._command("arm", RequestArm(), t, out)
+        elif (
+            obs.planner_ready
+            and obs.in_air
+            and not obs.offboard
+            and t - self._ready_stream_since >= c.stream_before_offboard_s
+        ):
+            self._command("offboard", RequestOffboard(), t, out)
+
+
+_STREAM = {
+    State.WAIT_VEHICLE: Stream.NONE,
+    State.WAIT_CARRIER: Stream.NONE,
+    State.READY: Stream.HOLD,
+    State.APPROACH: Stream.PLAN,
+    State.DESCEND: Stream.PLAN,
+    State.TOUCHDOWN: Stream.IDLE,
+    State.DISARM: Stream.IDLE,
+    State.LANDED: Stream.NONE,
+    State.ABORT: Stream.HOLD,
+    State.GO_AROUND: Stream.GO_AROUND,
+    State.HOLD: Stream.NONE,
+    State.PILOT: Stream.NONE,
+}

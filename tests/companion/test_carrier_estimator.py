@@ -1,0 +1,140 @@
+"""Carrier estimator: CV and CT tracks, latency compensation via timestamps, gating, pickling."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from companion.carrier_estimator import CarrierEstimator, CarrierFilterConfig, CarrierPrediction
+from planning.carrier import CircleCarrier, ConstantVelocityCarrier
+
+
+def feed(
+    est: CarrierEstimator,
+    motion,
+    t_end: float,
+    rng: np.random.Generator,
+    *,
+    hz: float = 30.0,
+    delay=lambda rng: 0.0,
+    pos_noise: float = 0.01,
+    vel_noise: float = 0.02,
+    boot0_s: float = 100.0,
+) -> None:
+    """Samples taken at t on the carrier (boot clock t + boot0), received at t + delay."""
+    for k in range(int(t_end * hz) + 1):
+        t = k / hz
+        p = motion.position_m(t) + rng.normal(0, pos_noise, 3)
+        v = motion.velocity_mps(t) + rng.normal(0, vel_noise, 3)
+        est.update(t + delay(rng), p, v, time_boot_ms=round((t + boot0_s) * 1000))
+
+
+def test_prediction_equals_the_circle_it_describes() -> None:
+    c = CircleCarrier((1.0, 0.0, 0.5), 1.0, 1.0, 0.3, 1)
+    t0 = 2.0
+    pred = CarrierPrediction(t0, tuple(c.position_m(t0)), tuple(c.velocity_mps(t0)), omega_radps=1.0)
+    for t in (2.0, 2.7, 4.0, 6.5):
+        np.testing.assert_allclose(pred.position_m(t), c.position_m(t), atol=1e-12)
+        np.testing.assert_allclose(pred.velocity_mps(t), c.velocity_mps(t), atol=1e-12)
+        np.testing.assert_allclose(pred.acceleration_mps2(t), c.acceleration_mps2(t), atol=1e-12)
+    cv = CarrierPrediction(0.0, (1.0, 2.0, 3.0), (0.5, -0.5, 0.1))
+    np.testing.assert_allclose(cv.position_m(2.0), [2.0, 1.0, 3.2])
+    np.testing.assert_allclose(cv.acceleration_mps2(2.0), 0.0)
+
+
+def test_constant_velocity_track() -> None:
+    motion = ConstantVelocityCarrier((0.0, 0.0, 2.0), (1.5, -0.5, 0.0))
+    est = CarrierEstimator()
+    feed(est, motion, 3.0, np.random.default_rng(1))
+    pred = est.prediction()
+    assert not est.turn_used()  # a straight line is not mistaken for a turn
+    for dt in (0.0, 1.0, 3.0):
+        t = 3.0 + dt
+        assert np.linalg.norm(pred.position_m(t) - motion.position_m(t)) < 0.03 + 0.02 * dt
+    assert np.sqrt(np.mean(np.square(est.stats.residual_pos_m))) < 0.05
+
+
+def test_coordinated_turn_beats_constant_velocity_on_the_circle() -> None:
+    motion = CircleCarrier((1.0, 0.0, 0.5), 1.0, 1.0, 0.0, 1)  # paper-4: 1 m/s on a 1 m circle
+    rng = np.random.default_rng(2)
+    auto = CarrierEstimator()
+    cv = CarrierEstimator(CarrierFilterConfig(model="cv"))
+    feed(auto, motion, 4.0, rng)
+    feed(cv, motion, 4.0, np.random.default_rng(2))
+    assert auto.turn_used() and auto.turn_rate_radps == pytest.approx(1.0, abs=0.1)
+    t = 4.0 + 2.0
+    err_ct = np.linalg.norm(auto.prediction().position_m(t) - motion.position_m(t))
+    err_cv = np.linalg.norm(cv.prediction().position_m(t) - motion.position_m(t))
+    assert err_ct < 0.25, err_ct
+    assert err_cv > 1.0  # 2 s ahead on a 1 m circle a straight line is far off
+    assert err_ct < 0.2 * err_cv
+
+
+def test_latency_compensated_with_timestamps() -> None:
+    """Samples received 80-120 ms late (jitter): the track is placed at the send times."""
+    motion = ConstantVelocityCarrier((0.0, 0.0, 1.0), (2.0, 0.0, 0.0))
+    est = CarrierEstimator()
+    feed(
+        est,
+        motion,
+        3.0,
+        np.random.default_rng(3),
+        delay=lambda r: 0.08 + r.uniform(0.0, 0.04),
+        pos_noise=0.0,
+        vel_noise=0.0,
+    )
+    # the filter time is the send time on our clock, offset by the smallest delay seen (~0.08 s)
+    assert est.t_s == pytest.approx(3.0 + 0.08, abs=0.01)
+    pred = est.prediction()
+    # at "now" on our clock the prediction is where the carrier was ~the minimum delay ago, and
+    # crucially it is not shifted by the jitter: error well below 2 m/s * 40 ms
+    now = 3.0 + 0.12
+    err = float(np.linalg.norm(pred.position_m(now) - motion.position_m(now - 0.08)))
+    assert err < 0.04
+    # without timestamps the jitter shows up in the residuals
+    est2 = CarrierEstimator()
+    rng = np.random.default_rng(3)
+    for k in range(91):
+        t = k / 30
+        est2.update(t + 0.08 + rng.uniform(0, 0.04), motion.position_m(t), motion.velocity_mps(t), 0)
+    assert np.mean(est2.stats.residual_pos_m[10:]) > 2.0 * np.mean(est.stats.residual_pos_m[10:])
+
+
+def test_outliers_duplicates_stale_and_reset() -> None:
+    motion = ConstantVelocityCarrier((0.0, 0.0, 1.0), (1.0, 0.0, 0.0))
+    est = CarrierEstimator(CarrierFilterConfig(reset_after_rejects=4))
+    feed(est, motion, 1.0, np.random.default_rng(4), boot0_s=0.0)
+    n = est.stats.updates
+    # one wild sample is gated out
+    assert not est.update(1.05, np.array([10.0, 0, 1]), np.array([1.0, 0, 0]), 1050)
+    assert est.stats.rejected_outliers == 1 and est.stats.updates == n
+    # a repeated boot time (same sample via another message) is a duplicate
+    assert not est.update(1.06, motion.position_m(1.0), motion.velocity_mps(1.0), 1000)
+    assert est.stats.duplicates == 1
+    # older than the filter: stale
+    assert not est.update(1.07, motion.position_m(0.5), motion.velocity_mps(0.5), 500)
+    assert est.stats.rejected_stale == 1
+    # non-finite never enters
+    assert not est.update(1.08, np.array([np.nan, 0, 0]), np.zeros(3), 1080)
+    assert np.all(np.isfinite(est.s))
+    # the carrier really moved (frame change): after 4 consistent rejections the filter restarts there
+    for k in range(4):
+        est.update(1.1 + 0.03 * k, np.array([20.0, 0, 1]), np.array([1.0, 0, 0]), 1100 + 30 * k)
+    assert est.stats.resets == 1
+    assert est.prediction().position_m(est.t_s)[0] == pytest.approx(20.0, abs=0.05)
+
+
+def test_prediction_pickles_and_estimator_ages() -> None:
+    est = CarrierEstimator()
+    with pytest.raises(RuntimeError):
+        est.prediction()
+    assert est.age_s(5.0) == math.inf
+    est.update(1.0, np.array([1.0, 2, 3]), np.zeros(3), 0)
+    assert est.age_s(1.4) == pytest.approx(0.4)
+    pred = est.prediction()
+    back = pickle.loads(pickle.dumps(pred))
+    assert back == pred
+    np.testing.assert_allclose(back.position_m(3.0), [1.0, 2.0, 3.0])

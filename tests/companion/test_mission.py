@@ -1,0 +1,215 @@
+"""Mission state machine: the happy path, engagement rules and every failsafe transition."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from companion.mission import (
+    Failsafe,
+    Mission,
+    MissionSettings,
+    Observation,
+    RequestArm,
+    RequestDisarm,
+    RequestHold,
+    RequestOffboard,
+    StartGoAround,
+    StartLanding,
+    State,
+    Stream,
+)
+from companion.safety import Fault
+
+BASE = Observation(
+    t_s=0.0,
+    vehicle_fresh=True,
+    armed=True,
+    offboard=False,
+    in_air=True,
+    on_ground=False,
+    carrier_ready=True,
+    planner_ready=True,
+    has_landing_plan=False,
+    inside_cone=False,
+    touchdown_safe=False,
+)
+
+
+def kinds(actions: list) -> list[type]:
+    return [type(a) for a in actions]
+
+
+def to_ready(m: Mission) -> None:
+    m.step(replace(BASE, t_s=0.0, carrier_ready=False))
+    assert m.state == State.WAIT_CARRIER and m.stream == Stream.NONE
+    m.step(replace(BASE, t_s=0.1))
+    assert m.state == State.READY and m.stream == Stream.HOLD
+
+
+def engaged(m: Mission, t: float = 2.0) -> None:
+    to_ready(m)
+    acts = m.step(replace(BASE, t_s=t, offboard=True))
+    assert m.state == State.APPROACH and StartLanding in kinds(acts)
+
+
+def test_happy_path_with_auto_start() -> None:
+    m = Mission(MissionSettings(auto_start=True, stream_before_offboard_s=1.0))
+    to_ready(m)
+    # disarmed: asks to arm, retried at most once per second
+    assert RequestArm in kinds(m.step(replace(BASE, t_s=0.2, armed=False)))
+    assert RequestArm not in kinds(m.step(replace(BASE, t_s=0.5, armed=False)))
+    assert RequestArm in kinds(m.step(replace(BASE, t_s=1.3, armed=False)))
+    # armed, but the stream has not run 1 s yet since READY (t=0.1): no OFFBOARD request
+    assert RequestOffboard not in kinds(m.step(replace(BASE, t_s=1.0)))
+    assert RequestOffboard in kinds(m.step(replace(BASE, t_s=1.2)))
+    acts = m.step(replace(BASE, t_s=1.4, offboard=True))
+    assert m.state == State.APPROACH and StartLanding in kinds(acts) and m.stream == Stream.PLAN
+    m.step(replace(BASE, t_s=2.0, offboard=True, has_landing_plan=True))
+    assert m.state == State.APPROACH
+    m.step(replace(BASE, t_s=3.0, offboard=True, has_landing_plan=True, inside_cone=True))
+    assert m.state == State.DESCEND
+    m.step(replace(BASE, t_s=4.0, offboard=True, has_landing_plan=True, on_ground=True, in_air=False))
+    assert m.state == State.TOUCHDOWN and m.stream == Stream.IDLE
+    acts = m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True, in_air=False, touchdown_safe=True))
+    assert m.state == State.DISARM and RequestDisarm in kinds(acts)
+    m.step(replace(BASE, t_s=5.0, offboard=True, on_ground=True, in_air=False, armed=False))
+    assert m.state == State.LANDED and m.final and m.final_state_name == "landed"
+    assert m.stream == Stream.NONE
+    assert [h[1].new for h in m.history][-3:] == [State.TOUCHDOWN, State.DISARM, State.LANDED]
+
+
+def test_without_auto_start_waits_for_the_pilot() -> None:
+    m = Mission(MissionSettings(auto_start=False))
+    to_ready(m)
+    for t in (1.0, 5.0, 20.0):
+        acts = m.step(replace(BASE, t_s=t))
+        assert not any(isinstance(a, RequestArm | RequestOffboard) for a in acts)
+        assert m.state == State.READY and m.stream == Stream.HOLD
+    m.step(replace(BASE, t_s=21.0, offboard=True))
+    assert m.state == State.APPROACH
+
+
+def test_no_engagement_on_the_ground_or_before_the_planner() -> None:
+    m = Mission(MissionSettings(auto_start=True))
+    to_ready(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, in_air=False, on_ground=True))
+    assert m.state == State.READY
+    assert RequestOffboard not in kinds(m.step(replace(BASE, t_s=4.0, planner_ready=False)))
+    m.step(replace(BASE, t_s=5.0, offboard=True, planner_ready=False))
+    assert m.state == State.READY
+
+
+def test_vehicle_stale_while_engaged_requests_hold() -> None:
+    m = Mission()
+    engaged(m)
+    acts = m.step(
+        replace(BASE, t_s=3.0, offboard=True, vehicle_fresh=False, faults=frozenset({Fault.VEHICLE_STALE}))
+    )
+    assert m.state == State.HOLD and m.stream == Stream.NONE and m.final_state_name == "holding"
+    assert RequestHold in kinds(acts)
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.VEHICLE_STALE for a in acts)
+    # still in OFFBOARD once the link is back: HOLD is requested again (retry), never streaming
+    assert RequestHold in kinds(m.step(replace(BASE, t_s=4.5, offboard=True)))
+    assert m.state == State.HOLD and m.stream == Stream.NONE
+
+
+def test_vehicle_stale_before_engagement_only_waits() -> None:
+    m = Mission()
+    to_ready(m)
+    acts = m.step(replace(BASE, t_s=1.0, vehicle_fresh=False, faults=frozenset({Fault.VEHICLE_STALE})))
+    assert m.state == State.WAIT_VEHICLE and RequestHold not in kinds(acts)
+
+
+def test_leaving_offboard_stops_commanding_forever() -> None:
+    m = Mission(MissionSettings(auto_start=True))
+    engaged(m)
+    acts = m.step(replace(BASE, t_s=3.0, offboard=False, has_landing_plan=True))
+    assert m.state == State.PILOT and m.stream == Stream.NONE and m.final_state_name == "aborted"
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.PILOT_OVERRIDE for a in acts)
+    for t in (4.0, 10.0):  # never asks for OFFBOARD (or anything) again
+        assert m.step(replace(BASE, t_s=t)) == []
+
+
+def test_carrier_faults_go_around_then_hold() -> None:
+    m = Mission(MissionSettings(go_around_attempts=1, go_around_min_s=1.0, carrier_reacquire_s=2.0))
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, has_landing_plan=True, inside_cone=True))
+    assert m.state == State.DESCEND
+    acts = m.step(
+        replace(
+            BASE, t_s=3.0, offboard=True, has_landing_plan=True, faults=frozenset({Fault.CARRIER_DEVIATION})
+        )
+    )
+    assert m.state == State.GO_AROUND and StartGoAround in kinds(acts) and m.stream == Stream.GO_AROUND
+    assert [h[1].new for h in m.history][-2:] == [State.ABORT, State.GO_AROUND]
+    # target reached too early: keeps climbing; then carrier fine: re-approach
+    m.step(replace(BASE, t_s=3.5, offboard=True, near_go_around_target=True))
+    assert m.state == State.GO_AROUND
+    acts = m.step(replace(BASE, t_s=4.1, offboard=True, near_go_around_target=True))
+    assert m.state == State.APPROACH and StartLanding in kinds(acts)
+    # second fault: no attempts left -> HOLD
+    acts = m.step(
+        replace(BASE, t_s=5.0, offboard=True, has_landing_plan=True, faults=frozenset({Fault.CARRIER_STALE}))
+    )
+    assert m.state == State.HOLD and RequestHold in kinds(acts)
+
+
+def test_deviation_only_matters_in_descent() -> None:
+    m = Mission()
+    engaged(m)
+    m.step(
+        replace(
+            BASE, t_s=2.5, offboard=True, has_landing_plan=True, faults=frozenset({Fault.CARRIER_DEVIATION})
+        )
+    )
+    assert m.state == State.APPROACH
+
+
+def test_replan_failures_and_missing_first_plan_abort() -> None:
+    m = Mission(MissionSettings(go_around_attempts=0))
+    engaged(m)
+    m.step(
+        replace(
+            BASE, t_s=2.5, offboard=True, has_landing_plan=True, faults=frozenset({Fault.REPLAN_FAILURES})
+        )
+    )
+    assert m.state == State.HOLD
+    m2 = Mission(MissionSettings(go_around_attempts=0, first_plan_s=3.0))
+    engaged(m2, t=2.0)
+    m2.step(replace(BASE, t_s=4.9, offboard=True))
+    assert m2.state == State.APPROACH
+    acts = m2.step(replace(BASE, t_s=5.1, offboard=True))
+    assert m2.state == State.HOLD
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.FIRST_PLAN_TIMEOUT for a in acts)
+
+
+def test_go_around_without_carrier_ends_in_hold() -> None:
+    m = Mission(MissionSettings(go_around_attempts=2, go_around_min_s=0.5, carrier_reacquire_s=1.0))
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, faults=frozenset({Fault.CARRIER_STALE})))
+    assert m.state == State.GO_AROUND
+    lost = replace(
+        BASE,
+        offboard=True,
+        carrier_ready=False,
+        near_go_around_target=True,
+        faults=frozenset({Fault.CARRIER_STALE}),
+    )
+    m.step(replace(lost, t_s=3.5))
+    assert m.state == State.GO_AROUND
+    m.step(replace(lost, t_s=4.6))
+    assert m.state == State.HOLD
+
+
+def test_touchdown_waits_for_safe_then_disarms_with_retries() -> None:
+    m = Mission(MissionSettings(touchdown_unsafe_s=5.0))
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, in_air=False))
+    assert m.state == State.TOUCHDOWN
+    m.step(replace(BASE, t_s=3.5, offboard=True, on_ground=True, in_air=False, touchdown_reason="fast"))
+    assert m.state == State.TOUCHDOWN  # not safe yet: no disarm
+    acts = m.step(replace(BASE, t_s=4.0, offboard=True, on_ground=True, in_air=False, touchdown_safe=True))
+    assert RequestDisarm in kinds(acts)
+    assert RequestDisarm not in kinds(m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True)))
+    assert RequestDisarm in kinds(m.step(replace(BASE, t_s=5.1, offboard=True, on_ground=True)))
+    assert m.state == State.DISARM
