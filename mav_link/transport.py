@@ -272,7 +272,8 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class UdpLink(_LinkBase):
-    """UDP endpoint. ``udpin``: bind, learn the peer from the first datagram, reply to it.
+    """UDP endpoint. ``udpin``: bind, learn the peer from the first datagram holding an accepted
+    message, reply to it (like PX4's onboard link, it then stays).
     ``udpout``: send to the given address from an ephemeral port, receive the replies."""
 
     def __init__(self, spec: ConnectionSpec, **kw: Any):
@@ -308,9 +309,12 @@ class UdpLink(_LinkBase):
         return None if self.peer is None else f"{self.peer[0]}:{self.peer[1]}"
 
     def _on_datagram(self, data: bytes, addr: tuple[Any, int]) -> None:
-        if self.peer is None:
-            self.peer = (str(addr[0]), int(addr[1]))
+        applied = self.decoder.counters.applied
         self._ingest(data, time.monotonic())
+        # learn the peer from the first datagram that carried a message we accepted (so junk,
+        # foreign ids or, with signing, unsigned intruders cannot capture the reply address)
+        if self.peer is None and self.decoder.counters.applied > applied:
+            self.peer = (str(addr[0]), int(addr[1]))
 
     def _transmit(self, data: bytes) -> bool:
         if self._transport is None or self._transport.is_closing():

@@ -192,15 +192,21 @@ async def test_signing_rejects_unsigned_intruder() -> None:
     intruder = await raw_socket()
     try:
         target = link.local_address
+        # the intruder speaks first: it must not become the peer we reply to
+        intruder.sendto(Px4Packer(1).heartbeat(), target)
+        await until(lambda: link.counters().datagrams_in == 1)
+        assert link.counters().peer is None
         px4.send(px4.packer.local_position_ned(1, 2, -3), target)
         await until(lambda: link.vehicle is not None)
+        assert px4.transport is not None
+        assert link.peer == tuple(px4.transport.get_extra_info("sockname")[:2])
         # unsigned spoof of PX4's own system id, and a wrongly signed one, from another socket
         intruder.sendto(Px4Packer(1).local_position_ned(50, 50, 50), target)
         wrong = Px4Packer(1, signing_key=bytes(32))
         intruder.sendto(wrong.local_position_ned(60, 60, 60), target)
-        await until(lambda: link.counters().datagrams_in == 3)
+        await until(lambda: link.counters().datagrams_in == 4)
         c = link.counters().decoder
-        assert c.bad_signature == 2 and c.decoded == 1
+        assert c.bad_signature == 3 and c.decoded == 1
         st = link.vehicle
         assert st is not None and np.allclose(arr(st.pos_enu_m), [2, 1, 3])
         # our outgoing messages are signed and verify with the key
