@@ -13,6 +13,7 @@ quaternion, ...) count as ``rejected_values`` and never reach a state.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -185,9 +186,17 @@ class Decoder:
     ``feed_stream`` for serial chunks (partial frames wait for more bytes).
     """
 
-    def __init__(self, config: DecoderConfig | None = None, signing_key: bytes | None = None):
+    def __init__(
+        self,
+        config: DecoderConfig | None = None,
+        signing_key: bytes | None = None,
+        on_message: Callable[[MAVLinkMessage, float], None] | None = None,
+    ):
+        """``on_message(msg, now_s)``: optional tap shown every CRC-valid, known message before it
+        is interpreted (e.g. for PARAM_VALUE or TIMESYNC); its exceptions are swallowed."""
         self.config = config or DecoderConfig()
         self.counters = DecoderCounters()
+        self.on_message = on_message
         self._mav = mavlink2.MAVLink(None, 0, 0)
         self._mav.robust_parsing = True
         if signing_key is not None:
@@ -272,7 +281,13 @@ class Decoder:
         msgs: list[MAVLinkMessage] = []
         self._parse(data, msgs)
         events: list[Event] = []
+        tap = self.on_message
         for m in msgs:
+            if tap is not None:
+                try:
+                    tap(m, now_s)
+                except Exception:  # a tap must never break the receive path
+                    self.counters.internal_errors += 1
             ev = self._dispatch(m, now_s)
             if ev is not None:
                 events.append(ev)
@@ -403,15 +418,11 @@ class Decoder:
         kin.pos_enu_m = frozen_array(frames.ned_to_enu((m.x, m.y, m.z)))
         kin.vel_enu_mps = frozen_array(frames.ned_to_enu(vel_ned))
         kin.q_enu_flu_wxyz = frozen_array(frames.quat_ned_frd_to_enu_flu(q_ned_frd))
-        kin.rates_flu_radps = frozen_array(
-            frames.frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
-        )
+        kin.rates_flu_radps = frozen_array(frames.frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed)))
         kin.position_time_s = kin.attitude_time_s = now_s
         return self._emit(kin, is_vehicle, "ODOMETRY", now_s, int(m.time_usec // 1000))
 
-    def _on_local_position_ned(
-        self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float
-    ) -> Event | None:
+    def _on_local_position_ned(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         self._check_pos("LOCAL_POSITION_NED", m.x, m.y, m.z)
         self._check_vel("LOCAL_POSITION_NED", m.vx, m.vy, m.vz)
         kin.pos_enu_m = frozen_array(frames.ned_to_enu((m.x, m.y, m.z)))
@@ -426,9 +437,7 @@ class Decoder:
         kin.rates_flu_radps = frozen_array(frames.frd_to_flu(rates_frd))
         kin.attitude_time_s = now_s
 
-    def _on_attitude_quaternion(
-        self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float
-    ) -> Event | None:
+    def _on_attitude_quaternion(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         q = self._check_quat("ATTITUDE_QUATERNION", (m.q1, m.q2, m.q3, m.q4))
         self._check_rates("ATTITUDE_QUATERNION", m.rollspeed, m.pitchspeed, m.yawspeed)
         self._set_attitude(kin, q, (m.rollspeed, m.pitchspeed, m.yawspeed), now_s)
@@ -442,9 +451,7 @@ class Decoder:
         self._set_attitude(kin, q, (m.rollspeed, m.pitchspeed, m.yawspeed), now_s)
         return self._emit(kin, is_vehicle, "ATTITUDE", now_s, int(m.time_boot_ms))
 
-    def _on_global_position_int(
-        self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float
-    ) -> Event | None:
+    def _on_global_position_int(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         geo = self._check_geo("GLOBAL_POSITION_INT", m.lat, m.lon, m.alt)
         vel_ned = (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01)
         self._check_vel("GLOBAL_POSITION_INT", *vel_ned)
@@ -462,22 +469,16 @@ class Decoder:
         kin.home_local_enu_m = frozen_array(frames.ned_to_enu((m.x, m.y, m.z)))
         return self._emit(kin, is_vehicle, "HOME_POSITION", now_s, None) if is_vehicle else None
 
-    def _on_gps_global_origin(
-        self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float
-    ) -> Event | None:
+    def _on_gps_global_origin(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         kin.origin = self._check_geo("GPS_GLOBAL_ORIGIN", m.latitude, m.longitude, m.altitude)
         return self._emit(kin, is_vehicle, "GPS_GLOBAL_ORIGIN", now_s, None) if is_vehicle else None
 
-    def _on_extended_sys_state(
-        self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float
-    ) -> Event | None:
+    def _on_extended_sys_state(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         try:
             kin.landed_state = LandedState(int(m.landed_state))
         except ValueError as exc:
             raise _Reject(f"EXTENDED_SYS_STATE: landed_state {m.landed_state} unknown") from exc
-        return (
-            self._emit(kin, is_vehicle, "EXTENDED_SYS_STATE", now_s, None) if is_vehicle else None
-        )
+        return self._emit(kin, is_vehicle, "EXTENDED_SYS_STATE", now_s, None) if is_vehicle else None
 
     def _on_command_ack(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         result = int(m.result)
@@ -544,9 +545,7 @@ class Decoder:
         return shared
 
     def _origins_within_tol(self, a: GeoPoint, b: GeoPoint) -> bool:
-        e, n, u = pymap3d.geodetic2enu(
-            b.lat_deg, b.lon_deg, b.alt_amsl_m, a.lat_deg, a.lon_deg, a.alt_amsl_m
-        )
+        e, n, u = pymap3d.geodetic2enu(b.lat_deg, b.lon_deg, b.alt_amsl_m, a.lat_deg, a.lon_deg, a.alt_amsl_m)
         return math.sqrt(e * e + n * n + u * u) <= self.config.shared_origin_tol_m
 
     def _carrier_frame_is_local(self) -> bool:
@@ -562,9 +561,7 @@ class Decoder:
         if not self._carrier_frame_is_local():
             return None
         assert kin.pos_enu_m is not None and kin.vel_enu_mps is not None
-        return self._set_carrier(
-            source, FrameSource.LOCAL_NED, kin.pos_enu_m, kin.vel_enu_mps, now_s
-        )
+        return self._set_carrier(source, FrameSource.LOCAL_NED, kin.pos_enu_m, kin.vel_enu_mps, now_s)
 
     def _carrier_from_global(self, now_s: float) -> CarrierState | None:
         kin, veh = self._car, self._veh
@@ -581,15 +578,11 @@ class Decoder:
             offset = veh.home_local_enu_m
         else:
             return None
-        e, n, u = pymap3d.geodetic2enu(
-            g.lat_deg, g.lon_deg, g.alt_amsl_m, o.lat_deg, o.lon_deg, o.alt_amsl_m
-        )
+        e, n, u = pymap3d.geodetic2enu(g.lat_deg, g.lon_deg, g.alt_amsl_m, o.lat_deg, o.lon_deg, o.alt_amsl_m)
         pos = np.array([e, n, u]) + offset
         self._check_pos("carrier GLOBAL_POSITION_INT in vehicle frame", *pos)
         assert kin.global_vel_enu_mps is not None
-        return self._set_carrier(
-            "GLOBAL_POSITION_INT", src, frozen_array(pos), kin.global_vel_enu_mps, now_s
-        )
+        return self._set_carrier("GLOBAL_POSITION_INT", src, frozen_array(pos), kin.global_vel_enu_mps, now_s)
 
     def _set_carrier(
         self, source: str, frame_source: FrameSource, pos: FloatArray, vel: FloatArray, now_s: float
@@ -708,14 +701,8 @@ class Encoder:
         """SET_ATTITUDE_TARGET type_mask 7: attitude (planner FLU->ENU, converted to FRD->NED) and
         collective thrust normalized 0..1."""
         q = np.asarray(q_enu_flu_wxyz, dtype=float)
-        if (
-            q.shape != (4,)
-            or not np.all(np.isfinite(q))
-            or abs(float(np.linalg.norm(q)) - 1.0) > 0.01
-        ):
-            raise SetpointError(
-                f"attitude setpoint quaternion {q.tolist()} not a finite unit quaternion"
-            )
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 0.01:
+            raise SetpointError(f"attitude setpoint quaternion {q.tolist()} not a finite unit quaternion")
         self._check_thrust(thrust_norm)
         q_ned = frames.quat_enu_flu_to_ned_frd(q)
         return self._mav.set_attitude_target_encode(
@@ -747,8 +734,7 @@ class Encoder:
             or float(np.max(np.abs(w))) > self.max_body_rate_radps
         ):
             raise SetpointError(
-                f"body-rate setpoint {w.tolist()} not finite or beyond "
-                f"{self.max_body_rate_radps} rad/s"
+                f"body-rate setpoint {w.tolist()} not finite or beyond {self.max_body_rate_radps} rad/s"
             )
         self._check_thrust(thrust_norm)
         w_frd = frames.flu_to_frd(w)

@@ -4,7 +4,7 @@ frame logic, the encoder (setpoints, heartbeat, commands) and MAVLink 2 signing.
 from __future__ import annotations
 
 import math
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import pymap3d
@@ -392,3 +392,20 @@ def test_signed_round_trip_and_rejections() -> None:
     assert d.feed_datagram(pkt, 0.3) == []
     assert d.counters.bad_signature == 3
     assert d.vehicle is not None and np.allclose(arr(d.vehicle.pos_enu_m), [2, 1, -3])
+
+
+def test_on_message_tap_sees_everything_and_cannot_break_decoding() -> None:
+    seen: list[str] = []
+
+    def tap(m: Any, now_s: float) -> None:
+        seen.append(m.get_type())
+        if m.get_type() == "HEARTBEAT":
+            raise RuntimeError("tap bug")
+
+    d = Decoder(DecoderConfig(), on_message=tap)
+    p = Px4Packer()
+    ping = mavlink2.MAVLink(None, 1, 1)
+    data = p.heartbeat() + bytes(ping.timesync_encode(0, 5).pack(ping)) + p.local_position_ned(1, 2, 3)
+    events = d.feed_datagram(data, 0.0)
+    assert seen == ["HEARTBEAT", "TIMESYNC", "LOCAL_POSITION_NED"]
+    assert len(events) == 2 and d.counters.ignored == 1 and d.counters.internal_errors == 1
