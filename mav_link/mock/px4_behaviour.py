@@ -15,8 +15,9 @@ in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
 * Commands with COMMAND_ACK to the sender: arm/disarm (400), DO_SET_MODE (176, two identical ACKs
   as PX4 sends), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520), GET/SET message
   interval (510/511), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), NAV_TAKEOFF (22); others UNSUPPORTED.
-* OFFBOARD: accepted only while SET_ATTITUDE_TARGET setpoints stream faster than 2 Hz; setpoints
-  applied only in OFFBOARD (after the configured latency); stream lost for COM_OF_LOSS_T ->
+* OFFBOARD: accepted only while setpoints (SET_ATTITUDE_TARGET, or SET_POSITION_TARGET_LOCAL_NED
+  position/velocity flown by the mock's position controller) stream faster than 2 Hz; applied only
+  in OFFBOARD (after the configured latency); stream lost for COM_OF_LOSS_T ->
   "No offboard signal" and NAV_RCL_ACT's failsafe (no RC: RTL, as recorded); the stream resuming
   for >= 1 s brings OFFBOARD back by itself (as recorded). Arming in OFFBOARD needs the stream.
 * AUTO.LAND / RTL descend at MPC_LAND_SPEED and disarm COM_DISARM_LAND after landing ("Disarmed by
@@ -272,6 +273,11 @@ class _Setpoint:
     q_enu_flu_wxyz: FloatArray | None  # None: attitude ignored (rate mode)
     rate_flu_radps: FloatArray | None
     thrust: float | None  # None: thrust ignored
+    # SET_POSITION_TARGET_LOCAL_NED (ENU here); None per field: ignored
+    pos_enu_m: FloatArray | None = None
+    vel_enu_mps: FloatArray | None = None
+    yaw_enu_rad: float | None = None
+    kind: str = "attitude"  # "attitude" | "position"
 
 
 class _StreamMonitor:
@@ -454,6 +460,8 @@ class MockWorld:
             out += self._on_command(msg, now_s)
         elif mtype == "SET_ATTITUDE_TARGET":
             self._on_attitude_target(msg, now_s)
+        elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            self._on_position_target(msg, now_s)
         elif mtype == "PARAM_REQUEST_READ":
             out += self._on_param_read(msg)
         elif mtype == "PARAM_REQUEST_LIST":
@@ -519,6 +527,42 @@ class MockWorld:
         self.counters.setpoints += 1
         self._stream.add(now_s)
         self._pending.append(_Setpoint(now_s, q, rate, thr))
+
+    def _on_position_target(self, msg: Msg, now_s: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED): position and/or velocity + yaw, flown
+        by the mock's position controller in OFFBOARD (as the recorded carrier was flown)."""
+        if int(msg.target_system) != LANDER_SYSID or int(msg.target_component) not in (0, 1):
+            self.counters.ignored += 1
+            return
+        if int(msg.coordinate_frame) != mavlink2.MAV_FRAME_LOCAL_NED:
+            self.counters.rejected_setpoints += 1
+            return
+        mask = int(msg.type_mask)
+        pos = vel = None
+        yaw = None
+        if (mask & 7) == 0:
+            p = np.array([msg.x, msg.y, msg.z], dtype=float)
+            if not np.all(np.isfinite(p)) or np.any(np.abs(p) > 1e5):
+                self.counters.rejected_setpoints += 1
+                return
+            pos = frames.ned_to_enu(p)
+        if (mask & 56) == 0:
+            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+            if not np.all(np.isfinite(v)) or np.any(np.abs(v) > 100.0):
+                self.counters.rejected_setpoints += 1
+                return
+            vel = frames.ned_to_enu(v)
+        if pos is None and vel is None:
+            self.counters.rejected_setpoints += 1  # acceleration-only is not modelled
+            return
+        if not mask & 1024:
+            if not math.isfinite(float(msg.yaw)):
+                self.counters.rejected_setpoints += 1
+                return
+            yaw = frames.yaw_ned_to_enu_rad(float(msg.yaw))
+        self.counters.setpoints += 1
+        self._stream.add(now_s)
+        self._pending.append(_Setpoint(now_s, None, None, None, pos, vel, yaw, "position"))
 
     # commands ----------------------------------------------------------------
     def _ack(self, sysid: int, msg: Msg, result: int) -> OutMsg:
@@ -785,6 +829,13 @@ class MockWorld:
             sp = self._active_sp
             if sp is None:
                 return AttitudeThrustCommand(x[6:10], 0.0)
+            if sp.kind == "position":
+                p_sp = x[0:3] if sp.pos_enu_m is None else sp.pos_enu_m
+                if sp.yaw_enu_rad is not None:
+                    self._hold_yaw = sp.yaw_enu_rad
+                return self._position_control(
+                    x, p_sp, None, v_ff=sp.vel_enu_mps, use_pos=sp.pos_enu_m is not None
+                )
             q = sp.q_enu_flu_wxyz if sp.q_enu_flu_wxyz is not None else x[6:10]
             thr = sp.thrust if sp.thrust is not None else (self._cmd.thrust_normalized if self._cmd else 0.0)
             return AttitudeThrustCommand(q, thr, sp.rate_flu_radps)
@@ -814,19 +865,36 @@ class MockWorld:
         return self._position_control(x, self._hold_pos, None)
 
     def _position_control(
-        self, x: FloatArray, p_sp: FloatArray, vz_sp: float | None, xy_speed_max: float | None = None
+        self,
+        x: FloatArray,
+        p_sp: FloatArray,
+        vz_sp: float | None,
+        xy_speed_max: float | None = None,
+        *,
+        v_ff: FloatArray | None = None,
+        use_pos: bool = True,
     ) -> AttitudeThrustCommand:
-        """PX4-like cascaded P (position) -> P (velocity) -> acceleration -> attitude + thrust."""
+        """PX4-like cascaded P (position) -> P (velocity) -> acceleration -> attitude + thrust.
+
+        Gains as PX4's defaults: MPC_XY_P 0.95, MPC_Z_P 1, MPC_XY_VEL_P_ACC 1.8,
+        MPC_Z_VEL_P_ACC 4; ``v_ff`` (3,) velocity feed-forward (or the velocity setpoint alone
+        when ``use_pos`` is False); tilt limited to MPC_TILTMAX_AIR.
+        """
         g = self.cfg.params.gravity_mps2
         v_sp = np.zeros(3)
-        v_sp[0:2] = 0.95 * (p_sp[0:2] - x[0:2])  # MPC_XY_P
-        vmax = min(self.params["MPC_XY_VEL_MAX"], xy_speed_max or math.inf, 5.0)
+        if use_pos:
+            v_sp[0:2] = 0.95 * (p_sp[0:2] - x[0:2])
+            v_sp[2] = 1.0 * (p_sp[2] - x[2])
+        if v_ff is not None:
+            v_sp = v_sp + v_ff
+        vmax = min(self.params["MPC_XY_VEL_MAX"], xy_speed_max or math.inf)
         n = float(np.linalg.norm(v_sp[0:2]))
         if n > vmax:
             v_sp[0:2] *= vmax / n
-        v_sp[2] = vz_sp if vz_sp is not None else 1.0 * (p_sp[2] - x[2])  # MPC_Z_P
+        if vz_sp is not None:
+            v_sp[2] = vz_sp
         v_sp[2] = float(np.clip(v_sp[2], -self.params["MPC_Z_VEL_MAX_DN"], self.params["MPC_Z_VEL_MAX_UP"]))
-        a = np.array([1.8, 1.8, 4.0]) * (v_sp - x[3:6])  # MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+        a = np.array([1.8, 1.8, 4.0]) * (v_sp - x[3:6])
         a[2] = max(a[2], -0.7 * g)
         tilt_max = math.radians(self.params["MPC_TILTMAX_AIR"])
         t_vec = a + np.array([0.0, 0.0, g])
@@ -834,7 +902,7 @@ class MockWorld:
         if h > t_vec[2] * math.tan(tilt_max):
             t_vec[0:2] *= t_vec[2] * math.tan(tilt_max) / h
         q = fast_quat_from_z_axis(t_vec, self._hold_yaw)
-        # thrust along body z: project onto the current body z like PX4 (attitude catches up)
+        # normalized thrust through the hover thrust, as PX4's position controller does
         thr = self.params["MPC_THR_HOVER"] * float(np.linalg.norm(t_vec)) / g
         return AttitudeThrustCommand(q, float(np.clip(thr, 0.05, 1.0)))
 

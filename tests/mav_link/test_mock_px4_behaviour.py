@@ -478,3 +478,50 @@ def test_garbage_in_never_raises() -> None:
     h.send(cmd(400, math.nan, math.nan))  # NaN params: answered, not raised
     h.send(cmd(176, math.nan, math.inf))
     assert h.w.counters.ignored >= 1
+
+
+def test_position_target_local_ned_is_flown_in_offboard() -> None:
+    x0 = P.hover_state([0.0, 0.0, 3.0])
+    h = Harness(quiet(start_state=x0, start_on_ground=False))
+    # NED position north 1, east 2, 4 m up, yaw 0 (north): type_mask ignores vel/acc/yaw rate
+    mask = 8 | 16 | 32 | 64 | 128 | 256 | 2048
+    h.stream = m.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, m.MAV_FRAME_LOCAL_NED, mask, 1.0, 2.0, -4.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+    )
+    h.run(1.5)
+    h.send(cmd(176, 1, 6))
+    h.run(12.0)
+    x = h.w.vehicle.true_state
+    assert x[0:3] == pytest.approx([2.0, 1.0, 4.0], abs=0.1)  # ENU
+    assert np.linalg.norm(x[3:6]) < 0.1
+    yaw_enu = math.atan2(2 * (x[6] * x[9] + x[7] * x[8]), 1 - 2 * (x[8] ** 2 + x[9] ** 2))
+    assert yaw_enu == pytest.approx(math.pi / 2, abs=0.05)  # heading north
+    # velocity only: 1 m/s north
+    h.stream = m.MAVLink_set_position_target_local_ned_message(
+        0,
+        1,
+        1,
+        m.MAV_FRAME_LOCAL_NED,
+        1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048,
+        0,
+        0,
+        0,
+        1.0,
+        0.0,
+        0.0,
+        0,
+        0,
+        0,
+        0.0,
+        0.0,
+    )
+    h.run(16.0)
+    assert h.w.vehicle.true_state[4] == pytest.approx(1.0, abs=0.1)
+    # other frames are not modelled: rejected and counted
+    before = h.w.counters.rejected_setpoints
+    h.send(
+        m.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, m.MAV_FRAME_BODY_NED, mask, 1.0, 2.0, -4.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+        )
+    )
+    assert h.w.counters.rejected_setpoints == before + 1
