@@ -638,14 +638,21 @@ class Encoder:
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
         max_body_rate_radps: float = 12.0,
+        target_system: int | None = None,
     ):
+        """``target_system``: PX4's system id for commands/setpoints (default: our own system id,
+        since PX4 expects its companion to share its system id)."""
         if not (1 <= system_id <= 255 and 0 <= component_id <= 255):
             raise ValueError(f"bad source ids {system_id}/{component_id}")
+        self.target_system = system_id if target_system is None else int(target_system)
         self._mav = mavlink2.MAVLink(None, system_id, component_id)
         self.signed = signing_key is not None
         if signing_key is not None:
             setup_signing(self._mav, signing_key, link_id=signing_link_id)
         self.max_body_rate_radps = max_body_rate_radps
+
+    def _target(self, target_system: int | None) -> int:
+        return self.target_system if target_system is None else int(target_system)
 
     @property
     def system_id(self) -> int:
@@ -679,7 +686,7 @@ class Encoder:
         self,
         command: int,
         params: tuple[float, ...] = (),
-        target_system: int = 1,
+        target_system: int | None = None,
         target_component: int = MAV_COMP_ID_AUTOPILOT1,
         confirmation: int = 0,
     ) -> MAVLinkMessage:
@@ -687,14 +694,14 @@ class Encoder:
         if len(p) != 7 or not _finite(*p):
             raise SetpointError(f"COMMAND_LONG {command}: need up to 7 finite params, got {params}")
         return self._mav.command_long_encode(
-            target_system, target_component, int(command), int(confirmation) & 0xFF, *p
+            self._target(target_system), target_component, int(command), int(confirmation) & 0xFF, *p
         )
 
     def attitude_target(
         self,
         q_enu_flu_wxyz: npt.ArrayLike,
         thrust_norm: float,
-        target_system: int = 1,
+        target_system: int | None = None,
         target_component: int = MAV_COMP_ID_AUTOPILOT1,
         time_boot_ms: int = 0,
     ) -> MAVLinkMessage:
@@ -707,7 +714,7 @@ class Encoder:
         q_ned = frames.quat_enu_flu_to_ned_frd(q)
         return self._mav.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF,
-            target_system,
+            self._target(target_system),
             target_component,
             TYPEMASK_IGNORE_BODY_RATES,
             [float(x) for x in q_ned],
@@ -721,7 +728,7 @@ class Encoder:
         self,
         rates_flu_radps: npt.ArrayLike,
         thrust_norm: float,
-        target_system: int = 1,
+        target_system: int | None = None,
         target_component: int = MAV_COMP_ID_AUTOPILOT1,
         time_boot_ms: int = 0,
     ) -> MAVLinkMessage:
@@ -740,7 +747,7 @@ class Encoder:
         w_frd = frames.flu_to_frd(w)
         return self._mav.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF,
-            target_system,
+            self._target(target_system),
             target_component,
             TYPEMASK_IGNORE_ATTITUDE,
             [1.0, 0.0, 0.0, 0.0],

@@ -409,3 +409,16 @@ def test_on_message_tap_sees_everything_and_cannot_break_decoding() -> None:
     events = d.feed_datagram(data, 0.0)
     assert seen == ["HEARTBEAT", "TIMESYNC", "LOCAL_POSITION_NED"]
     assert len(events) == 2 and d.counters.ignored == 1 and d.counters.internal_errors == 1
+
+
+def test_encoder_targets_its_own_system_by_default() -> None:
+    enc = Encoder(system_id=4)
+    for msg in (
+        enc.attitude_target([1, 0, 0, 0], 0.5),
+        enc.body_rate_target([0, 0, 0], 0.5),
+        enc.command_long(400),
+    ):
+        m = parse_one(enc.pack(msg))
+        assert (m.target_system, m.target_component, m.get_srcSystem()) == (4, 1, 4)
+    other = Encoder(system_id=4, target_system=9)
+    assert parse_one(other.pack(other.command_long(400))).target_system == 9
