@@ -68,6 +68,13 @@ class LoopConfig:
     accel_window_ticks: int = 5  # velocity-difference window for the hover-thrust estimator
     replan_min_remaining_s: float = 0.6  # no replans this close to the planned touchdown
     contact_substep_s: float = 0.004
+    # a replan is discarded (an event) when it took longer than this (stale: the state it started
+    # from is old) or when it lands later than the plan it would replace by more than
+    # replan_max_delay_s (a receding horizon that keeps postponing the touchdown never lands)
+    replan_deadline_s: float = 0.3
+    replan_max_delay_s: float = 0.5
+    replan_total_delay_s: float = 0.75  # ... or later than the FIRST plan's touchdown by this
+    replan_max_iterations: int = 10
     filter_state: bool = True  # Kalman filter on p, v (tracking.estimator.StateFilter)
     compensate_latency: bool = True  # NMPC plans from the state predicted over the latency
 
@@ -194,6 +201,7 @@ def run_closed_loop(
     td_speed = math.nan
     t = float(vehicle.t_s)
     t_start = t
+    end_first = initial_plan.t0_s + initial_plan.t_f_s
 
     while t < t_start + cfg.max_time_s:
         # ---- activate a finished replan
@@ -201,8 +209,9 @@ def run_closed_loop(
             tracker.set_plan(pending[1], t)
             current_plan = pending[1]
             pending = None
-        # ---- measure
+        # ---- measure and filter
         x_meas = vehicle.measured_state()
+        x_filt = filt.update(t, x_meas, active_thrust_n) if cfg.filter_state else x_meas
         # ---- replan (synchronously; its result takes effect after its measured compute time)
         remaining = current_plan.t0_s + current_plan.t_f_s - t
         if (
@@ -214,7 +223,7 @@ def run_closed_loop(
             next_replan = t + replan_period
             w0 = time.perf_counter()
             try:
-                res = planner.plan(x_meas, t, carrier=carrier, warm_start=current_plan)
+                res = planner.plan(x_filt, t, carrier=carrier, warm_start=current_plan)
                 new_plan: Plan | None = res.plan
             except Exception as exc:  # a failed replan is an event, not a crash
                 new_plan = None
@@ -222,7 +231,22 @@ def run_closed_loop(
             compute_s = time.perf_counter() - w0
             replan_ms.append(compute_s * 1e3)
             replans += 1
-            if new_plan is not None and new_plan.usable:
+            end_new = new_plan.t0_s + new_plan.t_f_s if new_plan is not None else math.inf
+            end_cur = current_plan.t0_s + current_plan.t_f_s
+            if new_plan is not None and new_plan.usable and compute_s > cfg.replan_deadline_s:
+                replans_failed += 1
+                events.append(f"t={t:.2f} replan_late {compute_s * 1e3:.0f} ms")
+            elif (
+                new_plan is not None
+                and new_plan.usable
+                and (
+                    end_new > end_cur + cfg.replan_max_delay_s
+                    or end_new > end_first + cfg.replan_total_delay_s
+                )
+            ):
+                replans_failed += 1
+                events.append(f"t={t:.2f} replan_postpones_touchdown by {end_new - end_cur:.2f} s")
+            elif new_plan is not None and new_plan.usable:
                 pending = (t + compute_s, new_plan)
                 plans.append(new_plan)
             else:
@@ -237,7 +261,7 @@ def run_closed_loop(
             thr_mean = float(np.mean([h[2] for h in vel_hist]))
             estimator.update(thr_mean, az, tilt_rad(x_meas[6:10]), dt)
         # ---- control: filtered state, predicted over the command latency
-        x_est = filt.update(t, x_meas, active_thrust_n) if cfg.filter_state else x_meas
+        x_est = x_filt
         t_ctrl = t
         if cfg.compensate_latency and latency > 0:
             thrust_ahead = cmd_queue[-1][3] if cmd_queue else active_thrust_n
@@ -364,6 +388,33 @@ def planning_scenario(scenario: Any, margin_n: float) -> Any:
 
 
 @dataclass(frozen=True)
+class CappedReplanner:
+    """A :class:`planning.planner.Planner` seen through :class:`ReplannerLike`, with the SCP
+    iterations of a replan capped (a replan that needs more is too late at 10 Hz anyway)."""
+
+    planner: Any
+    max_iterations: int = 10
+
+    def plan(
+        self,
+        start_state: FloatArray,
+        t_now_s: float,
+        /,
+        *,
+        carrier: CarrierMotion,
+        warm_start: Plan | None,
+    ) -> PlanResultLike:
+        result: PlanResultLike = self.planner.plan(
+            start_state,
+            t_now_s,
+            carrier=carrier,
+            warm_start=warm_start,
+            max_iterations=self.max_iterations,
+        )
+        return result
+
+
+@dataclass(frozen=True)
 class ScenarioRun:
     """A closed-loop run of a scenario with what it was run with (for RUN.json and plots)."""
 
@@ -445,7 +496,7 @@ def simulate_scenario(
         vehicle=vehicle,
         tracker=tracker,
         contact=check_contact,
-        planner=planner if replan else None,
+        planner=CappedReplanner(planner, lcfg.replan_max_iterations) if replan else None,
         config=lcfg,
     )
     return ScenarioRun(scenario.name, seed, replan, dist, result, initial_ms, setup_ms)
