@@ -108,35 +108,36 @@ CARRIER_STREAMS_HZ: dict[int, float] = {
     242: 0.5,
 }
 
-# (name, default, type) -- a handful of PX4 parameters the mock models or reports.
-DEFAULT_PARAMS: tuple[tuple[str, float, int], ...] = (
-    ("COM_DISARM_LAND", 2.0, PARAM_REAL32),
-    ("COM_FAIL_ACT_T", 5.0, PARAM_REAL32),
-    ("COM_OBC_LOSS_T", 5.0, PARAM_REAL32),
-    ("COM_OBL_RC_ACT", 0, PARAM_INT32),
-    ("COM_OF_LOSS_T", 1.0, PARAM_REAL32),
-    ("COM_RCL_EXCEPT", 4, PARAM_INT32),
-    ("COM_RC_IN_MODE", 1, PARAM_INT32),
-    ("MAV_1_CONFIG", 102, PARAM_INT32),
-    ("MAV_1_MODE", 2, PARAM_INT32),
-    ("MAV_FWDEXTSP", 1, PARAM_INT32),
-    ("MAV_SYS_ID", 1, PARAM_INT32),
-    ("MC_PITCHRATE_MAX", 220.0, PARAM_REAL32),
-    ("MC_PITCH_P", 6.5, PARAM_REAL32),
-    ("MC_ROLLRATE_MAX", 220.0, PARAM_REAL32),
-    ("MC_ROLL_P", 6.5, PARAM_REAL32),
-    ("MC_YAWRATE_MAX", 200.0, PARAM_REAL32),
-    ("MC_YAW_P", 2.8, PARAM_REAL32),
-    ("MIS_TAKEOFF_ALT", 2.5, PARAM_REAL32),
-    ("MPC_LAND_SPEED", 0.7, PARAM_REAL32),
-    ("MPC_THR_HOVER", 0.5, PARAM_REAL32),
-    ("MPC_TILTMAX_AIR", 45.0, PARAM_REAL32),
-    ("MPC_XY_VEL_MAX", 12.0, PARAM_REAL32),
-    ("MPC_Z_VEL_MAX_DN", 1.5, PARAM_REAL32),
-    ("MPC_Z_VEL_MAX_UP", 3.0, PARAM_REAL32),
-    ("NAV_RCL_ACT", 2, PARAM_INT32),
-    ("RTL_XY_SPEED", 2.0, PARAM_REAL32),
-    ("SYS_AUTOSTART", 10040, PARAM_INT32),
+# (name, default, type, min, max) -- a handful of PX4 parameters the mock models or reports;
+# min/max from PX4's parameter metadata (a set outside them is refused).
+DEFAULT_PARAMS: tuple[tuple[str, float, int, float, float], ...] = (
+    ("COM_DISARM_LAND", 2.0, PARAM_REAL32, -1.0, 20.0),
+    ("COM_FAIL_ACT_T", 5.0, PARAM_REAL32, 0.0, 25.0),
+    ("COM_OBC_LOSS_T", 5.0, PARAM_REAL32, 0.0, 60.0),
+    ("COM_OBL_RC_ACT", 0, PARAM_INT32, 0.0, 7.0),
+    ("COM_OF_LOSS_T", 1.0, PARAM_REAL32, 0.0, 60.0),
+    ("COM_RCL_EXCEPT", 4, PARAM_INT32, 0.0, 31.0),
+    ("COM_RC_IN_MODE", 1, PARAM_INT32, 0.0, 4.0),
+    ("MAV_1_CONFIG", 102, PARAM_INT32, 0.0, 1000.0),
+    ("MAV_1_MODE", 2, PARAM_INT32, 0.0, 13.0),
+    ("MAV_FWDEXTSP", 1, PARAM_INT32, 0.0, 1.0),
+    ("MAV_SYS_ID", 1, PARAM_INT32, 1.0, 250.0),
+    ("MC_PITCHRATE_MAX", 220.0, PARAM_REAL32, 0.0, 1800.0),
+    ("MC_PITCH_P", 6.5, PARAM_REAL32, 0.0, 12.0),
+    ("MC_ROLLRATE_MAX", 220.0, PARAM_REAL32, 0.0, 1800.0),
+    ("MC_ROLL_P", 6.5, PARAM_REAL32, 0.0, 12.0),
+    ("MC_YAWRATE_MAX", 200.0, PARAM_REAL32, 0.0, 1800.0),
+    ("MC_YAW_P", 2.8, PARAM_REAL32, 0.0, 5.0),
+    ("MIS_TAKEOFF_ALT", 2.5, PARAM_REAL32, 0.0, 100.0),
+    ("MPC_LAND_SPEED", 0.7, PARAM_REAL32, 0.2, 5.0),
+    ("MPC_THR_HOVER", 0.5, PARAM_REAL32, 0.1, 0.8),
+    ("MPC_TILTMAX_AIR", 45.0, PARAM_REAL32, 20.0, 89.0),
+    ("MPC_XY_VEL_MAX", 12.0, PARAM_REAL32, 0.0, 20.0),
+    ("MPC_Z_VEL_MAX_DN", 1.5, PARAM_REAL32, 0.5, 4.0),
+    ("MPC_Z_VEL_MAX_UP", 3.0, PARAM_REAL32, 0.5, 8.0),
+    ("NAV_RCL_ACT", 2, PARAM_INT32, 0.0, 6.0),
+    ("RTL_XY_SPEED", 2.0, PARAM_REAL32, 0.5, 20.0),
+    ("SYS_AUTOSTART", 10040, PARAM_INT32, 0.0, 9999999.0),
 )
 
 
@@ -224,10 +225,11 @@ def _name(raw: Any) -> str:
 class Px4Params:
     """PX4-like parameter store, ordered by name (index = position), typed int32 / real32."""
 
-    def __init__(self, defaults: tuple[tuple[str, float, int], ...] = DEFAULT_PARAMS) -> None:
+    def __init__(self, defaults: tuple[tuple[str, float, int, float, float], ...] = DEFAULT_PARAMS) -> None:
         self._order = sorted(d[0] for d in defaults)
-        self._values = {n: float(v) for n, v, _ in defaults}
-        self._types = {n: t for n, _, t in defaults}
+        self._values = {d[0]: float(d[1]) for d in defaults}
+        self._types = {d[0]: d[2] for d in defaults}
+        self._bounds = {d[0]: (d[3], d[4]) for d in defaults}
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]
@@ -253,12 +255,13 @@ class Px4Params:
         return name in self._values
 
     def set_from_wire(self, name: str, wire_value: float, ptype: int) -> bool:
-        """Set from a PARAM_SET; False if unknown or the value is not finite."""
+        """Set from a PARAM_SET; False if unknown, not finite or outside its range."""
         if name not in self._values:
             return False
         t = self._types[name]
         v = _param_from_wire(wire_value, t)  # PX4 decodes by the parameter's own type
-        if not math.isfinite(v):
+        lo, hi = self._bounds[name]
+        if not (math.isfinite(v) and lo <= v <= hi):
             return False
         self._values[name] = float(int(v)) if t == PARAM_INT32 else v
         return True
@@ -737,9 +740,13 @@ class MockWorld:
         if not self._for_me(msg, LANDER_SYSID):
             return []
         name = _name(msg.param_id)
+        if not self.params.has(name):
+            self.counters.ignored += 1
+            return []  # PX4 does not answer for a parameter it does not have
         if not self.params.set_from_wire(name, float(msg.param_value), int(msg.param_type)):
             self.counters.ignored += 1
-            return []
+            self._log(f"param {name}: refused value {msg.param_value!r}")
+            return [self._out(LANDER_SYSID, self.params.value_msg(name))]  # unchanged value
         self._log(f"param {name} = {self.params[name]}")
         return [self._out(LANDER_SYSID, self.params.value_msg(name))]
 

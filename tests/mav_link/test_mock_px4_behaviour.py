@@ -79,6 +79,9 @@ class Harness:
     def last_hb(self) -> Any:
         return self.of_type("HEARTBEAT")[-1]
 
+    def params_value(self, name: str) -> float:
+        return self.w.params[name]
+
 
 def _s(v: Any) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
@@ -340,6 +343,9 @@ def test_params_read_list_and_bytewise_int_encoding() -> None:
     mav1 = values["MAV_1_CONFIG"]
     assert struct.unpack("<i", struct.pack("<f", mav1.param_value))[0] == 102
     assert h.send(m.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1)) == []
+    # out of range: refused, the answer carries the unchanged value
+    o = h.send(m.MAVLink_param_set_message(1, 1, b"MPC_THR_HOVER", 5.0, m.MAV_PARAM_TYPE_REAL32))
+    assert o[0].msg.param_value == pytest.approx(0.5)
 
 
 def test_ping_and_timesync_answered() -> None:
@@ -525,3 +531,90 @@ def test_position_target_local_ned_is_flown_in_offboard() -> None:
         )
     )
     assert h.w.counters.rejected_setpoints == before + 1
+
+
+def test_carrier_telemetry_flies_the_paper4_circle() -> None:
+    from planning.scenario import load_scenario
+
+    sc = load_scenario("paper-4")
+    h = Harness(
+        quiet(
+            params=sc.params,
+            start_state=sc.start_state,
+            carrier=sc.carrier,
+            pad_offset_enu_m=sc.pad_offset_m,
+            start_on_ground=False,
+        )
+    )
+    h.run(6.0)
+    lpn = h.of_type("LOCAL_POSITION_NED", 2)
+    assert len(lpn) > 150
+    for x in lpn:
+        # ENU centre (1, 0, 0.5) is NED (0, 1, -0.5); radius 1 m; speed 1 m/s
+        assert math.hypot(x.x - 0.0, x.y - 1.0) == pytest.approx(1.0, abs=1e-4)
+        assert x.z == pytest.approx(-0.5, abs=1e-6)
+        assert math.hypot(x.vx, x.vy) == pytest.approx(1.0, abs=1e-4)
+    hb = h.of_type("HEARTBEAT", 2)[-1]
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (2, 12, 393216)
+    assert h.of_type("EXTENDED_SYS_STATE", 2)[-1].landed_state == m.MAV_LANDED_STATE_IN_AIR
+    # the lander was not disturbed by the carrier passing by and still holds its start
+    assert h.w.vehicle.true_state[0:3] == pytest.approx(list(sc.start_state[0:3]), abs=0.02)
+
+
+def test_fuzzed_messages_never_raise_and_never_make_nan() -> None:
+    """Seeded fuzz: every handled message type with random, huge, NaN and inf fields."""
+    rng = np.random.default_rng(11)
+    x0 = P.hover_state([0.0, 0.0, 20.0])
+    h = Harness(quiet(start_state=x0, start_on_ground=False))
+    specials = [math.nan, math.inf, -math.inf, 1e30, -1e30, 0.0, 1.0, -1.0]
+
+    def f() -> float:
+        return float(rng.choice(specials)) if rng.uniform() < 0.5 else float(rng.normal(0, 100))
+
+    def i(lo: int, hi: int) -> int:
+        return int(rng.integers(lo, hi))
+
+    makers = [
+        lambda: m.MAVLink_command_long_message(
+            i(0, 4),
+            i(0, 3),
+            int(rng.choice([400, 176, 512, 511, 510, 520, 21, 20, 22, i(0, 65535)])),
+            0,
+            f(),
+            f(),
+            f(),
+            f(),
+            f(),
+            f(),
+            f(),
+        ),
+        lambda: m.MAVLink_command_int_message(
+            i(0, 3), i(0, 3), 0, int(rng.choice([400, 176, 512])), 0, 0, f(), f(), f(), f(), 0, 0, f()
+        ),
+        lambda: m.MAVLink_set_attitude_target_message(
+            0, 1, 1, i(0, 256), [f(), f(), f(), f()], f(), f(), f(), f()
+        ),
+        lambda: m.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, i(0, 20), i(0, 4096), f(), f(), f(), f(), f(), f(), f(), f(), f(), f(), f()
+        ),
+        lambda: m.MAVLink_param_set_message(
+            1, 1, bytes(rng.choice([b"COM_OF_LOSS_T", b"NAV_RCL_ACT", b"X" * 16])), f(), i(0, 12)
+        ),
+        lambda: m.MAVLink_param_request_read_message(1, 1, b"MPC_THR_HOVER", i(-5, 50)),
+        lambda: m.MAVLink_ping_message(i(0, 2**31), i(0, 2**31), i(0, 3), 0),
+        lambda: m.MAVLink_timesync_message(i(0, 3), i(-(2**40), 2**40)),
+    ]
+    for k in range(1500):
+        h.send(makers[k % len(makers)]())
+        if k % 10 == 0:
+            h.run(h.w.t_s + 0.02)
+    assert np.all(np.isfinite(h.w.vehicle.true_state))
+    assert 0.0 <= h.params_value("COM_OF_LOSS_T") <= 60.0
+    assert h.params_value("NAV_RCL_ACT") in (0, 1, 2, 3, 4, 5, 6)
+    for _, o in h.out:
+        for name in o.msg.get_fieldnames():
+            v = getattr(o.msg, name)
+            vals = v if isinstance(v, list) else [v]
+            for x in vals:
+                if isinstance(x, float) and o.msg.get_type() != "ODOMETRY":
+                    assert math.isfinite(x), (o.msg.get_type(), name)
