@@ -138,7 +138,7 @@ class _Unsupported(Exception):
 
 
 def _finite(*vals: float) -> bool:
-    return all(math.isfinite(v) for v in vals)
+    return all(map(math.isfinite, vals))
 
 
 def _euler_ned_frd_to_quat(roll: float, pitch: float, yaw: float) -> FloatArray:
@@ -369,13 +369,16 @@ class Decoder:
             raise _Reject(f"{what}: body rates ({x}, {y}, {z}) not finite or beyond {lim} rad/s")
 
     def _check_quat(self, what: str, q: Any) -> FloatArray:
-        qa = np.array(q, dtype=float)
-        if qa.shape != (4,) or not np.all(np.isfinite(qa)):
-            raise _Reject(f"{what}: quaternion {list(qa)} not finite")
-        n = float(np.linalg.norm(qa))
+        try:
+            w, x, y, z = (float(v) for v in q)
+        except (TypeError, ValueError) as exc:
+            raise _Reject(f"{what}: quaternion {q!r} malformed") from exc
+        if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            raise _Reject(f"{what}: quaternion {[w, x, y, z]} not finite")
+        n = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(n - 1.0) > self.config.quat_norm_tol:
             raise _Reject(f"{what}: quaternion norm {n:.4f} is not 1")
-        return qa / n
+        return np.array((w / n, x / n, y / n, z / n))
 
     @staticmethod
     def _check_geo(what: str, lat_e7: int, lon_e7: int, alt_mm: int) -> GeoPoint:
