@@ -242,7 +242,10 @@ def test_arducopter_local_and_global_agree_within_gps_noise() -> None:
     res_a = np.array(res)
     assert len(res_a) > 500
     dev = np.abs(res_a - np.median(res_a, axis=0))
-    assert np.percentile(dev[:, :2], 90) < 3.0
+    # measured: p90 0.62 m, max 1.34 m horizontally; p90 0.18 m vertically (2015 GPS + EKF)
+    assert np.percentile(dev[:, :2], 90) < 1.0
+    assert np.max(dev[:, :2]) < 2.0
+    assert np.percentile(dev[:, 2], 90) < 0.5
 
 
 CARRIER_LOG = "px4_sih_carrier_and_lander.tlog"
