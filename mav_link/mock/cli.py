@@ -116,6 +116,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="give the carrier its own local origin this far from the lander's "
         "(m), to exercise the GLOBAL_POSITION_INT path",
     )
+    parser.add_argument("--pad-radius", type=float, default=0.25, help="carrier pad radius, m (default 0.25)")
+    parser.add_argument(
+        "--touchdown-speed",
+        type=float,
+        default=0.5,
+        help="largest relative speed of a touchdown, m/s (default 0.5; PX4's own AUTO.LAND descends at 0.7)",
+    )
     parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
 
 
@@ -167,6 +174,10 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         raise InputError(f"--mass-error = {args.mass_error}: must be in [-0.3, 0.5]")
     if not (0.0 <= args.latency_ms <= 1000.0):
         raise InputError(f"--latency-ms = {args.latency_ms}: must be in [0, 1000]")
+    if not (math.isfinite(args.pad_radius) and 0.05 <= args.pad_radius <= 5.0):
+        raise InputError(f"--pad-radius = {args.pad_radius}: must be in [0.05, 5] m")
+    if not (math.isfinite(args.touchdown_speed) and 0.05 <= args.touchdown_speed <= 5.0):
+        raise InputError(f"--touchdown-speed = {args.touchdown_speed}: must be in [0.05, 5] m/s")
     if not (0.0 <= args.noise <= 100.0) or abs(args.wind) > 30.0:
         raise InputError("--noise must be in [0, 100] and |--wind| <= 30 m/s")
     gust = abs(args.wind) / 4.0 if args.gust is None else args.gust
@@ -198,6 +209,8 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         hover_thrust_normalized=args.hover_thrust,
         start_on_ground=args.start_on_ground,
         carrier_origin_offset_enu_m=off,
+        pad_radius_m=args.pad_radius,
+        max_touchdown_speed_mps=args.touchdown_speed,
         scenario_name=str(sc.name),
     )
     return MockWorld(cfg, log=log)

@@ -9,8 +9,9 @@ in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
   (17 / 145); ``custom_mode = main << 16 | sub << 24``; system status STANDBY / ACTIVE / CRITICAL
   (in failsafe).
 * Telemetry at PX4's onboard-link rates (ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50,
-  GLOBAL_POSITION_INT 50, LOCAL_POSITION_NED 30, ODOMETRY 30, VFR_HUD 10, EXTENDED_SYS_STATE 5,
-  SYS_STATUS 5, HEARTBEAT 1, HOME_POSITION 0.5), GPS_GLOBAL_ORIGIN at start and on request;
+  GLOBAL_POSITION_INT 50, LOCAL_POSITION_NED 30, ODOMETRY 30, VFR_HUD 10, ATTITUDE_TARGET 10,
+  EXTENDED_SYS_STATE 5, SYS_STATUS 5, HEARTBEAT 1, HOME_POSITION 0.5), GPS_GLOBAL_ORIGIN at start
+  and on request;
   MAV_CMD_SET_MESSAGE_INTERVAL changes them.
 * Commands with COMMAND_ACK to the sender: arm/disarm (400), DO_SET_MODE (176, two identical ACKs
   as PX4 sends), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520), GET/SET message
@@ -20,6 +21,7 @@ in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
   in OFFBOARD (after the configured latency); stream lost for COM_OF_LOSS_T ->
   "No offboard signal" and NAV_RCL_ACT's failsafe (no RC: RTL, as recorded); the stream resuming
   for >= 1 s brings OFFBOARD back by itself (as recorded). Arming in OFFBOARD needs the stream.
+* Armed but never taken off for COM_DISARM_PRFLT (10 s): "Disarmed by auto preflight disarming".
 * AUTO.LAND / RTL descend at MPC_LAND_SPEED and disarm COM_DISARM_LAND after landing ("Disarmed by
   landing"); then the mode reverts to the one before (the recorded logs show OFFBOARD after a
   LAND from OFFBOARD). AUTO.LOITER holds position with a simple PX4-like position controller.
@@ -93,6 +95,7 @@ LANDER_STREAMS_HZ: dict[int, float] = {
     32: 30.0,  # LOCAL_POSITION_NED
     331: 30.0,  # ODOMETRY
     74: 10.0,  # VFR_HUD
+    83: 10.0,  # ATTITUDE_TARGET (the setpoint the attitude controller tracks)
     245: 5.0,  # EXTENDED_SYS_STATE
     1: 5.0,  # SYS_STATUS
     0: 1.0,  # HEARTBEAT
@@ -112,6 +115,7 @@ CARRIER_STREAMS_HZ: dict[int, float] = {
 # min/max from PX4's parameter metadata (a set outside them is refused).
 DEFAULT_PARAMS: tuple[tuple[str, float, int, float, float], ...] = (
     ("COM_DISARM_LAND", 2.0, PARAM_REAL32, -1.0, 20.0),
+    ("COM_DISARM_PRFLT", 10.0, PARAM_REAL32, -1.0, 20.0),
     ("COM_FAIL_ACT_T", 5.0, PARAM_REAL32, 0.0, 25.0),
     ("COM_OBC_LOSS_T", 5.0, PARAM_REAL32, 0.0, 60.0),
     ("COM_OBL_RC_ACT", 0, PARAM_INT32, 0.0, 7.0),
@@ -345,6 +349,7 @@ class MockWorld:
         self.crash_reason = ""
         self.touchdown = False
         self._landed_since: float | None = None
+        self._armed_at = 0.0
         self._after_landing_status0 = False
         self._hold_pos = x0[0:3].copy()
         self._hold_yaw = self._yaw_enu()
@@ -683,8 +688,12 @@ class MockWorld:
             self._hold_pos = self.vehicle.true_state[0:3].copy()
             self._hold_yaw = self._yaw_enu()
             self.home_enu_m = np.array([self._hold_pos[0], self._hold_pos[1], self._hold_pos[2]])
+            self._armed_at = now_s
             self._log("armed")
-            return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+            return [
+                self._text(SEV_INFO, "Armed by external command"),
+                self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED),
+            ]
         if p1 == 0.0:
             if not self.armed:
                 return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
@@ -694,7 +703,10 @@ class MockWorld:
                     self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_DENIED),
                 ]
             self._disarm("by command" if self.landed else "forced in flight")
-            return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED)]
+            return [
+                self._text(SEV_INFO, "Disarmed by external command"),
+                self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED),
+            ]
         return [self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_DENIED)]
 
     def _disarm(self, why: str) -> None:
@@ -846,8 +858,8 @@ class MockWorld:
             q = sp.q_enu_flu_wxyz if sp.q_enu_flu_wxyz is not None else x[6:10]
             thr = sp.thrust if sp.thrust is not None else (self._cmd.thrust_normalized if self._cmd else 0.0)
             return AttitudeThrustCommand(q, thr, sp.rate_flu_radps)
-        if self.vehicle.on_ground and self.mode in (LOITER, LAND, RTL):
-            return AttitudeThrustCommand(x[6:10], 0.0)  # armed on the ground: idle
+        if (self.vehicle.on_ground or self.vehicle.locked) and self.mode in (LOITER, LAND, RTL):
+            return AttitudeThrustCommand(x[6:10], 0.0)  # armed on the ground / pad: idle
         if self.mode == LOITER:
             return self._position_control(x, self._hold_pos, None)
         if self.mode == TAKEOFF:
@@ -924,6 +936,11 @@ class MockWorld:
             self._landed_since = t
             if self.has_flown and self.armed:
                 self._log("landing detected")
+        prflt = self.params["COM_DISARM_PRFLT"]
+        if self.armed and not self.has_flown and prflt > 0 and t - self._armed_at >= prflt:
+            self._disarm("auto preflight disarming")
+            out.append(self._text(SEV_INFO, "Disarmed by auto preflight disarming"))
+            return out
         if self.armed and self.has_flown and t - self._landed_since >= self.params["COM_DISARM_LAND"]:
             self._disarm("by landing")
             out.append(self._text(SEV_INFO, "Disarmed by landing"))
@@ -1008,6 +1025,20 @@ class MockWorld:
             self._meas_cache = (self.t_s, x, NedView.of(x))
         return self._meas_cache[1], self._meas_cache[2]
 
+    def _attitude_target_msg(self, t_ms: int) -> Msg:
+        c = self._cmd
+        if c is None:
+            q = frames.quat_enu_flu_to_ned_frd(self.vehicle.true_state[6:10])
+            rates, thr = np.zeros(3), 0.0
+        else:
+            q = frames.quat_enu_flu_to_ned_frd(c.q_enu_flu_wxyz)
+            rr = c.body_rate_flu_radps
+            rates = np.zeros(3) if rr is None else frames.flu_to_frd(rr)
+            thr = float(c.thrust_normalized)
+        return mavlink2.MAVLink_attitude_target_message(
+            t_ms, 0, [float(v) for v in q], float(rates[0]), float(rates[1]), float(rates[2]), thr
+        )
+
     def _stream_msg(self, sysid: int, mid: int, now_s: float) -> Msg:
         t_ms = int(now_s * 1000)
         t_us = int(now_s * 1e6)
@@ -1052,6 +1083,8 @@ class MockWorld:
             return tm.odometry(t_us, v, d.pos_noise_std_m, d.vel_noise_std_mps, d.att_noise_std_rad)
         if mid == 33:
             return tm.global_position_int(t_ms, origin, x[0:3] - off, v, home_alt)
+        if mid == 83:
+            return self._attitude_target_msg(t_ms)
         if mid == 74:
             alt = origin.to_geodetic(x[0:3] - off)[2]
             thr = 0.0 if self._cmd is None else 100.0 * self._cmd.thrust_normalized

@@ -618,3 +618,27 @@ def test_fuzzed_messages_never_raise_and_never_make_nan() -> None:
             for x in vals:
                 if isinstance(x, float) and o.msg.get_type() != "ODOMETRY":
                     assert math.isfinite(x), (o.msg.get_type(), name)
+
+
+def test_armed_on_the_ground_without_takeoff_disarms_after_com_disarm_prflt() -> None:
+    h = Harness(quiet())
+    assert "Armed by external command" in [
+        _s(x.msg.text) for x in h.send(cmd(400, 1)) if x.msg.get_type() == "STATUSTEXT"
+    ]
+    h.run(9.9)
+    assert h.w.armed
+    h.run(10.1)
+    assert not h.w.armed and "Disarmed by auto preflight disarming" in h.texts()
+
+
+def test_attitude_target_reports_the_tracked_setpoint() -> None:
+    x0 = P.hover_state([0.0, 0.0, 5.0])
+    h = Harness(quiet(start_state=x0, start_on_ground=False))
+    q_frd_ned = frames.quat_enu_flu_to_ned_frd(np.array([math.cos(0.1), math.sin(0.1), 0.0, 0.0]))
+    h.stream = sat(0.55, tuple(float(v) for v in q_frd_ned))  # type: ignore[arg-type]
+    h.run(1.5)
+    h.send(cmd(176, 1, 6))
+    h.run(2.0)
+    at = h.of_type("ATTITUDE_TARGET")[-1]
+    assert at.thrust == pytest.approx(0.55)
+    assert list(at.q) == pytest.approx(list(q_frd_ned), abs=1e-6)
