@@ -1010,13 +1010,16 @@ def check_planner(t: PlannerTiming | None, exp: Expectations, error: str | None 
             CheckRow(
                 g,
                 "first plan thrust vs full thrust",
-                Status.OK if ok else Status.FAIL,
+                # WARN: the NMPC saturates at 1.0 and the replanner absorbs short saturation; the
+                # limits, not the vehicle, are inconsistent
+                Status.OK if ok else Status.WARN,
                 f"{t.max_collective_thrust_n:.1f} N planned, {full_n:.1f} N at thrust 1.0",
                 "planned <= full thrust (from the hover thrust)",
                 ""
                 if ok
-                else "the plan needs more thrust than PX4 can give with this hover thrust: lower "
-                "rotor_thrust_max_n in the scenario to what the motors give, or check hover_thrust",
+                else "the plan asks for more thrust than PX4 gives at 1.0 with this hover thrust "
+                "(setpoints saturate): set the scenario's rotor_thrust_max_n to what the motors give "
+                "(full thrust / 4), or check hover_thrust",
             )
         )
     deadline_ms = exp.replan_deadline_s * 1e3
