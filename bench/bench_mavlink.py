@@ -6,6 +6,7 @@
 2. UDP round trip over loopback: the companion Link sends COMMAND_LONG, a small echo peer in a
    separate process (pymavlink, blocking socket) decodes it and answers COMMAND_ACK, the Link
    decodes that and resolves the waiter. p50/p99 over N samples.
+3. The same through `avc-lander mock` (skip with --no-mock), its telemetry streaming meanwhile.
 Figures only; nothing here is asserted in tests.
 """
 
@@ -132,11 +133,82 @@ async def bench_rtt(samples: int) -> dict[str, float | int]:
     }
 
 
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
+        sk.bind(("127.0.0.1", 0))
+        return int(sk.getsockname()[1])
+
+
+async def bench_rtt_mock(samples: int) -> dict[str, float | int] | None:
+    """Round trip through the PX4-like mock (`avc-lander mock`, its own process, full telemetry
+    streaming into the same link): COMMAND_LONG REQUEST_MESSAGE(AUTOPILOT_VERSION) -> COMMAND_ACK."""
+    import signal
+
+    ours, theirs = _free_udp_port(), _free_udp_port()
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from companion.cli import main; sys.exit(main(sys.argv[1:]))",
+        "mock",
+        "--bind",
+        str(theirs),
+        "--bind-host",
+        "127.0.0.1",
+        "--target",
+        f"127.0.0.1:{ours}",
+        "--quiet",
+    ]
+    link = await open_link(ConnectionSpec("udpin", "127.0.0.1", ours))
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        if await link.wait_vehicle(30.0) is None:
+            err = proc.stderr.read() if proc.poll() is not None and proc.stderr else ""
+            print(f"mock did not come up ({err.strip()[:200]})")
+            return None
+        rtts: list[float] = []
+        lost = 0
+        for i in range(samples + 20):
+
+            def is_ack(e: Event) -> bool:
+                return isinstance(e, CommandAck) and e.command == 512
+
+            with link.subscribe(is_ack) as sub:
+                t0 = time.perf_counter()
+                await link.send(link.encoder.command_long(512, (148.0,)))
+                ev = await sub.get(1.0)
+                dt = time.perf_counter() - t0
+            if ev is None:
+                lost += 1
+            elif i >= 20:
+                rtts.append(dt * 1e3)
+            await asyncio.sleep(0.002)
+        telemetry = link.counters().decoder.decoded
+    finally:
+        await link.close()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    rtts.sort()
+    return {
+        "samples": len(rtts),
+        "lost": lost,
+        "p50_ms": statistics.median(rtts),
+        "p99_ms": rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))],
+        "max_ms": rtts[-1],
+        "messages_decoded_meanwhile": telemetry,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=2000, help="UDP round trips (default 2000)")
     ap.add_argument("--repeat", type=int, default=3, help="decode passes per log, best kept (default 3)")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--no-mock", action="store_true", help="skip the round trip through `avc-lander mock`")
     args = ap.parse_args(argv)
     print(
         f"bench_mavlink on {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs,"
@@ -155,8 +227,15 @@ def main(argv: list[str] | None = None) -> int:
         f"{rtt['samples']} samples, {rtt['lost']} lost:\n"
         f"  p50 {rtt['p50_ms']:.3f} ms   p99 {rtt['p99_ms']:.3f} ms   max {rtt['max_ms']:.3f} ms"
     )
+    mock = None if args.no_mock else asyncio.run(bench_rtt_mock(min(args.samples, 1000)))
+    if mock is not None:
+        print(
+            f"\nUDP loopback round trip through `avc-lander mock` (REQUEST_MESSAGE -> COMMAND_ACK while its"
+            f" telemetry streams), {mock['samples']} samples, {mock['lost']} lost:\n"
+            f"  p50 {mock['p50_ms']:.3f} ms   p99 {mock['p99_ms']:.3f} ms   max {mock['max_ms']:.3f} ms"
+        )
     if args.json:
-        args.json.write_text(json.dumps({"decode": rows, "udp_rtt": rtt}, indent=2))
+        args.json.write_text(json.dumps({"decode": rows, "udp_rtt": rtt, "mock_rtt": mock}, indent=2))
     return 0
 
 
