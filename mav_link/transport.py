@@ -27,6 +27,7 @@ from mav_link.tlog import TlogWriter, iter_tlog
 from planning.errors import InputError
 
 EVENT_QUEUE_LEN = 256
+MAX_SEND_BUFFER_BYTES = 64 * 1024  # asyncio buffers unsent datagrams without limit; we do not
 
 
 class LinkClosed(Exception):
@@ -41,6 +42,7 @@ class LinkCounters:
     datagrams_out: int
     bytes_out: int
     send_dropped_no_peer: int
+    send_dropped_backpressure: int
     send_errors: int
     events_dropped: int
     peer: str | None
@@ -157,6 +159,7 @@ class _LinkBase:
         self._datagrams_out = 0
         self._bytes_out = 0
         self._send_no_peer = 0
+        self._send_backpressure = 0
         self._send_errors = 0
         self._events_dropped = 0
 
@@ -181,6 +184,7 @@ class _LinkBase:
             datagrams_out=self._datagrams_out,
             bytes_out=self._bytes_out,
             send_dropped_no_peer=self._send_no_peer,
+            send_dropped_backpressure=self._send_backpressure,
             send_errors=self._send_errors,
             events_dropped=self._events_dropped,
             peer=self._peer_str(),
@@ -322,6 +326,10 @@ class UdpLink(_LinkBase):
             return False
         if self.peer is None:
             self._send_no_peer += 1
+            return False
+        buffered = getattr(self._transport, "get_write_buffer_size", lambda: 0)()
+        if buffered > MAX_SEND_BUFFER_BYTES:
+            self._send_backpressure += 1  # the kernel is not taking more: drop, stay bounded
             return False
         try:
             if self.spec.kind == "udpout":
