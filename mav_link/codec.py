@@ -207,6 +207,7 @@ class Decoder:
         self._veh = _Kin()
         self._car = _Kin()
         self._shared_cache: tuple[tuple[GeoPoint, GeoPoint], bool] | None = None
+        self._text_chunks: dict[tuple[int, int, int], dict[int, str]] = {}
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
             "ODOMETRY": self._on_odometry,
@@ -500,7 +501,19 @@ class Decoder:
         if isinstance(text, bytes | bytearray):
             text = bytes(text).decode("utf-8", errors="replace")
         text = str(text).rstrip("\x00")
-        return StatusText(m.get_srcSystem(), m.get_srcComponent(), int(m.severity), text, now_s)
+        sysid, compid = m.get_srcSystem(), m.get_srcComponent()
+        chunk_id = int(getattr(m, "id", 0))
+        if chunk_id != 0:  # a long text in 50-character chunks; a short chunk ends it
+            key = (sysid, compid, chunk_id)
+            parts = self._text_chunks.pop(key, {})
+            parts[int(getattr(m, "chunk_seq", 0))] = text
+            if len(text) >= 50:
+                self._text_chunks[key] = parts
+                while len(self._text_chunks) > 16:  # bounded: forget the oldest unfinished text
+                    self._text_chunks.pop(next(iter(self._text_chunks)))
+                return None
+            text = "".join(parts[i] for i in sorted(parts))
+        return StatusText(sysid, compid, int(m.severity), text, now_s)
 
     # ------------------------------------------------------------------ outputs
     def _emit(

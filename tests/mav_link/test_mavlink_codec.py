@@ -422,3 +422,13 @@ def test_encoder_targets_its_own_system_by_default() -> None:
         assert (m.target_system, m.target_component, m.get_srcSystem()) == (4, 1, 4)
     other = Encoder(system_id=4, target_system=9)
     assert parse_one(other.pack(other.command_long(400))).target_system == 9
+
+
+def test_long_statustext_reassembled_from_chunks() -> None:
+    d, px4 = decoder(), Px4Packer()
+    long_text = "Preflight Fail: " + "x" * 70  # 86 characters: two chunks
+    a, b = long_text[:50], long_text[50:]
+    assert d.feed_datagram(px4.pack(px4.mav.statustext_encode(3, a.encode(), 7, 0)), 1.0) == []
+    txt = one(d.feed_datagram(px4.pack(px4.mav.statustext_encode(3, b.encode(), 7, 1)), 1.1), StatusText)
+    assert txt.text == long_text and txt.severity == 3
+    assert d.counters.applied == 2
