@@ -75,8 +75,9 @@ class LoopConfig:
     replan_max_delay_s: float = 0.5
     replan_total_delay_s: float = 0.75  # ... or later than the FIRST plan's touchdown by this
     replan_max_iterations: int = 10
-    filter_state: bool = True  # Kalman filter on p, v (tracking.estimator.StateFilter)
+    filter_state: bool = True  # Kalman filter on p, v, bias (tracking.estimator.StateFilter)
     compensate_latency: bool = True  # NMPC plans from the state predicted over the latency
+    use_accel_bias: bool = True  # NMPC model includes the filter's external-acceleration estimate
 
 
 @dataclass
@@ -262,12 +263,13 @@ def run_closed_loop(
             estimator.update(thr_mean, az, tilt_rad(x_meas[6:10]), dt)
         # ---- control: filtered state, predicted over the command latency
         x_est = x_filt
+        bias = filt.bias.copy() if cfg.filter_state and cfg.use_accel_bias else None
         t_ctrl = t
         if cfg.compensate_latency and latency > 0:
             thrust_ahead = cmd_queue[-1][3] if cmd_queue else active_thrust_n
-            x_est = predict_ahead(x_est, latency, thrust_ahead, params.mass_kg, params.gravity_mps2)
+            x_est = predict_ahead(x_est, latency, thrust_ahead, params.mass_kg, params.gravity_mps2, bias)
             t_ctrl = t + latency
-        sp = tracker.update(t_ctrl, x_est)
+        sp = tracker.update(t_ctrl, x_est, bias)
         if sp.status != "ok" or sp.events:
             events.append(f"t={t:.2f} nmpc {sp.status} {','.join(sp.events)}")
         thr = estimator.thrust_map.normalized_from_newtons(sp.thrust_n)

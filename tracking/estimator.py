@@ -26,12 +26,19 @@ class FilterConfig:
     pos_std_m: float = 0.02
     vel_std_mps: float = 0.02
     accel_std_mps2: float = 0.6
+    bias_rw_std_mps2_per_sqrt_s: float = 0.3  # random walk of the external acceleration
+    estimate_bias: bool = True
     initial_pos_std_m: float = 0.05
     initial_vel_std_mps: float = 0.1
 
 
 class StateFilter:
-    """Kalman filter on position/velocity (the same 2x2 covariance serves the three axes)."""
+    """Kalman filter on position, velocity and an external acceleration ``bias`` per axis.
+
+    State per axis ``[p, v, b]`` with ``v' = a_model + b``, ``b`` a random walk: ``b`` absorbs
+    wind, drag and model error (what the NMPC's model lacks), so the tracker can cancel it (offset-
+    free tracking). The three axes share one 3x3 covariance (same noise model).
+    """
 
     def __init__(self, mass_kg: float, gravity_mps2: float, config: FilterConfig | None = None):
         self.config = config or FilterConfig()
@@ -39,8 +46,9 @@ class StateFilter:
         self.g = gravity_mps2
         self.p: FloatArray | None = None
         self.v = np.zeros(3)
+        self.bias = np.zeros(3)
         c = self.config
-        self.cov = np.diag([c.initial_pos_std_m**2, c.initial_vel_std_mps**2])
+        self.cov = np.diag([c.initial_pos_std_m**2, c.initial_vel_std_mps**2, 0.2**2])
         self.t_s = math.nan
 
     def accel_enu(self, q_wxyz: FloatArray, thrust_n: float) -> FloatArray:
@@ -59,20 +67,28 @@ class StateFilter:
         dt = max(t_s - self.t_s, 0.0)
         a = self.accel_enu(x[6:10], thrust_n) if math.isfinite(thrust_n) else np.zeros(3)
         # predict
-        self.p = self.p + self.v * dt + 0.5 * a * dt * dt
-        self.v = self.v + a * dt
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        gq = np.array([0.5 * dt * dt, dt])
+        ab = a + self.bias
+        self.p = self.p + self.v * dt + 0.5 * ab * dt * dt
+        self.v = self.v + ab * dt
+        f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        gq = np.array([0.5 * dt * dt, dt, 0.0])
+        qb = c.bias_rw_std_mps2_per_sqrt_s**2 * dt if c.estimate_bias else 0.0
         self.cov = f @ self.cov @ f.T + np.outer(gq, gq) * c.accel_std_mps2**2
+        self.cov[2, 2] += qb
+        if not c.estimate_bias:
+            self.cov[2, :] = 0.0
+            self.cov[:, 2] = 0.0
         # correct with position and velocity (shared gain for the three axes)
+        h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         r = np.diag([c.pos_std_m**2, c.vel_std_mps**2])
-        s = self.cov + r
-        k = self.cov @ np.linalg.inv(s)
+        s = h @ self.cov @ h.T + r
+        k = self.cov @ h.T @ np.linalg.inv(s)  # (3, 2)
         innov = np.vstack([x[0:3] - self.p, x[3:6] - self.v])  # (2, 3)
-        corr = k @ innov
+        corr = k @ innov  # (3, 3): rows p, v, b
         self.p = self.p + corr[0]
         self.v = self.v + corr[1]
-        self.cov = (np.eye(2) - k) @ self.cov
+        self.bias = self.bias + corr[2]
+        self.cov = (np.eye(3) - k @ h) @ self.cov
         self.t_s = t_s
         x[0:3] = self.p
         x[3:6] = self.v
@@ -80,7 +96,12 @@ class StateFilter:
 
 
 def predict_ahead(
-    x: FloatArray, horizon_s: float, thrust_n: float, mass_kg: float, gravity_mps2: float
+    x: FloatArray,
+    horizon_s: float,
+    thrust_n: float,
+    mass_kg: float,
+    gravity_mps2: float,
+    accel_bias_mps2: FloatArray | None = None,
 ) -> FloatArray:
     """Roll the 13-state ``horizon_s`` ahead: attitude with the measured body rates, position and
     velocity with the thrust along the (midpoint) body z axis. For latency compensation."""
@@ -97,6 +118,8 @@ def predict_ahead(
     else:
         q_half = q_end = q
     a = quat_to_rotmat(q_half)[:, 2] * (thrust_n / mass_kg) - np.array([0.0, 0.0, gravity_mps2])
+    if accel_bias_mps2 is not None:
+        a = a + np.asarray(accel_bias_mps2, dtype=float)
     out[0:3] = out[0:3] + out[3:6] * horizon_s + 0.5 * a * horizon_s**2
     out[3:6] = out[3:6] + a * horizon_s
     out[6:10] = q_end / np.linalg.norm(q_end)

@@ -72,6 +72,7 @@ class NmpcConfig:
     # past the plan's end the reference keeps the final velocity plus this descent (m/s) relative
     # to it, so the feet are pressed onto the pad (as PX4's land mode does) instead of hovering
     post_plan_descent_mps: float = 0.0
+    max_bias_mps2: float = 2.0  # bound on the external-acceleration estimate used by the model
 
 
 @dataclass(frozen=True)
@@ -291,12 +292,16 @@ class NmpcTracker:
             xdot = f13(ca.vertcat(xs, us[1:4]), ca.repmat(us[0] / 4.0, 4, 1))[0:10]
         else:
             xdot = f13(xs, us)
-        f = ca.Function("f", [xs, us], [xdot])
-        k1 = f(xs, us)
-        k2 = f(xs + dt / 2 * k1, us)
-        k3 = f(xs + dt / 2 * k2, us)
-        k4 = f(xs + dt * k3, us)
-        fd = ca.Function("fd", [xs, us], [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        # external acceleration (m/s^2, ENU: wind, drag, model error) estimated by the state filter,
+        # held constant over the horizon: offset-free tracking without an integrator in the QP
+        bs = ca.SX.sym("accel_bias", 3)
+        xdot = xdot + ca.vertcat(ca.DM.zeros(3), bs, ca.DM.zeros(nx - 6))
+        f = ca.Function("f", [xs, us, bs], [xdot])
+        k1 = f(xs, us, bs)
+        k2 = f(xs + dt / 2 * k1, us, bs)
+        k3 = f(xs + dt / 2 * k2, us, bs)
+        k4 = f(xs + dt * k3, us, bs)
+        fd = ca.Function("fd", [xs, us, bs], [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
         self._fd = fd
 
         xk = [ca.SX.sym(f"x{k}", nx) for k in range(n + 1)]
@@ -310,7 +315,8 @@ class NmpcTracker:
         xr = ca.SX.sym("xr", nx, n + 1)
         ur = ca.SX.sym("ur", nu, n)
         u_prev = ca.SX.sym("u_prev", nu)
-        par = ca.vertcat(x0, ca.vec(xr), ca.vec(ur), u_prev)
+        bias = ca.SX.sym("bias", 3)
+        par = ca.vertcat(x0, ca.vec(xr), ca.vec(ur), u_prev, bias)
 
         sq = np.sqrt
         wx = [*c.weight_pos, *c.weight_vel] + [c.weight_quat] * 4
@@ -336,7 +342,7 @@ class NmpcTracker:
         ubg: list[float] = []
         s2 = math.sin(math.radians(c.max_tilt_deg) / 2.0) ** 2
         for k in range(n):
-            g_parts.append(fd(xk[k], uk[k]) - xk[k + 1])
+            g_parts.append(fd(xk[k], uk[k], bias) - xk[k + 1])
             lbg += [0.0] * nx
             ubg += [0.0] * nx
             if k >= 2:
@@ -483,8 +489,15 @@ class NmpcTracker:
         return xr, ur
 
     # ---------------------------------------------------------------- tick
-    def update(self, t_s: float, state: FloatArray) -> AttitudeSetpoint:
-        """One control tick at absolute time ``t_s`` from the measured 13-state; always valid."""
+    def update(
+        self, t_s: float, state: FloatArray, accel_bias_enu_mps2: FloatArray | None = None
+    ) -> AttitudeSetpoint:
+        """One control tick at absolute time ``t_s`` from the measured 13-state; always valid.
+
+        ``accel_bias_enu_mps2`` (3,): estimated external acceleration (e.g. from
+        :class:`tracking.estimator.StateFilter`), added to the model over the horizon; clipped to
+        ``max_bias_mps2`` per axis, non-finite -> zero.
+        """
         t_start = time.perf_counter()
         self.stats.ticks += 1
         if self._ref is None:
@@ -510,7 +523,13 @@ class NmpcTracker:
         xr, ur = self._ref_to_model(ref, x0[6:10])
         u_prev = self._u_last if self._u_last is not None else ur[0]
         w_bar = self._warm_start(t_s, x0, xr, ur)
-        par = np.concatenate([x0, xr.reshape(-1), ur.reshape(-1), u_prev])  # ca.vec is column-major
+        bias = np.zeros(3)
+        if accel_bias_enu_mps2 is not None:
+            b = np.asarray(accel_bias_enu_mps2, dtype=float).reshape(-1)
+            if b.shape == (3,) and _finite(b):
+                bias = _clip(b, -self.config.max_bias_mps2, self.config.max_bias_mps2)
+        # ca.vec is column-major: node-major rows of (N+1, nx) flatten to it directly
+        par = np.concatenate([x0, xr.reshape(-1), ur.reshape(-1), u_prev, bias])
         lbx = self._lbw - w_bar
         ubx = self._ubw - w_bar
         lbx[self._idx_x[0]] = 0.0  # x_0 = measurement (w_bar holds it)

@@ -1,0 +1,91 @@
+"""State filter (p, v, external acceleration) and the latency predictor."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planning.model import QuadrotorParams, rk4_step
+from tracking.estimator import FilterConfig, StateFilter, predict_ahead
+
+P = QuadrotorParams()
+G = P.gravity_mps2
+
+
+def _noisy_flight(bias: np.ndarray, seconds: float, seed: int = 0):
+    """Level hover thrust plus a constant external acceleration, integrated exactly (point mass)."""
+    rng = np.random.default_rng(seed)
+    x = P.hover_state([0.0, 0.0, 1.0])
+    dt = 0.02
+    for k in range(round(seconds / dt)):
+        t = (k + 1) * dt
+        x = x.copy()
+        x[0:3] += x[3:6] * dt + 0.5 * bias * dt * dt
+        x[3:6] += bias * dt
+        meas = x.copy()
+        meas[0:3] += rng.normal(0, 0.02, 3)
+        meas[3:6] += rng.normal(0, 0.02, 3)
+        yield t, x, meas
+
+
+def test_filter_estimates_a_constant_external_acceleration() -> None:
+    bias = np.array([0.3, -0.2, 0.1])
+    f = StateFilter(P.mass_kg, G)
+    raw_err, filt_err, b_hist = [], [], []
+    for t, x, meas in _noisy_flight(bias, 8.0):
+        est = f.update(t, meas, P.mass_kg * G)  # thrust = weight: the model predicts no motion
+        if t > 4.0:
+            raw_err.append(np.linalg.norm(meas[0:3] - x[0:3]))
+            filt_err.append(np.linalg.norm(est[0:3] - x[0:3]))
+            b_hist.append(f.bias.copy())
+    # the estimate wanders (it is a random walk), its mean over the last 4 s is the bias
+    assert np.mean(b_hist, axis=0) == pytest.approx(bias, abs=0.05)
+    assert np.mean(filt_err) < 0.7 * np.mean(raw_err)  # it does filter
+
+
+def test_filter_without_bias_keeps_it_zero_and_passes_attitude_through() -> None:
+    f = StateFilter(P.mass_kg, G, FilterConfig(estimate_bias=False))
+    last = None
+    for t, _x, meas in _noisy_flight(np.array([0.3, 0.0, 0.0]), 2.0):
+        last = f.update(t, meas, P.mass_kg * G)
+        assert np.array_equal(last[6:13], meas[6:13])
+    assert np.allclose(f.bias, 0.0)
+
+
+def test_filter_ignores_nonfinite_measurements() -> None:
+    f = StateFilter(P.mass_kg, G)
+    x = P.hover_state([0, 0, 1])
+    f.update(0.0, x, P.mass_kg * G)
+    bad = x.copy()
+    bad[0] = math.nan
+    out = f.update(0.02, bad, P.mass_kg * G)
+    assert f.p is not None and np.all(np.isfinite(f.p))
+    assert out is not None
+
+
+def test_predict_ahead_matches_the_shared_model() -> None:
+    """Tilted, rotating, thrusting: compare with an RK4 integration of the shared dynamics."""
+    x = P.hover_state([0.0, 0.0, 1.0])
+    ang = math.radians(15)
+    x[6:10] = [math.cos(ang / 2), 0.0, math.sin(ang / 2), 0.0]
+    x[3:6] = [0.5, -0.2, 0.1]
+    x[10:13] = [0.0, 0.4, 0.0]
+    thrust = 8.0
+    # shared model with the body rate held (zero torque: equal rotors) over 30 ms
+    ref = x.copy()
+    for _ in range(30):
+        ref = rk4_step(ref, np.full(4, thrust / 4), np.full(4, thrust / 4), 0.001, P)
+    out = predict_ahead(x, 0.03, thrust, P.mass_kg, G)
+    assert out[0:3] == pytest.approx(ref[0:3], abs=5e-5)  # midpoint attitude: O(dt^3) error
+    assert out[3:6] == pytest.approx(ref[3:6], abs=1e-4)
+    assert out[6:10] == pytest.approx(ref[6:10], abs=1e-6)
+
+
+def test_predict_ahead_free_fall_and_bias() -> None:
+    x = P.hover_state([0.0, 0.0, 1.0])
+    out = predict_ahead(x, 0.1, 0.0, P.mass_kg, G, np.array([1.0, 0.0, 0.0]))
+    assert out[2] == pytest.approx(1.0 - 0.5 * G * 0.01)
+    assert out[0] == pytest.approx(0.5 * 1.0 * 0.01)
+    assert out[5] == pytest.approx(-G * 0.1)
