@@ -160,7 +160,7 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
     from mav_link.mock.px4_behaviour import MockConfig, MockWorld
     from mav_link.mock.vehicle import Disturbances
 
-    for name in ("wind", "mass_error", "latency_ms", "noise", "hover_thrust", "speed"):
+    for name in ("wind", "drag", "mass_error", "latency_ms", "noise", "hover_thrust", "speed"):
         v = getattr(args, name)
         if not math.isfinite(v):
             raise InputError(f"--{name.replace('_', '-')} = {v}: must be finite")
@@ -170,6 +170,8 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         raise InputError(f"--duration = {args.duration}: must be > 0")
     if not (0.1 <= args.hover_thrust <= 0.9):
         raise InputError(f"--hover-thrust = {args.hover_thrust}: must be in [0.1, 0.9]")
+    if not (0.0 <= args.drag <= 5.0):
+        raise InputError(f"--drag = {args.drag}: must be in [0, 5] N/(m/s)")
     if not (-0.3 <= args.mass_error <= 0.5):
         raise InputError(f"--mass-error = {args.mass_error}: must be in [-0.3, 0.5]")
     if not (0.0 <= args.latency_ms <= 1000.0):
@@ -189,7 +191,7 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         wind_mean_enu_mps=(args.wind, 0.0, 0.0),
         gust_std_mps=gust,
         gust_time_constant_s=2.0,
-        drag_coeff_n_per_mps=0.05,
+        drag_coeff_n_per_mps=args.drag,
         motor_time_constant_s=0.03,
         mass_error_fraction=args.mass_error,
         pos_noise_std_m=0.01 * n,
