@@ -80,6 +80,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="gust standard deviation (Ornstein-Uhlenbeck), m/s (default wind/4)",
     )
     parser.add_argument(
+        "--drag",
+        type=float,
+        default=0.05,
+        metavar="N/(M/S)",
+        help="linear drag on air-relative velocity (default 0.05; 0.6 reproduces PX4 SIH quadx's "
+        "recorded climb response)",
+    )
+    parser.add_argument(
         "--mass-error", type=float, default=0.0, help="true mass = nominal * (1 + this), e.g. 0.05"
     )
     parser.add_argument(
