@@ -135,6 +135,8 @@ def test_cli_streams_and_stops_cleanly_on_signal(sig: signal.Signals) -> None:
         (["--scenario", "no-such-scenario"], "no-such-scenario"),
         (["--hover-thrust", "nan"], "--hover-thrust"),
         (["--target", "127.0.0.1:99999"], "port"),
+        (["--drag", "-1"], "--drag"),
+        (["--carrier-origin-offset", "1,2"], "E,N,U"),
     ],
 )
 def test_cli_bad_input_is_one_clear_error(args: list[str], needle: str) -> None:
