@@ -20,7 +20,7 @@ P = QuadrotorParams()
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def _sim(dist: Disturbances, z: float = 2.0, seed: int = 1, **kw: float) -> VehicleSim:
+def _sim(dist: Disturbances, z: float = 2.0, seed: int = 1, hover: float = 0.5) -> VehicleSim:
     return VehicleSim(P, P.hover_state([0.0, 0.0, z]), np.random.default_rng(seed), dist, **kw)
 
 
@@ -46,7 +46,7 @@ def test_hover_holds_with_motor_lag_and_drag_but_no_wind() -> None:
 
 @pytest.mark.parametrize("mass_error", [-0.1, 0.0, 0.08])
 def test_normalized_thrust_maps_hover_value_to_true_weight(mass_error: float) -> None:
-    v = _sim(Disturbances(mass_error_fraction=mass_error), hover_thrust_normalized=0.45)
+    v = _sim(Disturbances(mass_error_fraction=mass_error), hover=0.45)
     w_true = P.mass_kg * (1 + mass_error) * P.gravity_mps2
     assert v.thrust_n_from_normalized(0.45) == pytest.approx(w_true, rel=1e-12)
     grid = np.linspace(0.0, 1.0, 101)
