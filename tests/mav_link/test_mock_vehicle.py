@@ -21,7 +21,7 @@ LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def _sim(dist: Disturbances, z: float = 2.0, seed: int = 1, hover: float = 0.5) -> VehicleSim:
-    return VehicleSim(P, P.hover_state([0.0, 0.0, z]), np.random.default_rng(seed), dist, **kw)
+    return VehicleSim(P, P.hover_state([0.0, 0.0, z]), np.random.default_rng(seed), dist, hover)
 
 
 def _att_err_deg(q: np.ndarray, qd: np.ndarray) -> float:
