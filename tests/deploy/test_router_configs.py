@@ -67,7 +67,13 @@ def test_mavproxy_wrapper_defaults(tmp_path: Path) -> None:
         "--out=udp:127.0.0.1:14540",
         "--out=udp:127.0.0.1:14550",
     ]
-    assert {"--daemon", "--non-interactive", "--no-state", "--streamrate=-1"} <= set(argv)
+    assert {
+        "--daemon",
+        "--non-interactive",
+        "--no-state",
+        "--streamrate=-1",
+        "--default-modules=signing",
+    } <= set(argv)
 
 
 def test_mavproxy_wrapper_env_overrides(tmp_path: Path) -> None:
@@ -86,6 +92,7 @@ def test_env_file_matches_wrapper_defaults() -> None:
     assert env["AVC_MASTER"] == "/dev/ttyACM0,921600"
     assert env["AVC_OUT_SERVICE"] == "udp:127.0.0.1:14540"
     assert env["AVC_OUT_GCS"] == "udp:127.0.0.1:14550"
+    assert env["AVC_MAVPROXY_MODULES"] == "signing"
 
 
 def test_wrapper_options_exist_in_installed_mavproxy() -> None:
@@ -95,5 +102,13 @@ def test_wrapper_options_exist_in_installed_mavproxy() -> None:
         [sys.executable, str(mavproxy), "--help"], capture_output=True, text=True, timeout=60, cwd=REPO
     )
     assert r.returncode == 0, r.stderr
-    for opt in ("--master", "--out", "--streamrate", "--no-state", "--daemon", "--non-interactive"):
+    for opt in (
+        "--master",
+        "--out",
+        "--streamrate",
+        "--no-state",
+        "--daemon",
+        "--non-interactive",
+        "--default-modules",
+    ):
         assert opt in r.stdout, opt
