@@ -325,7 +325,7 @@ class MockWorld:
     def __init__(self, cfg: MockConfig, log: Callable[[str], None] | None = None) -> None:
         self.cfg = cfg
         self._log_fn = log
-        self.events: list[tuple[float, str]] = []
+        self.events: deque[tuple[float, str]] = deque(maxlen=10000)  # bounded log
         self.params = Px4Params()
         self.params._values["MPC_THR_HOVER"] = float(cfg.hover_thrust_normalized)
         self.counters = Counters()
