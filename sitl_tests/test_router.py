@@ -1,0 +1,84 @@
+"""The routed path for real: mock -> MAVProxy (started by deploy's wrapper script, as the unit does)
+-> `avc-lander check`, plus the router's second output (the ground station's port) carrying PX4's
+telemetry. Only loopback addresses are used; every wait is bounded; every subprocess is stopped in
+``finally``."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mav_link.codec import Decoder, DecoderConfig
+from sitl_tests.test_check import REPO, free_udp_port, mock, rows_named, run_check, stop
+
+WRAPPER = REPO / "deploy" / "mavproxy" / "avc-lander-mavproxy"
+MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+
+
+def start_router(master_port: int, service_port: int, gcs_port: int, cwd: Path) -> subprocess.Popen[bytes]:
+    env = {
+        "PATH": os.environ["PATH"],
+        "HOME": str(cwd),  # MAVProxy looks for ~/.mavinit.scr: keep it in the test's directory
+        "AVC_MAVPROXY": str(MAVPROXY),
+        "AVC_MASTER": f"udpin:127.0.0.1:{master_port}",
+        "AVC_OUT_SERVICE": f"udp:127.0.0.1:{service_port}",
+        "AVC_OUT_GCS": f"udp:127.0.0.1:{gcs_port}",
+        "MPLBACKEND": "Agg",
+    }
+    with (cwd / "mavproxy.log").open("w") as log:
+        return subprocess.Popen(["sh", str(WRAPPER)], cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def gcs_heartbeat_systems(sock: socket.socket, timeout_s: float) -> set[int]:
+    """System ids whose autopilot HEARTBEAT arrived on the ground-station port (decoded by the codec)."""
+    dec = Decoder(DecoderConfig(vehicle_system_id=None, carrier_system_id=2))
+    seen: set[int] = set()
+    deadline = time.monotonic() + timeout_s
+    sock.settimeout(0.2)
+    while time.monotonic() < deadline and seen != {1, 2}:
+        try:
+            data, _ = sock.recvfrom(65536)
+        except TimeoutError:
+            continue
+        for m in dec.parse_frames(data):
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                seen.add(m.get_srcSystem())
+    return seen
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(180)
+def test_check_through_mavproxy(tmp_path: Path) -> None:
+    master, service, gcs = free_udp_port(), free_udp_port(), free_udp_port()
+    router = None
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs_sock:
+        gcs_sock.bind(("127.0.0.1", gcs))
+        try:
+            router = start_router(master, service, gcs, tmp_path)
+            time.sleep(1.0)  # MAVProxy binds its master port before the mock starts sending
+            assert router.poll() is None, (tmp_path / "mavproxy.log").read_text()
+            with mock(master, tmp_path / "mock.log"):
+                assert gcs_heartbeat_systems(gcs_sock, 20.0) == {1, 2}, (
+                    tmp_path / "mavproxy.log"
+                ).read_text()
+                rc, out, data = run_check(service, tmp_path, "--skip-planner", "--listen", "4")
+            assert router.poll() is None, "router died: " + (tmp_path / "mavproxy.log").read_text()
+        finally:
+            stop(router)
+    # config defaults (hover 0.5 on both sides): only warnings may remain
+    assert rc == 0, out
+    # uplink through the router: parameters answered, TIMESYNC round trips measured
+    assert rows_named(data, "MPC_THR_HOVER")[0]["found"] == "0.500 (config 0.500)"
+    assert rows_named(data, "COM_OBL_RC_ACT")[0]["status"] == "OK"
+    assert rows_named(data, "round trip (TIMESYNC)")[0]["found"].endswith("samples)")
+    # downlink: the service's telemetry rates survive the hop
+    for name in ("vehicle position rate", "vehicle attitude rate", "carrier position rate"):
+        assert rows_named(data, name)[0]["status"] == "OK", out
+    log = (tmp_path / "mavproxy.log").read_text()
+    assert "Detected vehicle 1:1" in log and "Detected vehicle 2:1" in log
