@@ -33,13 +33,16 @@ class CarrierSim:
         self.pad_offset_enu_m = np.asarray(pad_offset_enu_m, dtype=float).reshape(3)
         self.yaw_enu_rad = float(yaw_enu_rad)
         self.gravity_mps2 = float(gravity_mps2)
+        self._cache: tuple[float, FloatArray] | None = None
 
     def _q(self, t_s: float) -> FloatArray:
         a = self.motion.acceleration_mps2(t_s) + np.array([0.0, 0.0, self.gravity_mps2])
         return fast_quat_from_z_axis(a, self.yaw_enu_rad)
 
     def state(self, t_s: float) -> FloatArray:
-        """(13,) carrier state [p, v, q (FLU->ENU), omega (body FLU)] at sim time t_s."""
+        """(13,) carrier state [p, v, q (FLU->ENU), omega (body FLU)] at sim time t_s (a copy)."""
+        if self._cache is not None and self._cache[0] == t_s:
+            return self._cache[1].copy()  # several telemetry streams ask at the same instant
         q0 = self._q(t_s)
         q1 = self._q(t_s + _DT_RATE_S)
         if float(np.dot(q0, q1)) < 0:

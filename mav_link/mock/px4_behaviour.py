@@ -969,8 +969,9 @@ class MockWorld:
         v.last_ground_impact_speed_mps = 0.0 if v.on_ground else v.last_ground_impact_speed_mps
         x = v.true_state
         pad_p = self.carrier.pad_position_m(self.t_s)
-        if abs(x[2] - pad_p[2]) > 1.0:  # cheap pre-check
-            return out
+        reach = self.cfg.pad_radius_m + 2.0 * self.cfg.params.arm_length_m + 1.0
+        if abs(x[2] - pad_p[2]) > 1.0 or abs(x[0] - pad_p[0]) > reach or abs(x[1] - pad_p[1]) > reach:
+            return out  # cheap pre-check: nowhere near the carrier
         r = check_contact(
             x,
             pad_p,

@@ -303,6 +303,10 @@ def mix_airmode_disabled(
     c_y = [r[2] for r in mi]
     c_z = [r[3] for r in mi]
     u = [c_t[i] * t + c_x[i] * tx + c_y[i] * ty for i in range(4)]
+    if lo_n <= min(u) and max(u) <= hi_n:
+        full = [u[i] + c_z[i] * tz for i in range(4)]
+        if lo_n <= min(full) and max(full) <= hi_n:
+            return np.array(full)  # nothing saturates: every desaturation gain would be 0
     _desaturate(u, c_t, lo_n, hi_n, reduce_only=True)
     _desaturate(u, c_x, lo_n, hi_n, reduce_only=False)
     _desaturate(u, c_y, lo_n, hi_n, reduce_only=False)
@@ -351,15 +355,13 @@ class _RateController:
 
 @lru_cache(maxsize=32)
 def _rk4_function(true_params: QuadrotorParams, drag_coeff: float) -> ca.Function:
-    """CasADi ``step(x, u0, u1, wind, dt) -> x_next``: one RK4 step of THE shared model
-    (:func:`planning.model.dynamics_function` of the true parameters) plus linear drag on the
-    air-relative velocity, with the rotor thrusts ramping u0 -> u1 (first-order hold)."""
+    """CasADi ``step(z) -> x_next`` with ``z = [x (13), u0 (4), u1 (4), wind (3), dt]`` (25,): one
+    RK4 step of THE shared model (:func:`planning.model.dynamics_function` of the true parameters)
+    plus linear drag on the air-relative velocity, the rotor thrusts ramping u0 -> u1 (first-order
+    hold). One packed input: the Python -> CasADi call overhead dominates at 500 steps/s."""
     f = dynamics_function(true_params)
-    x = ca.SX.sym("x", NX)
-    u0 = ca.SX.sym("u0", 4)
-    u1 = ca.SX.sym("u1", 4)
-    wind = ca.SX.sym("wind", 3)
-    dt = ca.SX.sym("dt")
+    z = ca.SX.sym("z", NX + 4 + 4 + 3 + 1)
+    x, u0, u1, wind, dt = z[0:13], z[13:17], z[17:21], z[21:24], z[24]
     k_drag = drag_coeff / true_params.mass_kg
 
     def rhs(xx: ca.SX, uu: ca.SX) -> ca.SX:
@@ -373,7 +375,7 @@ def _rk4_function(true_params: QuadrotorParams, drag_coeff: float) -> ca.Functio
     k3 = rhs(x + 0.5 * dt * k2, um)
     k4 = rhs(x + dt * k3, u1)
     xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("mock_rk4", [x, u0, u1, wind, dt], [xn])
+    return ca.Function("mock_rk4", [z], [xn])
 
 
 class VehicleSim:
@@ -537,8 +539,9 @@ class VehicleSim:
         )
 
     def _integrate(self, u0: FloatArray, u1: FloatArray, wind: FloatArray) -> FloatArray:
-        out = self._rk4(self._x, u0, u1, wind, self.dt_s)
-        return np.asarray(out, dtype=np.float64).reshape(-1)
+        z = np.concatenate([self._x, u0, u1, wind, (self.dt_s,)])
+        out = self._rk4(z)
+        return np.asarray(out.full(), dtype=np.float64).reshape(-1)
 
     def _substep(self, cmd: AttitudeThrustCommand | None) -> None:
         dt = self.dt_s

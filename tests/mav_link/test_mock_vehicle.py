@@ -83,7 +83,7 @@ def test_integrator_is_the_shared_model_rk4() -> None:
     x[10:13] = rng.normal(size=3)
     u0, u1 = rng.uniform(1.3, 4.0, 4), rng.uniform(1.3, 4.0, 4)
     f = _rk4_function(P, 0.0)
-    got = np.asarray(f(x, u0, u1, np.zeros(3), 0.002)).reshape(-1)
+    got = np.asarray(f(np.concatenate([x, u0, u1, np.zeros(3), [0.002]]))).reshape(-1)
     assert np.allclose(got, rk4_step(x, u0, u1, 0.002, P), rtol=1e-12, atol=1e-12)
 
 
@@ -153,6 +153,12 @@ def test_mixer_airmode_off_priorities() -> None:
     w = P.mass_kg * P.gravity_mps2
     u = mix_airmode_disabled(np.array([w, 0.0, 0.0, 0.0]), m_inv, lo, hi)
     assert np.allclose(u, w / 4)
+    # any wrench the rotors can make is made exactly
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        u_true = rng.uniform(lo, hi, 4)
+        wrench = P.allocation_matrix() @ u_true
+        assert np.allclose(mix_airmode_disabled(wrench, m_inv, lo, hi), u_true, atol=1e-9)
     # a roll demand beyond what fits: thrust is never raised, roll keeps its sign, all in limits
     u = mix_airmode_disabled(np.array([w, 5.0, 0.0, 0.0]), m_inv, lo, hi)
     wrench = P.allocation_matrix() @ u
