@@ -153,12 +153,21 @@ def test_mixer_airmode_off_priorities() -> None:
     w = P.mass_kg * P.gravity_mps2
     u = mix_airmode_disabled(np.array([w, 0.0, 0.0, 0.0]), m_inv, lo, hi)
     assert np.allclose(u, w / 4)
-    # any wrench the rotors can make is made exactly
+    # a wrench the rotors can make, whose roll/pitch part alone also fits (PX4 mixes yaw after
+    # desaturating roll/pitch), is made exactly; any other keeps limits and never raises thrust
     rng = np.random.default_rng(5)
-    for _ in range(200):
+    exact = 0
+    for _ in range(400):
         u_true = rng.uniform(lo, hi, 4)
         wrench = P.allocation_matrix() @ u_true
-        assert np.allclose(mix_airmode_disabled(wrench, m_inv, lo, hi), u_true, atol=1e-9)
+        u = mix_airmode_disabled(wrench, m_inv, lo, hi)
+        assert np.all((u >= lo - 1e-12) & (u <= hi + 1e-12))
+        assert (P.allocation_matrix() @ u)[0] <= wrench[0] + 1e-9
+        u_rp = m_inv[:, 0:3] @ wrench[0:3]
+        if np.all((u_rp >= lo) & (u_rp <= hi)):
+            exact += 1
+            assert np.allclose(u, u_true, atol=1e-9)
+    assert exact > 100
     # a roll demand beyond what fits: thrust is never raised, roll keeps its sign, all in limits
     u = mix_airmode_disabled(np.array([w, 5.0, 0.0, 0.0]), m_inv, lo, hi)
     wrench = P.allocation_matrix() @ u
