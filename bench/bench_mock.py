@@ -8,7 +8,7 @@ Two measurements, both pinned to one CPU (``os.sched_setaffinity``):
 2. **udp** -- the real server on loopback at ``--speed`` x real time with a receiver counting what
    arrives: achieved sim/wall ratio, the world's CPU share and the worst lag behind the clock.
 
-Usage: ``.venv/bin/python bench/bench_mock.py [--seconds 20] [--speed 4]``
+Usage: ``.venv/bin/python bench/bench_mock.py [--seconds 20] [--speed 2]``
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ async def _bench_udp(scenario: str, seconds: float, speed: float) -> dict[str, f
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
-    ap.add_argument("--speed", type=float, default=4.0, help="UDP run speed (x real time)")
+    ap.add_argument("--speed", type=float, default=2.0, help="UDP run speed (x real time)")
     ap.add_argument("--scenario", default="paper-4")
     ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the first)")
     a = ap.parse_args()
