@@ -107,3 +107,12 @@ def test_full_install_with_dependencies_plans(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert c.returncode == 2 and "unknown scheme" in c.stderr
+    # direct serial links work without a router: pyserial is in the venv
+    s = subprocess.run(
+        [str(prefix / "venv" / "bin" / "python"), "-c", "import serial; print(serial.__version__)"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert s.returncode == 0, s.stderr
