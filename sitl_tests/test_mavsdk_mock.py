@@ -28,6 +28,7 @@ mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -96,7 +97,7 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
             return None
 
         system = await _until(lander, lambda s: s is not None, 20.0, "the autopilot, system 1")
-        assert await system.is_connected()
+        await _until(system.is_connected, bool, 10.0, "MAVSDK to call the system connected")
         tel = TelemetryAsync(system)
         action = ActionAsync(system)
 
@@ -110,6 +111,19 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
         mode = await _latest(tel.subscribe_flight_mode(), 10.0)
         assert mode == FlightMode.HOLD  # PX4 boots in AUTO.LOITER
         assert not await _latest(tel.subscribe_armed(), 5.0)
+        # local NED as PX4 sends it: paper-4 starts at ENU (-1.5, 1.5) = north 1.5, east -1.5
+        pv = await _latest(tel.subscribe_position_velocity_ned(), 10.0)
+        assert pv.position.north_m == pytest.approx(1.5, abs=0.1)
+        assert pv.position.east_m == pytest.approx(-1.5, abs=0.1)
+        assert att.yaw_deg == pytest.approx(90.0, abs=2.0)  # planner yaw 0 (east) = PX4 heading 90
+        # parameters over PARAM_REQUEST_READ, int32 bytewise-encoded as PX4 does
+        param = ParamAsync(system)
+        assert await asyncio.wait_for(param.get_param_float("COM_OF_LOSS_T"), 10.0) == 1.0
+        assert await asyncio.wait_for(param.get_param_int("NAV_RCL_ACT"), 10.0) == 2
+        assert await asyncio.wait_for(param.get_param_int("MAV_1_CONFIG"), 10.0) == 102
+        # the carrier is a second autopilot on the same link
+        ids = {await s.get_system_id() for s in await mavsdk.get_systems() if await s.has_autopilot()}
+        assert ids == {1, 2}
 
         await action.arm()
         await _until(lambda: _latest(tel.subscribe_armed(), 3.0), bool, 10.0, "armed")
