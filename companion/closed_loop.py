@@ -75,6 +75,15 @@ class LoopConfig:
     replan_max_delay_s: float = 0.5
     replan_total_delay_s: float = 0.75  # ... or later than the FIRST plan's touchdown by this
     replan_max_iterations: int = 10
+    # None: a replan takes effect after its MEASURED compute time (honest, but run-to-run
+    # variable under CPU load); a number: after this fixed modelled time (reproducible runs;
+    # tests use it). The measured time is reported either way.
+    replan_delay_s: float | None = None
+    # a replan must be flyable: body rates within this factor of the vehicle's body_rate_max and
+    # tilt within plan_max_tilt_deg at every node (measured: replans that break these were the
+    # ones that threw the tracker off)
+    plan_max_rate_factor: float = 1.5
+    plan_max_tilt_deg: float = 35.0
     filter_state: bool = True  # Kalman filter on p, v, bias (tracking.estimator.StateFilter)
     compensate_latency: bool = True  # NMPC plans from the state predicted over the latency
     use_accel_bias: bool = True  # NMPC model includes the filter's external-acceleration estimate
@@ -93,6 +102,9 @@ class LoopLog:
     tilt_deg: list[float] = field(default_factory=list)
     nmpc_ms: list[float] = field(default_factory=list)
     hover_thrust: list[float] = field(default_factory=list)
+    accel_bias_mps2: list[FloatArray] = field(default_factory=list)
+    # (sim time the replan started, sim time its plan took effect = start + measured compute)
+    replan_activation: list[tuple[float, float]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -113,7 +125,11 @@ class LoopResult:
     replan_ms_p99: float
     replan_rate_hz: float
     max_tilt_deg: float
-    rotor_thrust_violation_n: float  # max over the run of the rotor-thrust bound excess (N)
+    # max over the run of the vehicle's actual rotor thrusts beyond [T_min, T_max] (N); the mixer
+    # clips, so this is 0 unless the vehicle model changes: rotor_saturation_fraction says how
+    # often a rotor sat on a bound (lost attitude authority)
+    rotor_thrust_violation_n: float
+    rotor_saturation_fraction: float
     fallbacks: int
     events: tuple[str, ...]
     plans: tuple[Plan, ...]
@@ -137,9 +153,22 @@ class LoopResult:
             "replan_rate_hz": f(self.replan_rate_hz),
             "max_tilt_deg": f(self.max_tilt_deg),
             "rotor_thrust_violation_n": f(self.rotor_thrust_violation_n),
+            "rotor_saturation_fraction": f(self.rotor_saturation_fraction),
             "nmpc_fallbacks": self.fallbacks,
             "events": list(self.events),
         }
+
+
+def plan_unflyable(plan: Plan, params: QuadrotorParams, cfg: LoopConfig) -> str:
+    """Why ``plan`` should not be flown ('' when it may): body rates or tilt beyond the limits."""
+    rate = float(np.max(np.abs(plan.state[:, 10:13])))
+    if rate > cfg.plan_max_rate_factor * params.body_rate_max_radps:
+        return f"body rate {rate:.2f} rad/s"
+    s2 = float(np.max(plan.state[:, 7] ** 2 + plan.state[:, 8] ** 2))
+    tilt = math.degrees(2.0 * math.asin(min(1.0, math.sqrt(s2))))
+    if tilt > cfg.plan_max_tilt_deg:
+        return f"tilt {tilt:.0f} deg"
+    return ""
 
 
 def _pct(a: list[float], q: float) -> float:
@@ -196,6 +225,8 @@ def run_closed_loop(
     sq_err: list[float] = []
     max_tilt = 0.0
     thrust_violation = 0.0
+    sat_steps = 0
+    sat_hits = 0
     lo_n, hi_n = params.rotor_thrust_min_n, params.rotor_thrust_max_n
     outcome = "timeout"
     td_err = math.nan
@@ -229,8 +260,9 @@ def run_closed_loop(
             except Exception as exc:  # a failed replan is an event, not a crash
                 new_plan = None
                 events.append(f"t={t:.2f} replan_error {type(exc).__name__}: {exc}")
-            compute_s = time.perf_counter() - w0
-            replan_ms.append(compute_s * 1e3)
+            measured_s = time.perf_counter() - w0
+            replan_ms.append(measured_s * 1e3)
+            compute_s = measured_s if cfg.replan_delay_s is None else cfg.replan_delay_s
             replans += 1
             end_new = new_plan.t0_s + new_plan.t_f_s if new_plan is not None else math.inf
             end_cur = current_plan.t0_s + current_plan.t_f_s
@@ -247,9 +279,15 @@ def run_closed_loop(
             ):
                 replans_failed += 1
                 events.append(f"t={t:.2f} replan_postpones_touchdown by {end_new - end_cur:.2f} s")
+            elif (
+                new_plan is not None and new_plan.usable and (reason := plan_unflyable(new_plan, params, cfg))
+            ):
+                replans_failed += 1
+                events.append(f"t={t:.2f} replan_unflyable {reason}")
             elif new_plan is not None and new_plan.usable:
                 pending = (t + compute_s, new_plan)
                 plans.append(new_plan)
+                log.replan_activation.append((t, t + compute_s))
             else:
                 replans_failed += 1
                 if new_plan is not None:
@@ -294,6 +332,7 @@ def run_closed_loop(
         log.tilt_deg.append(math.degrees(tilt_rad(xt[6:10])))
         log.nmpc_ms.append(sp.solve_ms)
         log.hover_thrust.append(estimator.hover_thrust_normalized)
+        log.accel_bias_mps2.append(filt.bias.copy())
         # ---- advance the vehicle to the next tick, applying queued commands when they arrive
         t_next = t + dt
         contact_res = None
@@ -313,6 +352,9 @@ def run_closed_loop(
             xt = vehicle.true_state
             u = vehicle.rotor_thrust_n
             thrust_violation = max(thrust_violation, float(np.max(u - hi_n)), float(np.max(lo_n - u)))
+            sat_steps += 1
+            if bool(np.any(u <= lo_n + 1e-3) or np.any(u >= hi_n - 1e-3)):
+                sat_hits += 1
             max_tilt = max(max_tilt, math.degrees(tilt_rad(xt[6:10])))
             pad = np.asarray(pad_position_m(t), dtype=float)
             padv = np.asarray(pad_velocity_mps(t), dtype=float)
@@ -359,6 +401,7 @@ def run_closed_loop(
         replan_rate_hz=replans / t_span,
         max_tilt_deg=max_tilt,
         rotor_thrust_violation_n=max(thrust_violation, 0.0),
+        rotor_saturation_fraction=sat_hits / sat_steps if sat_steps else 0.0,
         fallbacks=int(tracker.stats.fallbacks),
         events=tuple(events),
         plans=tuple(plans),

@@ -36,13 +36,15 @@ def vertical_plan(
     duration_s: float,
     *,
     end_vz_mps: float = 0.0,
+    start_vz_mps: float = 0.0,
     n_nodes: int = 41,
     t0_s: float = 0.0,
 ) -> Plan:
     """Level vertical move from ``start_m`` (3,) to height ``end_z_m`` in ``duration_s``, ending
-    with vertical speed ``end_vz_mps``; starts at rest. Returns a converged :class:`Plan`."""
+    with vertical speed ``end_vz_mps``, starting with ``start_vz_mps`` (zero accelerations at both
+    ends). Returns a converged :class:`Plan`."""
     start = np.asarray(start_m, dtype=float)
-    c = _quintic(float(start[2]), 0.0, float(end_z_m), float(end_vz_mps), float(duration_s))
+    c = _quintic(float(start[2]), float(start_vz_mps), float(end_z_m), float(end_vz_mps), float(duration_s))
     t = np.linspace(0.0, duration_s, n_nodes)
     powers = np.vander(t, 6, increasing=True)
     z = powers @ c
