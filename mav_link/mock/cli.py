@@ -131,6 +131,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.5,
         help="largest relative speed of a touchdown, m/s (default 0.5; PX4's own AUTO.LAND descends at 0.7)",
     )
+    parser.add_argument(
+        "--tlog", default=None, metavar="PATH", help="record every packet in and out to a .tlog (appends)"
+    )
     parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
 
 
@@ -236,6 +239,14 @@ def run(args: argparse.Namespace) -> int:
             print(text, file=sys.stderr, flush=True)
 
     world = build_world(args, log)
+    tlog = None
+    if args.tlog is not None:
+        from mav_link.tlog import TlogWriter
+
+        try:
+            tlog = TlogWriter(args.tlog)
+        except OSError as exc:
+            raise InputError(f"--tlog {args.tlog}: {exc.strerror}") from None
     server = MockServer(
         world,
         (args.bind_host, args.bind),
@@ -243,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
         speed=args.speed,
         duration_s=args.duration,
         log=lambda s: print(s, file=sys.stderr, flush=True),
+        tlog=tlog,
     )
     try:
         stats = asyncio.run(server.run())

@@ -105,7 +105,10 @@ class MockServer:
         speed: float = 1.0,
         duration_s: float | None = None,
         log: Callable[[str], None] | None = None,
+        tlog: Any = None,
     ) -> None:
+        """``tlog``: an object with ``write_frames(data, t_s)`` and ``close()`` (e.g.
+        :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out."""
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError("speed must be > 0")
         self.world = world
@@ -114,6 +117,7 @@ class MockServer:
         self.speed = speed
         self.duration_s = duration_s
         self.stats = ServerStats()
+        self._tlog = tlog
         self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self._enc = _Encoder()
         self._peers: dict[tuple[str, int], float] = {}
@@ -144,6 +148,8 @@ class MockServer:
         st = self.stats
         st.datagrams_in += 1
         now_wall = time.monotonic()
+        if self._tlog is not None:
+            self._tlog.write_frames(data)
         if addr not in self._peers and len(self._peers) >= MAX_PEERS:
             oldest = min(self._peers, key=lambda a: self._peers[a])
             del self._peers[oldest]
@@ -196,6 +202,8 @@ class MockServer:
             except Exception as exc:  # a message that cannot be packed is a bug: log, go on
                 self._log(f"mock: cannot encode {o.msg.get_type()}: {exc!r}")
                 continue
+            if self._tlog is not None:
+                self._tlog.write(buf)
             for d in dests:
                 try:
                     self._transport.sendto(buf, d)
@@ -243,6 +251,8 @@ class MockServer:
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     loop.remove_signal_handler(sig)
             transport.close()
+            if self._tlog is not None:
+                self._tlog.close()
             self.stats.sim_time_s = self.world.t_s
             self.stats.wall_time_s = time.monotonic() - t_start_wall
         return self.stats

@@ -148,7 +148,10 @@ def test_cli_bad_input_is_one_clear_error(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr
 
 
-def test_cli_duration_ends_by_itself() -> None:
+def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    tlog = tmp_path / "mock.tlog"
     r = subprocess.run(
         _mock_cmd(
             "--bind",
@@ -162,6 +165,8 @@ def test_cli_duration_ends_by_itself() -> None:
             "--scenario",
             "paper-1",
             "--quiet",
+            "--tlog",
+            str(tlog),
         ),
         cwd=REPO,
         capture_output=True,
@@ -170,3 +175,10 @@ def test_cli_duration_ends_by_itself() -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "sim 0.5 s" in r.stderr
+    conn = mavutil.mavlink_connection(str(tlog), dialect="common")
+    seen: Counter[tuple[int, str]] = Counter()
+    while (msg := conn.recv_match()) is not None:
+        seen[(msg.get_srcSystem(), msg.get_type())] += 1
+    conn.close()
+    assert seen[(1, "HEARTBEAT")] >= 1 and seen[(2, "HEARTBEAT")] >= 1
+    assert seen[(1, "ATTITUDE")] == pytest.approx(50, abs=3)  # 100 Hz for 0.5 s
