@@ -132,6 +132,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="largest relative speed of a touchdown, m/s (default 0.5; PX4's own AUTO.LAND descends at 0.7)",
     )
     parser.add_argument(
+        "--carrier-error",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="RMS of a smooth random wander of the carrier off the scenario's motion, per "
+        "horizontal axis (m; the recorded PX4 carrier: ~0.3)",
+    )
+    parser.add_argument(
         "--tlog", default=None, metavar="PATH", help="record every packet in and out to a .tlog (appends)"
     )
     parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
@@ -175,6 +183,8 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         v = getattr(args, name)
         if not math.isfinite(v):
             raise InputError(f"--{name.replace('_', '-')} = {v}: must be finite")
+    if args.seed < 0:
+        raise InputError(f"--seed = {args.seed}: must be >= 0")
     if args.speed <= 0 or args.speed > 100:
         raise InputError(f"--speed = {args.speed}: must be in (0, 100]")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -183,6 +193,8 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         raise InputError(f"--hover-thrust = {args.hover_thrust}: must be in [0.1, 0.9]")
     if not (0.0 <= args.drag <= 5.0):
         raise InputError(f"--drag = {args.drag}: must be in [0, 5] N/(m/s)")
+    if not (math.isfinite(args.carrier_error) and 0.0 <= args.carrier_error <= 10.0):
+        raise InputError(f"--carrier-error = {args.carrier_error}: must be in [0, 10] m")
     if not (-0.3 <= args.mass_error <= 0.5):
         raise InputError(f"--mass-error = {args.mass_error}: must be in [-0.3, 0.5]")
     if not (0.0 <= args.latency_ms <= 1000.0):
@@ -224,6 +236,7 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
         carrier_origin_offset_enu_m=off,
         pad_radius_m=args.pad_radius,
         max_touchdown_speed_mps=args.touchdown_speed,
+        carrier_deviation_std_m=args.carrier_error,
         scenario_name=str(sc.name),
     )
     return MockWorld(cfg, log=log)

@@ -173,6 +173,7 @@ class MockConfig:
     max_touchdown_speed_mps: float = 0.5
     max_tilt_deg: float = 20.0
     ground_crash_speed_mps: float = 3.0
+    carrier_deviation_std_m: float = 0.0  # smooth random wander off the scenario's motion (RMS)
     scenario_name: str = "default"
 
 
@@ -336,7 +337,13 @@ class MockWorld:
         self.vehicle = VehicleSim(
             cfg.params, x0, rng, cfg.disturbances, cfg.hover_thrust_normalized, cfg.physics_dt_s
         )
-        self.carrier = CarrierSim(cfg.carrier, cfg.pad_offset_enu_m, gravity_mps2=cfg.params.gravity_mps2)
+        self.carrier = CarrierSim(
+            cfg.carrier,
+            cfg.pad_offset_enu_m,
+            gravity_mps2=cfg.params.gravity_mps2,
+            deviation_std_m=cfg.carrier_deviation_std_m,
+            rng=np.random.default_rng([cfg.seed, 2]),  # own stream: the lander's stays the same
+        )
         self.t_s = 0.0
         self.home_enu_m = np.array([x0[0], x0[1], 0.0])
         airborne = not self.vehicle.on_ground
@@ -956,7 +963,7 @@ class MockWorld:
         if v.locked:
             c = self._cmd
             if self.armed and c is not None:
-                pad_acc_z = float(self.cfg.carrier.acceleration_mps2(self.t_s)[2])
+                pad_acc_z = float(self.carrier.acceleration_mps2(self.t_s)[2])
                 need = v.true_mass_kg * (self.cfg.params.gravity_mps2 + pad_acc_z) * 1.05
                 if v.thrust_n_from_normalized(c.thrust_normalized) > need:
                     v.lock_to(None)

@@ -110,3 +110,27 @@ def test_static_carrier_is_level_and_still() -> None:
     x = c.state(5.0)
     assert np.allclose(x[0:6], [0, 0, 3, 0, 0, 0])
     assert np.allclose(x[6:10], [1, 0, 0, 0]) and np.allclose(x[10:13], 0)
+
+
+def test_carrier_deviation_is_smooth_with_the_requested_rms() -> None:
+    motion = CircleCarrier((1.0, 0.0, 0.5), 1.0, 1.0, 0.3)
+    c = CarrierSim(motion, deviation_std_m=0.3, rng=np.random.default_rng(4))
+    ts = np.arange(0.0, 3000.0, 0.5)
+    dev = np.array([c.position_m(float(t)) - motion.position_m(float(t)) for t in ts])
+    assert np.sqrt(np.mean(dev[:, 0:2] ** 2, axis=0)) == pytest.approx([0.3, 0.3], rel=0.15)
+    assert np.all(dev[:, 2] == 0.0)  # horizontal only
+    # velocity and acceleration are the exact derivatives of the position
+    t, h = 12.3, 1e-5
+    v_num = (c.position_m(t + h) - c.position_m(t - h)) / (2 * h)
+    a_num = (c.velocity_mps(t + h) - c.velocity_mps(t - h)) / (2 * h)
+    assert np.allclose(c.velocity_mps(t), v_num, atol=1e-6)
+    assert np.allclose(c.acceleration_mps2(t), a_num, atol=1e-5)
+    assert np.allclose(c.state(t)[3:6], c.velocity_mps(t))
+    assert np.allclose(c.pad_position_m(t), c.position_m(t))
+    # the same rng seed gives the same wander; no deviation = exactly the reference
+    c2 = CarrierSim(motion, deviation_std_m=0.3, rng=np.random.default_rng(4))
+    assert np.array_equal(c2.position_m(7.0), c.position_m(7.0))
+    c0 = CarrierSim(motion)
+    assert np.array_equal(c0.position_m(7.0), motion.position_m(7.0))
+    with pytest.raises(ValueError):
+        CarrierSim(motion, deviation_std_m=float("nan"))
