@@ -513,7 +513,7 @@ class VehicleSim:
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         self._x[6:10] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
-    def _rotor_command(self, cmd: AttitudeThrustCommand | None) -> FloatArray:
+    def _rotor_command(self, cmd: AttitudeThrustCommand | None, dt: float) -> FloatArray:
         p = self.params
         if cmd is None:
             self._rate_ctrl.reset()
@@ -529,7 +529,7 @@ class VehicleSim:
                 lim = np.asarray(self.gains.rate_max_radps)
                 rate_sp = np.clip(rate_sp + ff, -lim, lim)
         grounded = self.on_ground or self.locked
-        torque = self._rate_ctrl.update(rate_sp, self._x[10:13], self.dt_s, freeze_i=grounded)
+        torque = self._rate_ctrl.update(rate_sp, self._x[10:13], dt, freeze_i=grounded)
         if grounded:
             self._rate_ctrl.integral = [0.0, 0.0, 0.0]  # PX4 resets the rate integrator when landed
         thrust = self.thrust_n_from_normalized(cmd.thrust_normalized)
@@ -538,15 +538,14 @@ class VehicleSim:
             np.array([thrust, *torque]), self._m_inv, p.rotor_thrust_min_n, p.rotor_thrust_max_n
         )
 
-    def _integrate(self, u0: FloatArray, u1: FloatArray, wind: FloatArray) -> FloatArray:
-        z = np.concatenate([self._x, u0, u1, wind, (self.dt_s,)])
+    def _integrate(self, u0: FloatArray, u1: FloatArray, wind: FloatArray, dt: float) -> FloatArray:
+        z = np.concatenate([self._x, u0, u1, wind, (dt,)])
         out = self._rk4(z)
         return np.asarray(out.full(), dtype=np.float64).reshape(-1)
 
-    def _substep(self, cmd: AttitudeThrustCommand | None) -> None:
-        dt = self.dt_s
+    def _substep(self, cmd: AttitudeThrustCommand | None, dt: float) -> None:
         d = self.disturbances
-        u_cmd = self._rotor_command(cmd)
+        u_cmd = self._rotor_command(cmd, dt)
         u0 = self._u
         if d.motor_time_constant_s > 0.0:
             u1 = u_cmd + (u0 - u_cmd) * math.exp(-dt / d.motor_time_constant_s)
@@ -573,7 +572,7 @@ class VehicleSim:
                 self._level_attitude()
                 return
             self.on_ground = False
-        xn = self._integrate(u0, u1, wind)
+        xn = self._integrate(u0, u1, wind, dt)
         xn[6:10] /= np.linalg.norm(xn[6:10])
         if xn[2] <= self.ground_z_m and xn[5] <= 0.0:
             self.last_ground_impact_speed_mps = float(np.linalg.norm(xn[3:6]))
@@ -589,13 +588,13 @@ class VehicleSim:
         self.t_s = t1
 
     def step(self, duration_s: float, cmd: AttitudeThrustCommand | None) -> None:
-        """Advance by duration_s (rounded to whole dt_s steps, at least one) tracking ``cmd``.
-
-        cmd None = motors at minimum thrust (disarmed / idle).
-        """
+        """Advance by exactly ``duration_s`` (whole dt_s steps, then one shorter step for any
+        remainder) tracking ``cmd``; cmd None = motors at minimum thrust (disarmed / idle)."""
         if not math.isfinite(duration_s) or duration_s < 0:
             raise ValueError("duration_s must be finite and >= 0")
-        n = max(1, round(duration_s / self.dt_s)) if duration_s > 0 else 0
         self.last_command = cmd
-        for _ in range(n):
-            self._substep(cmd)
+        t_end = self.t_s + duration_s
+        while t_end - self.t_s > 1e-9:
+            dt = min(self.dt_s, t_end - self.t_s)
+            self._substep(cmd, dt)
+        self.t_s = t_end if duration_s > 0 else self.t_s

@@ -252,3 +252,17 @@ def test_bad_inputs_are_rejected() -> None:
         v.step(float("inf"), None)
     v.step(0.1, AttitudeThrustCommand(np.array([np.nan, 0, 0, 0]), float("nan")))
     assert np.all(np.isfinite(v.true_state))
+
+
+def test_step_advances_exactly_the_requested_time() -> None:
+    """Non-multiples of dt end with a shorter step: the sim clock never drifts from the caller's."""
+    v = _sim(Disturbances.none())
+    for _ in range(7):
+        v.step(0.0033, AttitudeThrustCommand(LEVEL, 0.6))
+    assert v.t_s == pytest.approx(7 * 0.0033, abs=1e-12)
+    # and the physics agrees with one fine-stepped run over the same span
+    w = _sim(Disturbances.none())
+    w.step(7 * 0.0033, AttitudeThrustCommand(LEVEL, 0.6))
+    assert v.true_state[5] == pytest.approx(w.true_state[5], abs=1e-3)
+    v.step(0.0, None)
+    assert v.t_s == pytest.approx(7 * 0.0033, abs=1e-12)
