@@ -67,7 +67,7 @@ def _make_tap_decoder(base: Any, config: Any, signing_key: bytes | None, monitor
                 sysid, compid = m.get_srcSystem(), m.get_srcComponent()
                 header = getattr(m, "_header", None)
                 signed = bool(header is not None and int(header.incompat_flags) & 1)
-                monitor.on_message(sysid, compid, mtype, now_s, signed)
+                monitor.on_message(sysid, compid, mtype, now_s, signed, int(m.get_seq()))
                 if mtype == "HEARTBEAT":
                     monitor.on_heartbeat(
                         Heartbeat(

@@ -193,6 +193,39 @@ class TimesyncSample:
         return self.remote_s - 0.5 * (self.sent_s + self.received_s)
 
 
+@dataclass(slots=True)
+class SeqStats:
+    """MAVLink packet sequence of one (system, component): each sender counts 0..255 per packet.
+    A forward gap of d > 1 is d - 1 lost packets (an estimate: packets the decoder does not know,
+    e.g. PX4's EVENT, also leave gaps, ~0.6 % in the recorded PX4 SITL logs); d == 0 is a
+    duplicate (the same packet by two routes); a backward jump (d >= 128) is out of order, which
+    in bulk means two senders share the system id."""
+
+    received: int = 0
+    lost: int = 0
+    duplicates: int = 0
+    backwards: int = 0
+    last: int | None = None
+
+    def add(self, seq: int) -> None:
+        seq &= 0xFF
+        self.received += 1
+        if self.last is not None:
+            d = (seq - self.last) % 256
+            if d == 0:
+                self.duplicates += 1
+            elif d >= 128:
+                self.backwards += 1
+            elif d > 1:
+                self.lost += d - 1
+        self.last = seq
+
+    @property
+    def loss_fraction(self) -> float:
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+
 class LinkMonitor:
     """Accumulates what the link delivered: per-system message counts and times, heartbeats,
     TIMESYNC round trips, SYSTEM_TIME, signed frames. Fed by the I/O edge, read by the checks."""
@@ -209,10 +242,19 @@ class LinkMonitor:
         self.system_time: tuple[float, float] | None = None  # (remote unix s, local unix s)
         self.status_texts: list[tuple[int, int, str]] = []
         self.end_s: float | None = None
+        self.seq: dict[tuple[int, int], SeqStats] = {}
 
     def on_message(
-        self, system_id: int, component_id: int, msg_type: str, now_s: float, signed: bool
+        self,
+        system_id: int,
+        component_id: int,
+        msg_type: str,
+        now_s: float,
+        signed: bool,
+        seq: int | None = None,
     ) -> None:
+        if seq is not None:
+            self.seq.setdefault((system_id, component_id), SeqStats()).add(seq)
         key = (system_id, msg_type)
         self.counts[key] += 1
         self.first_s.setdefault(key, now_s)
@@ -380,12 +422,55 @@ def check_link(mon: LinkMonitor, facts: StateFacts, exp: Expectations, window_s:
             )
         )
     rows += _carrier_rows(mon, facts, exp, window_s)
+    for sid in (vid, exp.carrier_system_id):
+        seq = mon.seq.get((sid, 1)) if sid is not None else None
+        if sid is not None and seq is not None and seq.received >= 50:
+            rows.append(_seq_row(sid, seq))
     warnings = [(sid, sev, text) for sid, sev, text in mon.status_texts if sev <= 4]
     for sid, sev, text in warnings[-5:]:
         rows.append(CheckRow(g, f"STATUSTEXT from system {sid}", Status.INFO, text, f"severity {sev}", ""))
     rows += _clock_rows(mon)
     rows += _signing_rows(mon, facts, exp)
     return rows
+
+
+def _seq_row(sysid: int, st: SeqStats) -> CheckRow:
+    name = f"packet sequence (system {sysid})"
+    found = (
+        f"{st.loss_fraction:.1%} lost, {st.duplicates} duplicated, {st.backwards} out of order "
+        f"({st.received} packets)"
+    )
+    expected = "< 2 % lost, no duplicates, in order"
+    if st.backwards > 0.01 * st.received:
+        return CheckRow(
+            "link",
+            name,
+            Status.FAIL,
+            found,
+            expected,
+            f"two senders use system id {sysid} (two vehicles with one MAV_SYS_ID, or a second "
+            "autopilot/simulator on the network): give each its own MAV_SYS_ID",
+        )
+    if st.duplicates > 0.01 * st.received:
+        return CheckRow(
+            "link",
+            name,
+            Status.WARN,
+            found,
+            expected,
+            "packets arrive twice: two routes to the same port (two routers on one serial port, or a "
+            "router loop); keep one",
+        )
+    if st.loss_fraction >= 0.02:
+        return CheckRow(
+            "link",
+            name,
+            Status.WARN,
+            found,
+            expected,
+            "a lossy link: check the baud rate, the cable, and the router's load",
+        )
+    return CheckRow("link", name, Status.OK, found, expected)
 
 
 def _carrier_rows(mon: LinkMonitor, facts: StateFacts, exp: Expectations, window_s: float) -> list[CheckRow]:

@@ -120,6 +120,9 @@ def test_check_passes_on_the_mock(tmp_path: Path) -> None:
     assert rows_named(data, "carrier in vehicle frame")[0]["status"] == "OK"
     assert rows_named(data, "round trip (TIMESYNC)")[0]["found"].endswith("samples)")
     assert rows_named(data, "first plan thrust")[0]["status"] == "OK"
+    for sid in (1, 2):  # one sender per system id, nothing lost on loopback
+        seq = rows_named(data, f"packet sequence (system {sid})")[0]
+        assert seq["status"] == "OK" and seq["found"].startswith("0.0% lost, 0 duplicated, 0 out of order")
     assert rows_named(data, "replan time")  # the planner really ran
 
 
@@ -165,3 +168,17 @@ def test_check_bad_input_is_one_line_exit_2(tmp_path: Path) -> None:
     bad = write_config(tmp_path, "[vehicle]\nhover_thrust = 2.0\n")
     rc, out, _ = run_check(free_udp_port(), tmp_path, "--config", str(bad))
     assert rc == 2 and "vehicle.hover_thrust = 2.0" in out and "Traceback" not in out
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(120)
+def test_check_detects_two_senders_with_one_system_id(tmp_path: Path) -> None:
+    """Two mocks (each system 1 and 2) sending to one port: the MAVLink sequence numbers
+    interleave and the check blocks, naming the system ids."""
+    port = free_udp_port()
+    with mock(port, tmp_path / "mock-a.log"), mock(port, tmp_path / "mock-b.log", "--seed", "7"):
+        rc, out, data = run_check(port, tmp_path, "--skip-planner")
+    assert rc == 1, out
+    for sid in (1, 2):
+        r = rows_named(data, f"packet sequence (system {sid})")[0]
+        assert r["status"] == "FAIL" and f"two senders use system id {sid}" in r["fix"], out

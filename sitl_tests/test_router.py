@@ -80,5 +80,8 @@ def test_check_through_mavproxy(tmp_path: Path) -> None:
     # downlink: the service's telemetry rates survive the hop
     for name in ("vehicle position rate", "vehicle attitude rate", "carrier position rate"):
         assert rows_named(data, name)[0]["status"] == "OK", out
+    # the router neither duplicates nor reorders (one route, sequence numbers passed through)
+    for sid in (1, 2):
+        assert rows_named(data, f"packet sequence (system {sid})")[0]["status"] == "OK", out
     log = (tmp_path / "mavproxy.log").read_text()
     assert "Detected vehicle 1:1" in log and "Detected vehicle 2:1" in log

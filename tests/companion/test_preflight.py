@@ -387,3 +387,44 @@ def test_table_and_exit_code() -> None:
     assert pf.exit_code(ok) == 0 and pf.format_table(ok).splitlines()[-1].startswith("READY")
     js = pf.rows_to_json(rows)
     assert {"group", "name", "status", "found", "expected", "fix"} == set(js[0])
+
+
+# ------------------------------------------------------------------------------------- sequence
+
+
+def test_seq_stats_counts_loss_duplicates_and_reordering() -> None:
+    st = pf.SeqStats()
+    for s in [250, 251, 252, 255, 0, 1, 1, 2, 200, 3]:
+        st.add(s)
+    assert st.received == 10
+    # 252 -> 255: 2 lost; 255 -> 0: the wrap, none lost; 1 -> 1: duplicate;
+    # 2 -> 200: 198 forward is more than half the circle (58 back): out of order;
+    # 200 -> 3: 59 forward, 58 lost
+    assert st.lost == 2 + 58
+    assert st.duplicates == 1
+    assert st.backwards == 1
+    assert st.loss_fraction == pytest.approx(st.lost / (st.received + st.lost))
+
+
+def _seq_monitor(seqs: list[int]) -> pf.LinkMonitor:
+    mon = monitor(vehicle_hz=PX4_HZ, carrier_hz=CARRIER_HZ)
+    for k, s in enumerate(seqs):
+        mon.on_message(1, 1, "ATTITUDE", 100.0 + 0.01 * k, False, s)
+    return mon
+
+
+def test_sequence_rows() -> None:
+    clean = _seq_monitor([k % 256 for k in range(600)])
+    assert row(pf.check_link(clean, FACTS, EXP, 4.0), "packet sequence (system 1)").status is pf.Status.OK
+    lossy = _seq_monitor([(3 * k) % 256 for k in range(600)])
+    r = row(pf.check_link(lossy, FACTS, EXP, 4.0), "packet sequence (system 1)")
+    assert r.status is pf.Status.WARN and "lossy" in r.fix  # 2 of 3 lost
+    dup = _seq_monitor([(k // 2) % 256 for k in range(600)])
+    r = row(pf.check_link(dup, FACTS, EXP, 4.0), "packet sequence (system 1)")
+    assert r.status is pf.Status.WARN and "twice" in r.fix
+    # two senders with one system id: two interleaved counters at different phases
+    two = _seq_monitor([((k // 2) + (97 if k % 2 else 0)) % 256 for k in range(600)])
+    r = row(pf.check_link(two, FACTS, EXP, 4.0), "packet sequence (system 1)")
+    assert r.status is pf.Status.FAIL and "two senders use system id 1" in r.fix
+    few = _seq_monitor([0, 100, 200])  # too few packets to judge: no row
+    assert not [x for x in pf.check_link(few, FACTS, EXP, 4.0) if "packet sequence" in x.name]
