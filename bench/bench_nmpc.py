@@ -1,0 +1,233 @@
+"""NMPC and closed-loop benchmark: our figures beside issue 4's targets and the paper's.
+
+Run: ``.venv/bin/python bench/bench_nmpc.py [--quick] [--out BENCH_NMPC.json]``.
+``nmpc_timing(repeat)`` is what ``avc-lander bench`` calls for ``"nmpc_ms"`` in BENCH.json.
+
+Per-tick time is the wall time of one ``NmpcTracker.update`` (reference sampling, warm start, one
+RTI step with the QP, setpoint validation) while tracking a moving reference in closed loop with
+an ideal rate-controlled vehicle (the shared model with the commanded body rates), so the QP is
+warm but active, as in flight.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TARGETS = {
+    "nmpc_p50_ms": 1.0,
+    "nmpc_p99_ms": 3.0,
+    "tracking_rmse_cm": 3.0,
+    "touchdown_static_cm": 3.0,
+    "touchdown_moving_cm": 6.0,
+    "relative_speed_mps": 0.3,
+    "replan_hz": 10.0,
+}
+
+
+def _lateral_plan(params: Any) -> Any:
+    """A 4 s plan: climb 1 m while moving 1 m sideways (smooth, level-ish), built in the model."""
+    from planning.model import NU, NX, quat_from_z_axis
+    from planning.trajectory import Plan
+
+    n = 81
+    t_f = 4.0
+    t = np.linspace(0.0, t_f, n)
+    s = t / t_f
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    dblend = (30 * s**2 - 60 * s**3 + 30 * s**4) / t_f
+    ddblend = (60 * s - 180 * s**2 + 120 * s**3) / t_f**2
+    p0 = np.array([0.0, 0.0, 1.0])
+    d = np.array([1.0, 0.5, 1.0])
+    x = np.zeros((n, NX))
+    u = np.zeros((n, NU))
+    for k in range(n):
+        acc = d * ddblend[k]
+        f = params.mass_kg * (acc + np.array([0.0, 0.0, params.gravity_mps2]))
+        x[k, 0:3] = p0 + d * blend[k]
+        x[k, 3:6] = d * dblend[k]
+        x[k, 6:10] = quat_from_z_axis(f, 0.0)
+        u[k] = float(np.linalg.norm(f)) / 4.0
+    return Plan(t, x, u, t_l_s=t_f / 2, t_f_s=t_f, status="converged", params=params)
+
+
+def nmpc_timing(repeat: int = 400, model: str = "rate", qp_solver: str = "hpipm") -> dict[str, float]:
+    """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``."""
+    from planning.model import QuadrotorParams, rk4_step
+    from tracking.nmpc import NmpcConfig, NmpcTracker
+
+    params = QuadrotorParams()
+    cfg = NmpcConfig(model=model, qp_solver=qp_solver)  # type: ignore[arg-type]
+    tracker = NmpcTracker(params, cfg)
+    plan = _lateral_plan(params)
+    tracker.set_plan(plan)
+    dt = 0.02
+    times: list[float] = []
+    x = params.hover_state([0.02, -0.02, 0.98])
+    period = round(plan.t_f_s / dt)
+    for k in range(repeat + 20):
+        t = (k % period) * dt
+        if k % period == 0:
+            x = params.hover_state([0.02, -0.02, 0.98])
+        t0 = time.perf_counter()
+        sp = tracker.update(t, x)
+        el = (time.perf_counter() - t0) * 1e3
+        if k >= 20:  # skip first-call costs
+            times.append(el)
+        # ideal rate loop: body rates = command, equal rotors (zero torque)
+        x = x.copy()
+        x[10:13] = sp.body_rate_flu_radps
+        u = np.full(4, sp.thrust_n / 4.0)
+        x = rk4_step(x, u, u, dt, params)
+    a = np.asarray(times)
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "mean": float(a.mean()),
+        "max": float(a.max()),
+        "ticks": len(times),
+        "fallbacks": tracker.stats.fallbacks,
+    }
+
+
+def closed_loop_figures(
+    names: list[str], seeds: list[int], replan: bool, wind_mps: float | None = None
+) -> list[dict[str, Any]]:
+    """RUN.json dicts of ``avc-lander sim`` runs (measured replan timing, default disturbances)."""
+    import dataclasses
+
+    from companion.closed_loop import planning_scenario, simulate_scenario
+    from mav_link.mock.vehicle import Disturbances
+    from planning.planner import Planner
+    from planning.scenario import load_scenario
+
+    out = []
+    for name in names:
+        sc = load_scenario(name)
+        planner = Planner(planning_scenario(sc, 0.3))
+        planner.warm_up()
+        dist = Disturbances.mild()
+        if wind_mps is not None:
+            w = np.asarray(dist.wind_mean_enu_mps)
+            w = w / np.linalg.norm(w) * wind_mps
+            dist = dataclasses.replace(dist, wind_mean_enu_mps=(float(w[0]), float(w[1]), float(w[2])))
+        for seed in seeds:
+            run = simulate_scenario(sc, seed=seed, replan=replan, disturbances=dist, planner=planner)
+            d = run.to_json()
+            d["moving"] = bool(sc.moving_carrier)
+            out.append(d)
+    return out
+
+
+def _agg(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    landed = [r for r in runs if r["landed"]]
+
+    def mean(key: str, sel: list[dict[str, Any]]) -> float:
+        vals = [r[key] for r in sel if r[key] is not None]
+        return float(np.mean(vals)) if vals else math.nan
+
+    def mx(key: str, sel: list[dict[str, Any]]) -> float:
+        vals = [r[key] for r in sel if r[key] is not None]
+        return float(np.max(vals)) if vals else math.nan
+
+    static = [r for r in landed if not r["moving"]]
+    moving = [r for r in landed if r["moving"]]
+    return {
+        "runs": len(runs),
+        "landed": len(landed),
+        "tracking_rmse_cm_mean": 100 * mean("tracking_rmse_m", landed),
+        "touchdown_static_cm_mean": 100 * mean("touchdown_error_m", static),
+        "touchdown_static_cm_max": 100 * mx("touchdown_error_m", static),
+        "touchdown_moving_cm_mean": 100 * mean("touchdown_error_m", moving),
+        "touchdown_moving_cm_max": 100 * mx("touchdown_error_m", moving),
+        "relative_speed_mps_mean": mean("touchdown_relative_speed_mps", landed),
+        "relative_speed_mps_max": mx("touchdown_relative_speed_mps", landed),
+        "replan_hz_mean": mean("replan_rate_hz", runs),
+        "replan_ms_p50_mean": float(
+            np.mean([r["replan_ms"]["p50"] for r in runs if r["replan_ms"]["p50"] is not None])
+        )
+        if any(r["replan_ms"]["p50"] is not None for r in runs)
+        else math.nan,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="timing only, no closed-loop runs")
+    ap.add_argument("--repeat", type=int, default=500)
+    ap.add_argument("--seeds", default="0,1", help="comma-separated seeds for the closed loop")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    report: dict[str, Any] = {"targets": TARGETS}
+    print("NMPC per tick (ms), ideal rate-loop plant, moving reference:")
+    print(f"{'model':6s} {'QP':8s} {'p50':>7s} {'p99':>7s} {'mean':>7s} {'fallbacks':>9s}")
+    timing: dict[str, Any] = {}
+    import casadi
+
+    combos = [("rate", "hpipm"), ("rate", "osqp"), ("rate", "qrqp"), ("full", "hpipm")]
+    if casadi.has_conic("qpoases"):
+        combos.append(("rate", "qpoases"))
+    for model, qp in combos:
+        rep = args.repeat if (model, qp) == ("rate", "hpipm") else max(100, args.repeat // 4)
+        tm = nmpc_timing(rep, model, qp)
+        timing[f"{model}/{qp}"] = tm
+        print(f"{model:6s} {qp:8s} {tm['p50']:7.3f} {tm['p99']:7.3f} {tm['mean']:7.3f} {tm['fallbacks']:9d}")
+    report["nmpc_ms"] = timing
+    print(
+        f"target: p50 <= {TARGETS['nmpc_p50_ms']} ms, p99 <= {TARGETS['nmpc_p99_ms']} ms; "
+        "paper: 1.0-2.2 ms mean (acados, NUC i5-1250P)"
+    )
+    if not args.quick:
+        seeds = [int(s) for s in args.seeds.split(",")]
+        names = ["paper-1", "paper-2", "paper-3", "paper-4"]
+        for label, replan, wind in (
+            ("mild, replan on", True, None),
+            ("mild, replan off", False, None),
+            ("wind 2 m/s, replan on", True, 2.0),
+            ("wind 2 m/s, replan off", False, 2.0),
+        ):
+            runs = closed_loop_figures(names, seeds, replan, wind)
+            agg = _agg(runs)
+            report[label] = {"aggregate": agg, "runs": runs}
+            print(f"\nclosed loop, {label}: {agg['landed']}/{agg['runs']} landed")
+            rows = [
+                ("tracking RMSE (cm)", agg["tracking_rmse_cm_mean"], "<= 3", "3.8-6.9 Gazebo"),
+                (
+                    "touchdown static (cm) mean/max",
+                    f"{agg['touchdown_static_cm_mean']:.1f} / {agg['touchdown_static_cm_max']:.1f}",
+                    "<= 3",
+                    "n/a",
+                ),
+                (
+                    "touchdown moving (cm) mean/max",
+                    f"{agg['touchdown_moving_cm_mean']:.1f} / {agg['touchdown_moving_cm_max']:.1f}",
+                    "<= 6",
+                    "n/a",
+                ),
+                (
+                    "relative speed (m/s) mean/max",
+                    f"{agg['relative_speed_mps_mean']:.2f} / {agg['relative_speed_mps_max']:.2f}",
+                    "<= 0.3",
+                    "n/a",
+                ),
+                ("replan rate (Hz)", agg["replan_hz_mean"], ">= 10", "4-5"),
+                ("replan p50 (ms)", agg["replan_ms_p50_mean"], "", "184-254 (SCP)"),
+            ]
+            for name, val, tgt, paper in rows:
+                v = f"{val:.2f}" if isinstance(val, float) else str(val)
+                print(f"  {name:32s} {v:>14s}   target {tgt:7s} paper {paper}")
+    if args.out is not None:
+        args.out.write_text(json.dumps(report, indent=1, default=float))
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
