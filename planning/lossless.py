@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -27,14 +26,9 @@ import numpy as np
 from planning.carrier import CarrierMotion
 from planning.model import FloatArray
 from planning.scenario import Scenario
+from planning.solver import solve_clarabel
 
 LcStatus = Literal["optimal", "infeasible", "failed"]
-
-# Clarabel's iterative refinement of each KKT solve costs more than half of its time on these
-# problems and changes neither the iteration count nor the optimum beyond solver tolerance
-# (measured on paper-1: 33.6 -> 14.2 ms per SCP subproblem); feasibility is still checked to
-# Clarabel's default tolerances, and the tests re-check every plan independently.
-CLARABEL_SETTINGS: dict[str, object] = {"iterative_refinement_enable": False}
 
 
 @dataclass(frozen=True)
@@ -165,13 +159,7 @@ class LosslessProblem:
             w = np.ones(n)
         self.w.value = w
         t0 = time.perf_counter()
-        try:
-            with warnings.catch_warnings():  # inaccurate solutions are handled by status
-                warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
-            status = self.problem.status
-        except cp.error.SolverError:
-            status = "solver_error"
+        status = solve_clarabel(self.problem)
         ms = (time.perf_counter() - t0) * 1e3
         nan3 = np.full((n, 3), np.nan)
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.p.value is not None:

@@ -31,6 +31,7 @@ from planning.scp import (
 from planning.trajectory import Plan
 
 _MIN_REMAINING_S = 0.3  # below this a warm start has nothing left to re-plan
+_MIN_PHASE1_S = 0.3  # with less of phase 1 left than this, replan as a descent
 
 
 @dataclass
@@ -146,6 +147,7 @@ class Planner:
             params=sc.params,
             t0_s=t_now_s,
             message=res.message,
+            phase=phase,
         )
         return PlanResult(plan, lc_plan, res, used, ft, (time.perf_counter() - t_start) * 1e3, phase)
 
@@ -157,7 +159,7 @@ class Planner:
         if remaining < _MIN_REMAINING_S:
             return None, "approach"
         n, l = sc.n_nodes, sc.l_node
-        if dt < prev.t_l_s - 0.1:
+        if prev.phase == "approach" and prev.t_l_s - dt >= _MIN_PHASE1_S:
             phase = "approach"
             t_l = prev.t_l_s - dt
         else:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -23,9 +22,10 @@ import numpy as np
 
 from planning.carrier import CarrierMotion
 from planning.discretize import discretize
-from planning.lossless import CLARABEL_SETTINGS, PointMassPlan
+from planning.lossless import PointMassPlan
 from planning.model import NU, NX, FloatArray, quat_from_z_axis
 from planning.scenario import Scenario
+from planning.solver import solve_clarabel
 from planning.trajectory import PlanStatus
 
 InitKind = Literal["lc", "straight", "zero"]
@@ -296,13 +296,7 @@ class ScpProblem:
             t0 = time.perf_counter()
             d_ms = self._set_parameters(ref, x0, car)
             ts = time.perf_counter()
-            try:
-                with warnings.catch_warnings():  # inaccurate solutions are handled by status
-                    warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
-                status = self.problem.status
-            except cp.error.SolverError as exc:
-                status = f"solver_error: {exc}"
+            status = solve_clarabel(self.problem)
             res.solver_ms.append((time.perf_counter() - ts) * 1e3)
             res.discretize_ms.append(d_ms)
             res.iterations = it

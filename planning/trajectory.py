@@ -48,6 +48,7 @@ class Plan:
     params: QuadrotorParams
     t0_s: float = 0.0
     message: str = ""
+    phase: str = "approach"  # "approach": two phases with the NFZ; "descent": already in the cone
     _dense_t: FloatArray | None = field(default=None, repr=False, compare=False)
     _dense_x: FloatArray | None = field(default=None, repr=False, compare=False)
 
@@ -113,6 +114,7 @@ class Plan:
             "status": self.status,
             "message": self.message,
             "t0_s": self.t0_s,
+            "phase": self.phase,
             "t_l": self.t_l_s,
             "t_f": self.t_f_s,
             "t": self.t_s.tolist(),
@@ -148,6 +150,7 @@ class Plan:
             params=QuadrotorParams(**pd),
             t0_s=float(d.get("t0_s", 0.0)),
             message=str(d.get("message", "")),
+            phase=str(d.get("phase", "approach")),
         )
 
     def save(self, path: str | Path) -> None:

@@ -84,3 +84,28 @@ def test_replan_in_the_descent_phase(paper_case: tuple[Scenario, Planner, PlanRe
     assert r2.phase == "descent"
     assert r2.plan.usable, r2.plan.message
     assert np.linalg.norm(r2.plan.state[-1, 3:6] - sc.pad_velocity_mps(t_now + r2.plan.t_f_s)) < 1e-4
+
+
+@pytest.mark.parametrize("name", ["paper-2", "paper-4"])
+def test_receding_horizon_replans_along_a_perturbed_flight(name: str) -> None:
+    """What the service does: replan every 0.25 s from a noisy state near the plan, warm-started
+    from the last good plan. Every replan is usable, and once past the entry node the planner
+    stays in the descent variant."""
+    sc, planner, r = solved(name)
+    p = r.plan
+    rng = np.random.default_rng(7)
+    prev = p
+    phases = []
+    for t in np.arange(0.25, p.t_f_s - 0.35, 0.25):
+        x = p.sample(t).state.copy()
+        x[0:3] += rng.normal(0.0, 0.02, 3)
+        x[3:6] += rng.normal(0.0, 0.05, 3)
+        r2 = planner.plan(x, float(t), warm_start=prev, max_iterations=10)
+        assert r2.plan.usable, (t, r2.plan.message)
+        end = r2.plan.state[-1, 0:3]
+        assert np.linalg.norm(end - sc.pad_position_m(t + r2.plan.t_f_s)) < 1e-3
+        phases.append(r2.phase)
+        prev = r2.plan
+    assert "descent" in phases
+    first = phases.index("descent")
+    assert all(ph == "descent" for ph in phases[first:])

@@ -1,0 +1,34 @@
+"""One way to call Clarabel through CVXPY, shared by Problem 1 and Problem 2."""
+
+from __future__ import annotations
+
+import warnings
+
+import cvxpy as cp
+
+# Clarabel's iterative refinement of each KKT solve costs more than half of its time on these
+# problems and, when the solve succeeds, changes neither the iteration count nor the optimum beyond
+# solver tolerance (measured on paper-1: 33.6 -> 14.2 ms per SCP subproblem). Without it Clarabel
+# occasionally fails numerically on replans from perturbed states (measured: 9 of 45 replans along
+# paper-4), so a solve that does not end OPTIMAL is repeated with the default settings.
+FAST_SETTINGS: dict[str, object] = {"iterative_refinement_enable": False}
+# explicit, since CVXPY keeps the Clarabel instance (and its settings) between solves
+ROBUST_SETTINGS: dict[str, object] = {"iterative_refinement_enable": True}
+
+
+def _solve(problem: cp.Problem, settings: dict[str, object]) -> str:
+    try:
+        with warnings.catch_warnings():  # inaccurate solutions are reported through the status
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=cp.CLARABEL, **settings)
+    except cp.error.SolverError as exc:
+        return f"solver_error: {exc}"
+    return str(problem.status)
+
+
+def solve_clarabel(problem: cp.Problem) -> str:
+    """Solve ``problem`` with Clarabel (fast settings, then defaults if needed); return the status."""
+    status = _solve(problem, FAST_SETTINGS)
+    if status != cp.OPTIMAL:
+        status = _solve(problem, ROBUST_SETTINGS)
+    return status
