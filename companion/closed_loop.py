@@ -319,9 +319,9 @@ def run_closed_loop(
         cmd_queue.append((t + latency, cmd, thr, sp.thrust_n))
         # ---- log
         xt = vehicle.true_state
-        t_rel = t - current_plan.t0_s
-        p_ref = current_plan.sample(t_rel).state[0:3].copy()
-        if t_rel <= current_plan.t_f_s:  # RMSE over the plan's span (not the final press-down)
+        # the reference actually tracked (blended across plan switches) at this tick's time
+        p_ref = tracker.reference_at(t)[0:3]
+        if t <= current_plan.t0_s + current_plan.t_f_s:  # RMSE over the plan (not the press-down)
             sq_err.append(float(np.sum((xt[0:3] - p_ref) ** 2)))
         log.t_s.append(t)
         log.pos_true_m.append(xt[0:3].copy())

@@ -97,7 +97,8 @@ def summary_text(d: dict[str, Any]) -> str:
         f"   relative speed {_fmt(d['touchdown_relative_speed_mps'], 1, ' m/s', 2)}",
         f"  tracking RMSE       {_fmt(d['tracking_rmse_m'], 100, ' cm')}"
         f"   max tilt {_fmt(d['max_tilt_deg'], 1, ' deg')}"
-        f"   rotor-thrust violation {_fmt(d['rotor_thrust_violation_n'], 1, ' N', 3)}",
+        f"   rotor-thrust violation {_fmt(d['rotor_thrust_violation_n'], 1, ' N', 3)}"
+        f" (a rotor on a bound {_fmt(d.get('rotor_saturation_fraction'), 100, ' %', 0)} of the time)",
         f"  NMPC per tick       p50 {_fmt(nm['p50'], 1, ' ms', 2)}  p99 {_fmt(nm['p99'], 1, ' ms', 2)}"
         f"   fallbacks {d['nmpc_fallbacks']}",
         f"  replans             {d['replans']} ({d['replans_failed']} rejected/failed)"

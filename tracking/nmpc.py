@@ -477,6 +477,13 @@ class NmpcTracker:
                 ref[:, 6:10] /= np.linalg.norm(ref[:, 6:10], axis=1, keepdims=True)
         return ref
 
+    def reference_at(self, t_s: float) -> FloatArray:
+        """(17,) the reference being tracked at absolute ``t_s`` (blended across a plan switch):
+        state (13,) and rotor thrusts (4,)."""
+        if self._ref is None:
+            raise RuntimeError("no plan")
+        return self._reference(np.array([float(t_s)]))[0].copy()
+
     def _ref_to_model(self, ref: FloatArray, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(N+1, nx) state refs and (N, nu) input refs in the model's variables."""
         xr = ref[:, : self.nx].copy()
