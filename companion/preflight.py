@@ -114,7 +114,8 @@ class Expectations:
 
     hover_thrust_normalized: PX4 normalized collective thrust that holds hover (0..1);
     motor_curve_k: PX4 THR_MDL_FAC-like curve of the thrust map; max_tilt_deg: setpoint tilt limit;
-    replan_period_s: 1 / the configured replan rate; replan_deadline_s: a plan later is "late".
+    replan_period_s: 1 / the configured replan rate; first_plan_s: after engagement, no usable plan
+    within this -> ABORT; planner_start_s: the planner worker must be built and warm within this.
     """
 
     vehicle_system_id: int = 1
@@ -124,7 +125,8 @@ class Expectations:
     max_tilt_deg: float = 35.0
     vehicle: QuadrotorParams = field(default_factory=QuadrotorParams)
     replan_period_s: float = 0.1
-    replan_deadline_s: float = 0.6
+    first_plan_s: float = 3.0
+    planner_start_s: float = 60.0
     vehicle_timeout_s: float = 0.3
     carrier_timeout_s: float = 0.5
     setpoint_rate_hz: float = 50.0
@@ -143,7 +145,8 @@ def expectations_from_config(cfg: Any, vehicle: QuadrotorParams) -> Expectations
         max_tilt_deg=float(cfg.limits.max_tilt_deg),
         vehicle=vehicle,
         replan_period_s=1.0 / float(cfg.rates.replan_hz),
-        replan_deadline_s=float(cfg.timeouts.replan_deadline_s),
+        first_plan_s=float(cfg.timeouts.first_plan_s),
+        planner_start_s=float(cfg.timeouts.planner_start_s),
         vehicle_timeout_s=float(cfg.timeouts.vehicle_s),
         carrier_timeout_s=float(cfg.timeouts.carrier_s),
         setpoint_rate_hz=float(cfg.rates.control_hz),
@@ -1076,16 +1079,35 @@ def check_planner(t: PlannerTiming | None, exp: Expectations, error: str | None 
                 "see the error; `avc-lander plan SCENARIO` shows the same failure",
             )
         ]
+    start_ms = t.build_ms + t.warm_up_ms
+    ok = start_ms <= exp.planner_start_s * 1e3
     rows = [
         CheckRow(
             g,
-            f"build + warm-up + first plan ({t.scenario})",
-            Status.INFO,
-            f"{t.build_ms:.0f} + {t.warm_up_ms:.0f} + {t.first_plan_ms:.0f} ms",
-            "paid once at service start",
-            "",
+            f"build + warm-up ({t.scenario})",
+            Status.OK if ok else Status.FAIL,
+            f"{t.build_ms:.0f} + {t.warm_up_ms:.0f} ms",
+            f"<= {exp.planner_start_s:.0f} s (timeouts.planner_start_s)",
+            ""
+            if ok
+            else "the service would give up starting its planner: a faster companion, or raise "
+            "timeouts.planner_start_s",
         )
     ]
+    ok = t.first_plan_ms <= exp.first_plan_s * 1e3
+    rows.append(
+        CheckRow(
+            g,
+            "first plan (LC + SCP from the start)",
+            Status.OK if ok else Status.FAIL,
+            f"{t.first_plan_ms:.0f} ms ({t.status})",
+            f"<= {exp.first_plan_s:.1f} s (timeouts.first_plan_s)",
+            ""
+            if ok
+            else "the service would abort right after engagement (no first plan in time): "
+            "fewer nodes in the scenario, a faster companion, or raise timeouts.first_plan_s",
+        )
+    )
     h = exp.hover_thrust_normalized
     if 0.02 <= h <= 0.98 and 0.0 <= exp.motor_curve_k <= 1.0 and math.isfinite(t.max_collective_thrust_n):
         p = exp.vehicle
@@ -1107,25 +1129,21 @@ def check_planner(t: PlannerTiming | None, exp: Expectations, error: str | None 
                 "(full thrust / 4), or check hover_thrust",
             )
         )
-    deadline_ms = exp.replan_deadline_s * 1e3
     period_ms = exp.replan_period_s * 1e3
     if not t.replan_ms:
         rows.append(CheckRow(g, "replan time", Status.FAIL, f"no plan ({t.status})", "a usable plan", ""))
         return rows
     med = statistics.median(t.replan_ms)
-    if med > deadline_ms:
-        st = Status.FAIL
-    elif med > period_ms:
-        st = Status.WARN
-    else:
-        st = Status.OK
+    # slower replans are not a block by themselves: the tracker keeps the last good plan and the
+    # service judges lateness against the compute time it expects (timeouts.replan_deadline_s)
+    st = Status.WARN if med > period_ms else Status.OK
     rows.append(
         CheckRow(
             g,
             "replan time (median)",
             st,
             f"{med:.0f} ms (max {max(t.replan_ms):.0f}, {len(t.replan_ms)} replans)",
-            f"<= {period_ms:.0f} ms (replan rate); > {deadline_ms:.0f} ms (deadline) blocks",
+            f"<= {period_ms:.0f} ms (1 / rates.replan_hz)",
             ""
             if st is Status.OK
             else "this computer is too slow for the configured replan rate: "

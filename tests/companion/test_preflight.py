@@ -340,24 +340,40 @@ def test_expectations_from_service_config() -> None:
     exp = pf.expectations_from_config(cfg, QuadrotorParams())
     assert exp.vehicle_system_id == 3 and exp.hover_thrust_normalized == 0.42
     assert exp.replan_period_s == pytest.approx(1.0 / cfg.rates.replan_hz)
-    assert exp.replan_deadline_s == cfg.timeouts.replan_deadline_s and exp.signing is False
+    assert exp.first_plan_s == cfg.timeouts.first_plan_s and exp.signing is False
+    assert exp.planner_start_s == cfg.timeouts.planner_start_s
 
 
 # ------------------------------------------------------------------------------------- planner
 
 
-def timing(replans: tuple[float, ...], max_n: float = 10.0) -> pf.PlannerTiming:
-    return pf.PlannerTiming("paper-1", 50.0, 900.0, 120.0, replans, max_n, "converged")
+def timing(
+    replans: tuple[float, ...], max_n: float = 10.0, first_ms: float = 120.0, warm_ms: float = 900.0
+) -> pf.PlannerTiming:
+    return pf.PlannerTiming("paper-1", 50.0, warm_ms, first_ms, replans, max_n, "converged")
 
 
 @pytest.mark.parametrize(
     ("ms", "status"),
-    [((40.0, 60.0, 50.0), "OK"), ((150.0, 140.0, 900.0), "WARN"), ((700.0, 650.0, 800.0), "FAIL")],
+    [((40.0, 60.0, 50.0), "OK"), ((150.0, 140.0, 900.0), "WARN"), ((700.0, 650.0, 800.0), "WARN")],
 )
 def test_planner_replan_median(ms: tuple[float, ...], status: str) -> None:
-    r = row(pf.check_planner(timing(ms), EXP), "replan time")
+    """Slow replans warn (the configured rate is not reached) but do not block: the tracker keeps
+    the last good plan."""
+    rows = pf.check_planner(timing(ms), EXP)
+    r = row(rows, "replan time")
     assert r.status.value == status
     assert r.found.startswith(f"{sorted(ms)[1]:.0f} ms")
+    assert pf.flight_ok(rows)
+
+
+def test_planner_first_plan_and_start_up_limits() -> None:
+    exp = dataclasses.replace(EXP, first_plan_s=3.0, planner_start_s=60.0)
+    assert row(pf.check_planner(timing((50.0,), first_ms=2900.0), exp), "first plan (").status is pf.Status.OK
+    r = row(pf.check_planner(timing((50.0,), first_ms=3100.0), exp), "first plan (")
+    assert r.status is pf.Status.FAIL and "abort" in r.fix
+    r = row(pf.check_planner(timing((50.0,), warm_ms=61_000.0), exp), "build + warm-up")
+    assert r.status is pf.Status.FAIL and r.found == "50 + 61000 ms"
 
 
 def test_planner_thrust_and_failure() -> None:
