@@ -22,14 +22,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import pytest
-
-mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
-
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardError
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
@@ -86,8 +83,9 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
     ]
     with log_path.open("w") as log:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
-    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    mavsdk: Mavsdk | None = None
     try:
+        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         await mavsdk.add_any_connection(f"udpin://127.0.0.1:{mavsdk_port}")
 
         async def lander() -> Any:
@@ -131,8 +129,15 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
         # OFFBOARD with attitude + thrust: MAVSDK streams the setpoint at 20 Hz by itself
         offboard = OffboardAsync(system)
         await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.65))
-        await asyncio.sleep(1.5)
-        await offboard.start()
+
+        async def start_offboard() -> bool:
+            try:
+                await offboard.start()
+            except OffboardError:  # like PX4: refused until the stream has been running
+                return False
+            return True
+
+        await _until(start_offboard, bool, 10.0, "OFFBOARD accepted once setpoints stream")
         await _until(
             lambda: _latest(tel.subscribe_flight_mode(), 3.0),
             lambda m: m == FlightMode.OFFBOARD,
@@ -146,7 +151,7 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
             "a climb above 2 m",
         )
         assert await _latest(tel.subscribe_in_air(), 5.0)
-        # level hover thrust: still OFFBOARD, still flying
+        # level hover thrust: after a 1 s dwell still OFFBOARD, still higher
         await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
         await asyncio.sleep(1.0)
         assert await _latest(tel.subscribe_flight_mode(), 5.0) == FlightMode.OFFBOARD
@@ -167,7 +172,9 @@ async def test_mavsdk_flies_the_mock_and_sees_offboard_loss(tmp_path: Path) -> N
         assert mode == FlightMode.RETURN_TO_LAUNCH  # no RC: NAV_RCL_ACT = Return, as recorded
         assert waited >= 0.9  # COM_OF_LOSS_T = 1 s, not earlier
     finally:
-        mavsdk.destroy()
+        if mavsdk is not None:
+            with contextlib.suppress(Exception):  # the mock below must be stopped whatever happens
+                mavsdk.destroy()
         rc: int | None
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)

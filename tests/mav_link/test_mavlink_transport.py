@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import select
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -230,8 +231,8 @@ async def test_slow_consumer_sees_latest_state_and_bounded_events() -> None:
         for i in range(n_text):
             sock.sendto(p.local_position_ned(float(i), 0, 0), target)
             sock.sendto(p.statustext(6, f"msg {i}"), target)
-            if i % 20 == 0:
-                await asyncio.sleep(0.001)
+            if i % 20 == 19:  # let the link take them off the socket (the kernel buffer is finite)
+                await until(lambda i=i: link.counters().datagrams_in == 2 * (i + 1))
         sock.sendto(p.local_position_ned(1234.0, 0, 0), target)
         await until(
             lambda: (
@@ -341,8 +342,7 @@ async def test_tlog_replay_at_recorded_speed_is_paced() -> None:
         first = await link.wait_vehicle(5.0)
         assert first is not None
         rec0 = first.time_s
-        while link.now_s() - rec0 < 2.0:
-            await asyncio.sleep(0.005)
+        await until(lambda: link.now_s() - rec0 >= 2.0, timeout_s=30.0)
         assert time.monotonic() - t0 >= 2.0 / 10 * 0.95
         assert not link.finished.is_set()
     finally:
@@ -432,9 +432,12 @@ async def test_serial_link_over_a_pty() -> None:
             await until(lambda: link.vehicle is not None and link.vehicle.pos_enu_m is not None)
             assert link.vehicle is not None and link.vehicle.mode_name == "OFFBOARD"
             await link.send(link.encoder.heartbeat())
-            await asyncio.sleep(0.05)
             rx = mavlink2.MAVLink(None)
-            out = rx.parse_buffer(os.read(master, 1024)) or []
+            out: list[Any] = []
+            deadline = time.monotonic() + 5.0
+            while not out and time.monotonic() < deadline:  # bounded wait for the whole frame
+                if select.select([master], [], [], 0.1)[0]:
+                    out += rx.parse_buffer(os.read(master, 1024)) or []
             assert [(m.get_type(), m.get_srcComponent()) for m in out] == [("HEARTBEAT", 191)]
         finally:
             await link.close()

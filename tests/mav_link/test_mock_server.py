@@ -9,7 +9,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -116,13 +115,12 @@ def test_cli_streams_and_stops_cleanly_on_signal(sig: signal.Signals) -> None:
         parser = m.MAVLink(None)
         parser.robust_parsing = True
         assert any(x.get_type() != "BAD_DATA" for x in parser.parse_buffer(data) or [])
-        time.sleep(0.3)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=10)
+        proc.send_signal(sig)  # telemetry flows, so the signal handlers are installed
+        _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.wait()
+            proc.communicate()  # reaps it and closes the pipes
         rx.close()
     assert proc.returncode == 0, err
     assert "mock: stopped" in err and "capacity" in err
