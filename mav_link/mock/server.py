@@ -5,8 +5,10 @@ configured target (default 127.0.0.1:14540) and also to every peer that has sent
 the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). All behaviour lives in the
 sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module only moves bytes and time.
 
-Incoming datagrams are parsed with pymavlink's MAVLink 2 ``common`` dialect (robust parsing, a
-fresh parser per datagram); anything malformed is counted and dropped, never raised.
+Incoming datagrams are split and checked by the codec's frame parser
+(:meth:`mav_link.codec.Decoder.parse_frames`: pymavlink's ``common`` dialect, robust parsing, a
+partial frame never carried into the next datagram); anything malformed is counted there by kind
+(bad CRC, truncated, unknown id, junk) and dropped, never raised.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import os
 import signal
 import sys
 import time
@@ -22,10 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink.dialects.v20 import common as mavlink2
-
+from mav_link.codec import Decoder, DecoderCounters, Encoder
 from mav_link.mock.px4_behaviour import MockWorld, OutMsg
 
 PEER_TIMEOUT_S = 10.0
@@ -37,10 +35,8 @@ class ServerStats:
     """Counters and timing of one server run."""
 
     datagrams_in: int = 0
-    messages_in: int = 0
-    bad_data: int = 0
-    unknown_msgid: int = 0
-    parse_errors: int = 0
+    rx: DecoderCounters = field(default_factory=DecoderCounters)  # frames: decoded / bad by kind
+    handler_errors: int = 0  # exceptions caught around MockWorld.handle (a bug if not 0)
     datagrams_out: int = 0
     send_errors: int = 0
     sim_time_s: float = 0.0
@@ -59,27 +55,25 @@ class ServerStats:
             f"sim {self.sim_time_s:.1f} s in {self.wall_time_s:.1f} s wall; world CPU "
             f"{self.cpu_world_s:.2f} s (capacity {self.realtime_factor_capacity:.1f}x real time); "
             f"max lag {self.max_lag_s * 1000:.1f} ms; in: {self.datagrams_in} datagrams, "
-            f"{self.messages_in} messages, {self.bad_data} bad, {self.unknown_msgid} unknown id, "
-            f"{self.parse_errors} parse errors; out: {self.datagrams_out} datagrams, "
+            f"{self.rx.decoded} messages, {self.rx.bad_crc} bad CRC, {self.rx.truncated} truncated, "
+            f"{self.rx.bad_data} junk, {self.rx.unknown_msgid} unknown id, "
+            f"{self.handler_errors} handler errors; out: {self.datagrams_out} datagrams, "
             f"{self.send_errors} send errors"
         )
 
 
 class _Encoder:
-    """One MAVLink 2 encoder per (system, component): own sequence numbers, explicit ids."""
+    """One codec :class:`~mav_link.codec.Encoder` per (system, component): own sequence numbers."""
 
     def __init__(self) -> None:
-        self._mavs: dict[tuple[int, int], Any] = {}
+        self._encs: dict[tuple[int, int], Encoder] = {}
 
     def encode(self, out: OutMsg) -> bytes:
         key = (out.src_system, out.src_component)
-        mav = self._mavs.get(key)
-        if mav is None:
-            mav = mavlink2.MAVLink(None, srcSystem=out.src_system, srcComponent=out.src_component)
-            self._mavs[key] = mav
-        buf: bytes = out.msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        return buf
+        enc = self._encs.get(key)
+        if enc is None:
+            enc = self._encs[key] = Encoder(out.src_system, out.src_component)
+        return enc.pack(out.msg)
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -120,6 +114,8 @@ class MockServer:
         self._tlog = tlog
         self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self._enc = _Encoder()
+        self._frames = Decoder()  # only its frame parser and counters are used
+        self.stats.rx = self._frames.counters
         self._peers: dict[tuple[str, int], float] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self._stop = asyncio.Event()
@@ -136,14 +132,6 @@ class MockServer:
         self._stop.set()
 
     # input --------------------------------------------------------------------------------------
-    @staticmethod
-    def _parser() -> Any:
-        """A fresh parser per datagram: over UDP a frame never spans datagrams, so the leftovers
-        of a truncated or corrupt datagram must not swallow the next, valid one."""
-        p = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-        p.robust_parsing = True
-        return p
-
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         st = self.stats
         st.datagrams_in += 1
@@ -154,31 +142,15 @@ class MockServer:
             oldest = min(self._peers, key=lambda a: self._peers[a])
             del self._peers[oldest]
         self._peers[addr] = now_wall
-        try:
-            msgs = self._parser().parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even when robust
-            st.parse_errors += 1
-            return
         now = self.sim_now()
         outs: list[OutMsg] = []
-        for m in msgs:
+        for m in self._frames.parse_frames(data):  # never raises; counts what it drops
             t = m.get_type()
-            if t == "BAD_DATA":
-                reason = str(getattr(m, "reason", ""))
-                if "unknown MAVLink message ID" in reason or "Unknown" in reason:
-                    st.unknown_msgid += 1
-                else:
-                    st.bad_data += 1
-                continue
-            if t.startswith("UNKNOWN_"):
-                st.unknown_msgid += 1
-                continue
-            st.messages_in += 1
             st.types_in[t] = st.types_in.get(t, 0) + 1
             try:
                 outs += self.world.handle(m, now)
             except Exception as exc:  # a bug must not kill the link: count and log it
-                st.parse_errors += 1
+                st.handler_errors += 1
                 self._log(f"mock: error handling {t}: {exc!r}")
         self._send(outs)
 

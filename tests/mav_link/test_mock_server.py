@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-import os
+import random
 import signal
 import socket
 import subprocess
@@ -58,7 +58,7 @@ async def test_udp_telemetry_answers_peers_and_counts_malformed_input() -> None:
         peer_t.sendto(b"\xfd\x09garbage-not-mavlink", dest)
         peer_t.sendto(bytes(bad_crc), dest)
         peer_t.sendto(good[:7], dest)  # truncated
-        peer_t.sendto(os.urandom(300), dest)
+        peer_t.sendto(random.Random(3).randbytes(300), dest)  # seeded: no chance frame
         peer_t.sendto(good, dest)  # a real request from a peer that is not the target
         stats = await asyncio.wait_for(task, 10.0)
     finally:
@@ -80,10 +80,11 @@ async def test_udp_telemetry_answers_peers_and_counts_malformed_input() -> None:
     seqs = [x.get_seq() for x in target.msgs if x.get_srcSystem() == 2]
     assert len(seqs) > 100
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
-    # malformed input was counted, nothing raised, the valid request was handled
-    assert stats.bad_data >= 2
+    # malformed input was counted by kind, nothing raised, the valid request was handled
+    rx = stats.rx
+    assert rx.bad_crc >= 1 and rx.truncated >= 1 and rx.bad_data + rx.bad_crc + rx.unknown_msgid >= 2
     assert stats.datagrams_in == 5
-    assert stats.messages_in == 1
+    assert rx.decoded == 1 and stats.types_in == {"COMMAND_LONG": 1} and stats.handler_errors == 0
     assert stats.sim_time_s == pytest.approx(2.0, abs=0.01)
 
 
