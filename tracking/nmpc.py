@@ -66,7 +66,9 @@ class NmpcConfig:
     # thrust setpoint = planned thrust this far ahead: the rotors lag the command (first order,
     # ~30 ms), so the command leads by that much (measured: lower touchdown speed)
     thrust_lead_s: float = 0.03
-    plan_blend_s: float = 0.25  # reference blends from old to new plan over this time
+    # reference blends from the old to the new plan over this time (measured on paper-1..4 with
+    # replanning, 2 seeds, mild and 2 m/s wind: 0.25 s landed 14/16, 0.6 s 16/16)
+    plan_blend_s: float = 0.6
     ref_table_dt_s: float = 0.01
     qp_feas_tol: float = 1e-3  # max primal violation of the QP solution accepted
     # past the plan's end the reference keeps the final velocity plus this descent (m/s) relative
