@@ -11,7 +11,7 @@ Example (all defaults)::
     [carrier]  system_id = 2, frame = "auto"
     [rates]    control_hz = 50, replan_hz = 10, heartbeat_hz = 1, status_hz = 1
     [limits]   max_tilt_deg = 35, planning_margin_n = 0.3
-    [timeouts] vehicle_s = 0.3, carrier_s = 0.5, replan_deadline_s = 0.6, max_replan_failures = 3 ...
+    [timeouts] vehicle_s = 0.3, carrier_s = 0.5, replan_deadline_s = 0.25, max_replan_failures = 3 ...
     [mission]  go_around_attempts = 1, go_around_height_m = 1.0, carrier_deviation_m = 0.35 ...
     [signing]  key_file = ""     # MAVLink 2 signing key (32 bytes, hex or raw); "" = off
     [faults]   planner_fail_after = -1   # test hook: the worker fails every replan after N
@@ -70,11 +70,13 @@ class LimitsConfig:
 @dataclass(frozen=True)
 class TimeoutsConfig:
     """Watchdogs (s). ``vehicle_s``: telemetry older -> HOLD; ``carrier_s``: carrier older -> ABORT;
-    ``replan_deadline_s``: a plan later than this is late; ``max_replan_failures`` in a row -> ABORT."""
+    ``replan_deadline_s``: a plan arriving this long after its planned start is late (each request
+    plans from the state predicted at its start, now + the expected compute time);
+    ``max_replan_failures`` late or failed in a row -> ABORT."""
 
     vehicle_s: float = 0.3
     carrier_s: float = 0.5
-    replan_deadline_s: float = 0.6
+    replan_deadline_s: float = 0.25
     max_replan_failures: int = 3
     first_plan_s: float = 3.0  # after engagement, no usable plan within this -> ABORT
     wait_vehicle_s: float = 30.0
@@ -99,6 +101,10 @@ class MissionConfig:
     touchdown_height_m: float = 0.08  # feet this close above the pad count as contact
     touchdown_confirm_s: float = 0.3
     replan_min_remaining_s: float = 0.6
+    terminal_height_m: float = 0.8  # below this above the pad: terminal descent relative to the pad
+    terminal_touchdown_speed_mps: float = 0.15
+    commit_s: float = 1.0  # descent this close to the planned touchdown: replan faults do not abort
+    commit_height_m: float = 0.3
     hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end
     final_linger_s: float = 1.0  # keep running this long after a final state (report the aftermath)
 

@@ -40,9 +40,17 @@ class State(Enum):
     GO_AROUND = "GO_AROUND"
     HOLD = "HOLD"
     PILOT = "PILOT"
+    OFF_PAD = "OFF_PAD"
+    DISARMED = "DISARMED"  # disarmed while engaged, not on the pad (crash, kill switch)
 
 
-FINAL_STATE_NAMES = {State.LANDED: "landed", State.HOLD: "holding", State.PILOT: "aborted"}
+FINAL_STATE_NAMES = {
+    State.LANDED: "landed",
+    State.HOLD: "holding",
+    State.PILOT: "aborted",
+    State.OFF_PAD: "aborted",
+    State.DISARMED: "aborted",
+}
 ENGAGED = frozenset({State.APPROACH, State.DESCEND, State.TOUCHDOWN, State.GO_AROUND, State.ABORT})
 LANDING = frozenset({State.APPROACH, State.DESCEND})
 
@@ -67,6 +75,7 @@ class Observation:
     offboard: bool
     in_air: bool
     on_ground: bool
+    on_pad: bool
     carrier_ready: bool
     planner_ready: bool
     has_landing_plan: bool
@@ -74,6 +83,7 @@ class Observation:
     touchdown_safe: bool
     touchdown_reason: str = ""
     near_go_around_target: bool = False
+    committed: bool = False  # in the last part of the descent: replan faults no longer abort
     faults: frozenset[Fault] = frozenset()
     rel_pos_m: FloatArray | None = None
 
@@ -231,7 +241,11 @@ class Mission:
         t = obs.t_s
         s = self.state
         c = self.config
-        if s in (State.LANDED, State.PILOT):
+        if s in (State.LANDED, State.PILOT, State.DISARMED):
+            return out
+        if s == State.OFF_PAD:
+            if obs.vehicle_fresh and obs.armed and obs.on_ground:
+                self._command("disarm", RequestDisarm(), t, out)
             return out
         if s == State.HOLD:
             if obs.vehicle_fresh and obs.offboard:
@@ -249,12 +263,17 @@ class Mission:
             if Fault.VEHICLE_STALE in obs.faults:
                 self._hold_now(Fault.VEHICLE_STALE, t, out)
                 return out
+            if not obs.armed and s != State.TOUCHDOWN:
+                self._go(State.DISARMED, t, "vehicle disarmed while engaged", out)
+                return out
             if not obs.offboard:
                 out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))
                 self._go(State.PILOT, t, "PX4 left OFFBOARD", out)
                 return out
         if s in LANDING:
             for f in (Fault.CARRIER_STALE, Fault.REPLAN_FAILURES):
+                if f == Fault.REPLAN_FAILURES and obs.committed:
+                    continue  # too close to touchdown for a go-around: the last plan is flown out
                 if f in obs.faults:
                     self._abort(f, t, out)
                     return out
@@ -277,19 +296,22 @@ class Mission:
                 self._ready_stream_since = t
         elif s == State.READY:
             self._ready(obs, out)
+        elif s in LANDING and obs.on_ground:
+            if obs.on_pad:
+                self._go(State.TOUCHDOWN, t, "landed state ON_GROUND on the pad", out)
+            else:
+                self._go(State.OFF_PAD, t, "on the ground, not on the pad", out)
+                self._command("disarm", RequestDisarm(), t, out)
         elif s == State.APPROACH:
             if obs.inside_cone and obs.has_landing_plan:
                 self._go(State.DESCEND, t, "inside the landing cone", out)
-            elif obs.on_ground:
-                self._go(State.TOUCHDOWN, t, "landed state ON_GROUND", out)
-        elif s == State.DESCEND:
-            if obs.on_ground:
-                self._go(State.TOUCHDOWN, t, "landed state ON_GROUND", out)
         elif s == State.TOUCHDOWN:
-            if obs.touchdown_safe:
+            if obs.vehicle_fresh and not obs.armed and obs.on_ground:
+                self._go(State.LANDED, t, "disarmed by PX4 on the pad", out)
+            elif obs.touchdown_safe:
                 self._go(State.DISARM, t, "touchdown confirmed, relative state safe", out)
                 self._command("disarm", RequestDisarm(), t, out)
-            elif obs.in_air and not obs.on_ground:
+            elif not obs.on_ground and not obs.on_pad:
                 self._abort(Fault.CARRIER_DEVIATION, t, out)  # bounced off / lost the pad
             elif t - self.entered_s > c.touchdown_unsafe_s:
                 out.append(Failsafe(Fault.CARRIER_DEVIATION, f"unsafe to disarm: {obs.touchdown_reason}"))
@@ -356,4 +378,6 @@ _STREAM = {
     State.GO_AROUND: Stream.GO_AROUND,
     State.HOLD: Stream.NONE,
     State.PILOT: Stream.NONE,
+    State.OFF_PAD: Stream.IDLE,
+    State.DISARMED: Stream.NONE,
 }

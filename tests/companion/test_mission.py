@@ -27,6 +27,7 @@ BASE = Observation(
     offboard=False,
     in_air=True,
     on_ground=False,
+    on_pad=False,
     carrier_ready=True,
     planner_ready=True,
     has_landing_plan=False,
@@ -68,11 +69,17 @@ def test_happy_path_with_auto_start() -> None:
     assert m.state == State.APPROACH
     m.step(replace(BASE, t_s=3.0, offboard=True, has_landing_plan=True, inside_cone=True))
     assert m.state == State.DESCEND
-    m.step(replace(BASE, t_s=4.0, offboard=True, has_landing_plan=True, on_ground=True, in_air=False))
+    m.step(
+        replace(
+            BASE, t_s=4.0, offboard=True, has_landing_plan=True, on_ground=True, on_pad=True, in_air=False
+        )
+    )
     assert m.state == State.TOUCHDOWN and m.stream == Stream.IDLE
-    acts = m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True, in_air=False, touchdown_safe=True))
+    acts = m.step(
+        replace(BASE, t_s=4.5, offboard=True, on_ground=True, on_pad=True, in_air=False, touchdown_safe=True)
+    )
     assert m.state == State.DISARM and RequestDisarm in kinds(acts)
-    m.step(replace(BASE, t_s=5.0, offboard=True, on_ground=True, in_air=False, armed=False))
+    m.step(replace(BASE, t_s=5.0, offboard=True, on_ground=True, on_pad=True, in_air=False, armed=False))
     assert m.state == State.LANDED and m.final and m.final_state_name == "landed"
     assert m.stream == Stream.NONE
     assert [h[1].new for h in m.history][-3:] == [State.TOUCHDOWN, State.DISARM, State.LANDED]
@@ -92,7 +99,7 @@ def test_without_auto_start_waits_for_the_pilot() -> None:
 def test_no_engagement_on_the_ground_or_before_the_planner() -> None:
     m = Mission(MissionSettings(auto_start=True))
     to_ready(m)
-    m.step(replace(BASE, t_s=3.0, offboard=True, in_air=False, on_ground=True))
+    m.step(replace(BASE, t_s=3.0, offboard=True, in_air=False, on_ground=True, on_pad=True))
     assert m.state == State.READY
     assert RequestOffboard not in kinds(m.step(replace(BASE, t_s=4.0, planner_ready=False)))
     m.step(replace(BASE, t_s=5.0, offboard=True, planner_ready=False))
@@ -204,12 +211,67 @@ def test_go_around_without_carrier_ends_in_hold() -> None:
 def test_touchdown_waits_for_safe_then_disarms_with_retries() -> None:
     m = Mission(MissionSettings(touchdown_unsafe_s=5.0))
     engaged(m)
-    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, in_air=False))
+    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, on_pad=True, in_air=False))
     assert m.state == State.TOUCHDOWN
-    m.step(replace(BASE, t_s=3.5, offboard=True, on_ground=True, in_air=False, touchdown_reason="fast"))
+    m.step(
+        replace(
+            BASE, t_s=3.5, offboard=True, on_ground=True, on_pad=True, in_air=False, touchdown_reason="fast"
+        )
+    )
     assert m.state == State.TOUCHDOWN  # not safe yet: no disarm
-    acts = m.step(replace(BASE, t_s=4.0, offboard=True, on_ground=True, in_air=False, touchdown_safe=True))
+    acts = m.step(
+        replace(BASE, t_s=4.0, offboard=True, on_ground=True, on_pad=True, in_air=False, touchdown_safe=True)
+    )
     assert RequestDisarm in kinds(acts)
-    assert RequestDisarm not in kinds(m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True)))
-    assert RequestDisarm in kinds(m.step(replace(BASE, t_s=5.1, offboard=True, on_ground=True)))
+    assert RequestDisarm not in kinds(
+        m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True, on_pad=True))
+    )
+    assert RequestDisarm in kinds(m.step(replace(BASE, t_s=5.1, offboard=True, on_ground=True, on_pad=True)))
     assert m.state == State.DISARM
+
+
+def test_on_the_ground_off_the_pad_is_not_a_landing() -> None:
+    m = Mission()
+    engaged(m)
+    acts = m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, on_pad=False, in_air=False))
+    assert m.state == State.OFF_PAD and m.final_state_name == "aborted"
+    assert RequestDisarm in kinds(acts) and m.stream == Stream.IDLE
+    m.step(replace(BASE, t_s=4.5, offboard=True, on_ground=True, armed=False))
+    assert m.state == State.OFF_PAD  # never "landed"
+
+
+def test_touchdown_then_lifted_off_the_pad_aborts() -> None:
+    m = Mission(MissionSettings(go_around_attempts=1))
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, on_pad=True, in_air=False))
+    assert m.state == State.TOUCHDOWN
+    m.step(replace(BASE, t_s=3.2, offboard=True, on_ground=False, on_pad=False))
+    assert m.state == State.GO_AROUND
+
+
+def test_committed_descent_ignores_replan_faults_but_not_carrier_loss() -> None:
+    m = Mission(MissionSettings(go_around_attempts=1))
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, has_landing_plan=True, inside_cone=True))
+    assert m.state == State.DESCEND
+    rf = frozenset({Fault.REPLAN_FAILURES})
+    m.step(replace(BASE, t_s=3.0, offboard=True, has_landing_plan=True, committed=True, faults=rf))
+    assert m.state == State.DESCEND
+    m.step(
+        replace(
+            BASE,
+            t_s=3.1,
+            offboard=True,
+            has_landing_plan=True,
+            committed=True,
+            faults=frozenset({Fault.CARRIER_STALE}),
+        )
+    )
+    assert m.state == State.GO_AROUND
+
+
+def test_disarmed_in_flight_ends_the_mission() -> None:
+    m = Mission()
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, armed=False))
+    assert m.state == State.DISARMED and m.final_state_name == "aborted" and m.stream == Stream.NONE

@@ -1,0 +1,194 @@
+"""The replanner: LC + SCP in a worker process, so the control loop never waits for a solve.
+
+The worker (``multiprocessing`` spawn context, so no event loop, sockets or CasADi state is
+inherited) builds the :class:`planning.planner.Planner` once for the service's scenario (the rotor
+bounds tightened by the planning margin, as the in-process sim does), warms it up, says ``ready``,
+then answers :class:`PlanRequest` s one at a time: always the newest pending request (older ones are
+superseded). Requests and replies cross as pickles: states and plans are numpy arrays, the carrier
+prediction is a frozen dataclass of numbers. Timing (deadlines, late plans) is the caller's
+business; the worker only measures its own compute time.
+
+The worker runs at a lower CPU priority (nice +5) and with one BLAS/OpenMP thread: on a 2-core
+companion it must not starve the control loop or the telemetry receiver.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planning.carrier import CarrierMotion
+from planning.model import FloatArray
+from planning.trajectory import Plan
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """Plan from ``state`` (13,) at ``t_now_s`` (service clock) toward the predicted carrier."""
+
+    seq: int
+    t_now_s: float
+    state: FloatArray
+    carrier: CarrierMotion
+    warm_start: Plan | None
+
+
+@dataclass(frozen=True)
+class PlanReply:
+    seq: int
+    ok: bool
+    plan: Plan | None
+    status: str
+    message: str
+    compute_ms: float
+    phase: str
+
+
+@dataclass(frozen=True)
+class _Ready:
+    setup_ms: float
+    warm_up_ms: float
+
+
+@dataclass(frozen=True)
+class _Fatal:
+    message: str
+
+
+def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fail_after: int) -> None:
+    """Worker process entry point (module-level so that spawn can import it)."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(5)
+    try:
+        from companion.closed_loop import planning_scenario
+        from planning.planner import Planner
+        from planning.scenario import load_scenario
+
+        t0 = time.perf_counter()
+        planner = Planner(planning_scenario(load_scenario(scenario_name), margin_n))
+        setup_ms = (time.perf_counter() - t0) * 1e3
+        warm_ms = planner.warm_up()
+    except Exception as exc:  # reported, the service decides (no landing without a planner)
+        rep_q.put(_Fatal(f"{type(exc).__name__}: {exc}"))
+        return
+    rep_q.put(_Ready(setup_ms, warm_ms))
+    served = 0
+    while True:
+        req = req_q.get()
+        if req is None:
+            return
+        with contextlib.suppress(queue.Empty):  # only the newest request matters
+            while True:
+                nxt = req_q.get_nowait()
+                if nxt is None:
+                    return
+                req = nxt
+        t0 = time.perf_counter()
+        if 0 <= fail_after <= served:
+            rep_q.put(PlanReply(req.seq, False, None, "failed", "injected planner failure", 0.0, ""))
+            continue
+        served += 1
+        try:
+            res = planner.plan(req.state, req.t_now_s, carrier=req.carrier, warm_start=req.warm_start)
+            plan = res.plan
+            ok = bool(plan.usable) and bool(np.all(np.isfinite(plan.state)))
+            ms = (time.perf_counter() - t0) * 1e3
+            rep_q.put(
+                PlanReply(req.seq, ok, plan if ok else None, str(plan.status), plan.message, ms, res.phase)
+            )
+        except Exception as exc:  # a failed plan is an event, not a crash
+            ms = (time.perf_counter() - t0) * 1e3
+            rep_q.put(PlanReply(req.seq, False, None, "error", f"{type(exc).__name__}: {exc}", ms, ""))
+
+
+class Replanner:
+    """Parent-side handle of the worker. Non-blocking: :meth:`submit` and :meth:`poll` never wait."""
+
+    def __init__(self, scenario_name: str, planning_margin_n: float, fail_after: int = -1) -> None:
+        import multiprocessing as mp
+
+        self._ctx = mp.get_context("spawn")
+        self._req: Any = self._ctx.Queue()
+        self._rep: Any = self._ctx.Queue()
+        self._args = (scenario_name, float(planning_margin_n), int(fail_after))
+        self._proc: Any = None
+        self.ready = False
+        self.fatal: str | None = None
+        self.setup_ms = float("nan")
+        self.warm_up_ms = float("nan")
+        self.in_flight: PlanRequest | None = None
+        self.in_flight_since_s = 0.0
+        self._seq = 0
+
+    def start(self) -> None:
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        self._proc = self._ctx.Process(
+            target=_worker_main, args=(self._req, self._rep, *self._args), daemon=True, name="avc-replanner"
+        )
+        self._proc.start()
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def busy(self) -> bool:
+        return self.in_flight is not None
+
+    def next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def submit(self, req: PlanRequest, now_s: float) -> bool:
+        """Send ``req`` if the worker is idle and ready (False otherwise: nothing is queued)."""
+        if not self.ready or self.in_flight is not None or not self.alive:
+            return False
+        self._req.put(req)
+        self.in_flight = req
+        self.in_flight_since_s = now_s
+        return True
+
+    def poll(self) -> PlanReply | None:
+        """A reply if one has arrived (also consumes the worker's ready/fatal notices)."""
+        while True:
+            try:
+                msg = self._rep.get_nowait()
+            except queue.Empty:
+                return None
+            if isinstance(msg, _Ready):
+                self.ready = True
+                self.setup_ms, self.warm_up_ms = msg.setup_ms, msg.warm_up_ms
+                continue
+            if isinstance(msg, _Fatal):
+                self.fatal = msg.message
+                continue
+            if isinstance(msg, PlanReply):
+                if self.in_flight is not None and msg.seq == self.in_flight.seq:
+                    self.in_flight = None
+                return msg
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the worker (politely, then terminate) and release the queues."""
+        if self._proc is None:
+            return
+        with contextlib.suppress(Exception):
+            self._req.put(None)
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(1.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(1.0)
+        for q in (self._req, self._rep):
+            with contextlib.suppress(Exception):
+                q.cancel_join_thread()
+                q.close()
+        self._proc = None

@@ -1,0 +1,201 @@
+"""Observability: the live status line and REPORT.json.
+
+On a TTY the status is one line rewritten in place (``\\r``) a few times per second; otherwise
+(logs, pipes, CI) it is a plain log line about once per second. REPORT.json carries the keys of
+``avc-lander sim``'s RUN.json plus the service's own (see :func:`report_dict`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+
+def pct(a: list[float], q: float) -> float | None:
+    """Percentile of ``a`` or None when empty (JSON null)."""
+    return float(np.percentile(a, q)) if a else None
+
+
+def finite_or_none(v: float) -> float | None:
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class StatusSnapshot:
+    """One status line's worth of facts."""
+
+    t_s: float
+    state: str
+    mode: str
+    distance_to_pad_m: float
+    height_above_pad_m: float
+    replan_hz: float
+    nmpc_ms: float
+    setpoint_hz: float
+    carrier_age_s: float
+    failsafes: int
+
+
+def format_status(s: StatusSnapshot) -> str:
+    def f(v: float, fmt: str) -> str:
+        return format(v, fmt) if math.isfinite(v) else "-"
+
+    return (
+        f"t={s.t_s:6.1f}s {s.state:<12} PX4 {s.mode:<12} pad {f(s.distance_to_pad_m, '5.2f')} m "
+        f"(dz {f(s.height_above_pad_m, '+5.2f')}) replan {f(s.replan_hz, '4.1f')} Hz "
+        f"nmpc {f(s.nmpc_ms, '4.2f')} ms sp {f(s.setpoint_hz, '4.0f')} Hz "
+        f"carrier age {f(s.carrier_age_s, '4.2f')} s failsafes {s.failsafes}"
+    )
+
+
+class StatusLine:
+    """Writes status snapshots: in place on a TTY, as log lines otherwise; ``quiet`` = nothing."""
+
+    def __init__(self, stream: IO[str] | None = None, *, tty: bool | None = None, quiet: bool = False):
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.quiet = quiet
+        self._last_len = 0
+        self._open_line = False
+
+    @property
+    def period_s(self) -> float:
+        return 0.2 if self.tty else 1.0
+
+    def show(self, snap: StatusSnapshot) -> None:
+        if self.quiet:
+            return
+        text = format_status(snap)
+        if self.tty:
+            pad = max(self._last_len - len(text), 0)
+            self.stream.write("\r" + text + " " * pad)
+            self._last_len = len(text)
+            self._open_line = True
+        else:
+            self.stream.write("[status] " + text + "\n")
+        self.stream.flush()
+
+    def log(self, text: str) -> None:
+        """A log line that does not garble the status line."""
+        if self.quiet:
+            return
+        if self._open_line:
+            self.stream.write("\n")
+            self._open_line = False
+            self._last_len = 0
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self._open_line and not self.quiet:
+            self.stream.write("\n")
+            self.stream.flush()
+        self._open_line = False
+
+
+@dataclass
+class FlightRecord:
+    """What the service measured during a run (lists grow per tick; bounded by the run length)."""
+
+    nmpc_ms: list[float] = field(default_factory=list)
+    replan_ms: list[float] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    sq_track_err: list[float] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    failsafes: list[dict[str, Any]] = field(default_factory=list)
+    setpoints_sent: int = 0
+    setpoints_replaced: int = 0
+    stream_time_s: float = 0.0
+    replans_ok: int = 0
+    replans_failed: int = 0
+    replans_late: int = 0
+    landing_time_s: float = 0.0
+    max_tilt_deg: float = 0.0
+    thrust_violation_n: float = 0.0
+    touchdown_error_m: float = math.nan
+    touchdown_relative_speed_mps: float = math.nan
+    # trace for plots: t, flown position, reference position, carrier position (ENU m)
+    trace_t: list[float] = field(default_factory=list)
+    trace_pos: list[list[float]] = field(default_factory=list)
+    trace_ref: list[list[float]] = field(default_factory=list)
+    trace_carrier: list[list[float]] = field(default_factory=list)
+    trace_state: list[str] = field(default_factory=list)
+    trace_cmd: list[list[float]] = field(default_factory=list)  # sent q (wxyz) + normalized thrust
+
+
+def report_dict(
+    rec: FlightRecord,
+    *,
+    final_state: str,
+    duration_s: float,
+    malformed: int,
+    counters: dict[str, Any],
+    mission_history: list[dict[str, Any]],
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """REPORT.json: RUN.json's keys + final_state, setpoint_rate_hz, latency_ms, malformed_messages,
+    failsafes (and the details behind them)."""
+    replans = rec.replans_ok + rec.replans_failed + rec.replans_late
+    d: dict[str, Any] = {
+        "landed": final_state == "landed",
+        "touchdown_error_m": finite_or_none(rec.touchdown_error_m),
+        "touchdown_relative_speed_mps": finite_or_none(rec.touchdown_relative_speed_mps),
+        "tracking_rmse_m": float(math.sqrt(np.mean(rec.sq_track_err))) if rec.sq_track_err else None,
+        "nmpc_ms": {"p50": pct(rec.nmpc_ms, 50), "p99": pct(rec.nmpc_ms, 99)},
+        "replans": replans,
+        "replans_ok": rec.replans_ok,
+        "replans_failed": rec.replans_failed,
+        "replans_late": rec.replans_late,
+        "replan_ms": {"p50": pct(rec.replan_ms, 50), "p99": pct(rec.replan_ms, 99)},
+        "replan_rate_hz": rec.replans_ok / rec.landing_time_s if rec.landing_time_s > 0 else None,
+        "max_tilt_deg": rec.max_tilt_deg,
+        "rotor_thrust_violation_n": rec.thrust_violation_n,
+        "events": list(rec.events),
+        "final_state": final_state,
+        "setpoint_rate_hz": rec.setpoints_sent / rec.stream_time_s if rec.stream_time_s > 0 else None,
+        "latency_ms": {"p50": pct(rec.latency_ms, 50), "p99": pct(rec.latency_ms, 99)},
+        "malformed_messages": malformed,
+        "failsafes": list(rec.failsafes),
+        "setpoints_sent": rec.setpoints_sent,
+        "setpoints_replaced_by_gate": rec.setpoints_replaced,
+        "duration_s": duration_s,
+        "mission": mission_history,
+        "counters": counters,
+    }
+    if extra:
+        d.update(extra)
+    return d
+
+
+def write_json(path: str | Path, data: dict[str, Any]) -> None:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(_clean(data), indent=2, allow_nan=False, default=_json_default) + "\n")
+    tmp.replace(p)
+
+
+def _clean(o: Any) -> Any:
+    """Non-finite floats -> None (JSON has no NaN), recursively."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    return o
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        v = o.item()
+        return v if not isinstance(v, float) or math.isfinite(v) else None
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
