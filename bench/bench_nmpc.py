@@ -1,7 +1,8 @@
 """NMPC and closed-loop benchmark: our figures beside issue 4's targets and the paper's.
 
 Run: ``.venv/bin/python bench/bench_nmpc.py [--quick] [--out BENCH_NMPC.json]``.
-``nmpc_timing(repeat)`` is what ``avc-lander bench`` calls for ``"nmpc_ms"`` in BENCH.json.
+``nmpc_timing(repeat)`` (defined in :mod:`tracking.benchmark`, re-exported here) is what
+``avc-lander bench`` calls for ``"nmpc_ms"`` in BENCH.json.
 
 Per-tick time is the wall time of one ``NmpcTracker.update`` (reference sampling, warm start, one
 RTI step with the QP, setpoint validation) while tracking a moving reference in closed loop with
@@ -15,7 +16,6 @@ import argparse
 import json
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -32,69 +32,7 @@ TARGETS = {
 }
 
 
-def _lateral_plan(params: Any) -> Any:
-    """A 4 s plan: climb 1 m while moving 1 m sideways (smooth, level-ish), built in the model."""
-    from planning.model import NU, NX, quat_from_z_axis
-    from planning.trajectory import Plan
-
-    n = 81
-    t_f = 4.0
-    t = np.linspace(0.0, t_f, n)
-    s = t / t_f
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
-    dblend = (30 * s**2 - 60 * s**3 + 30 * s**4) / t_f
-    ddblend = (60 * s - 180 * s**2 + 120 * s**3) / t_f**2
-    p0 = np.array([0.0, 0.0, 1.0])
-    d = np.array([1.0, 0.5, 1.0])
-    x = np.zeros((n, NX))
-    u = np.zeros((n, NU))
-    for k in range(n):
-        acc = d * ddblend[k]
-        f = params.mass_kg * (acc + np.array([0.0, 0.0, params.gravity_mps2]))
-        x[k, 0:3] = p0 + d * blend[k]
-        x[k, 3:6] = d * dblend[k]
-        x[k, 6:10] = quat_from_z_axis(f, 0.0)
-        u[k] = float(np.linalg.norm(f)) / 4.0
-    return Plan(t, x, u, t_l_s=t_f / 2, t_f_s=t_f, status="converged", params=params)
-
-
-def nmpc_timing(repeat: int = 400, model: str = "rate", qp_solver: str = "hpipm") -> dict[str, float]:
-    """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``."""
-    from planning.model import QuadrotorParams, rk4_step
-    from tracking.nmpc import NmpcConfig, NmpcTracker
-
-    params = QuadrotorParams()
-    cfg = NmpcConfig(model=model, qp_solver=qp_solver)  # type: ignore[arg-type]
-    tracker = NmpcTracker(params, cfg)
-    plan = _lateral_plan(params)
-    tracker.set_plan(plan)
-    dt = 0.02
-    times: list[float] = []
-    x = params.hover_state([0.02, -0.02, 0.98])
-    period = round(plan.t_f_s / dt)
-    for k in range(repeat + 20):
-        t = (k % period) * dt
-        if k % period == 0:
-            x = params.hover_state([0.02, -0.02, 0.98])
-        t0 = time.perf_counter()
-        sp = tracker.update(t, x)
-        el = (time.perf_counter() - t0) * 1e3
-        if k >= 20:  # skip first-call costs
-            times.append(el)
-        # ideal rate loop: body rates = command, equal rotors (zero torque)
-        x = x.copy()
-        x[10:13] = sp.body_rate_flu_radps
-        u = np.full(4, sp.thrust_n / 4.0)
-        x = rk4_step(x, u, u, dt, params)
-    a = np.asarray(times)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "mean": float(a.mean()),
-        "max": float(a.max()),
-        "ticks": len(times),
-        "fallbacks": tracker.stats.fallbacks,
-    }
+from tracking.benchmark import nmpc_timing  # noqa: E402  (re-exported for callers of this script)
 
 
 def closed_loop_figures(

@@ -234,3 +234,11 @@ def test_every_setpoint_is_valid(seed: int, pos: list, vel: list, quat: list, ra
     x = np.array([*pos, *vel, *quat, *rate])
     for k in range(3):  # also exercise the warm start
         _assert_valid(tr.update(t + 0.02 * k, x), tr.limits)
+
+
+def test_benchmark_timing_function_reports_percentiles() -> None:
+    from tracking.benchmark import nmpc_timing
+
+    tm = nmpc_timing(30)
+    assert tm["ticks"] == 30 and tm["fallbacks"] == 0
+    assert 0.0 < tm["p50"] <= tm["p99"] <= tm["max"]
