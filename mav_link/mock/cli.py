@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from planning.errors import InputError
+
+if TYPE_CHECKING:
+    from mav_link.mock.px4_behaviour import MockWorld
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -124,6 +128,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="give the carrier its own local origin this far from the lander's "
         "(m), to exercise the GLOBAL_POSITION_INT path",
     )
+    parser.add_argument(
+        "--carrier-target",
+        type=_host_port,
+        default=None,
+        metavar="HOST:PORT",
+        help="put the carrier (system 2) on a link of its own, sending here (default: the carrier "
+        "shares the lander's link)",
+    )
+    parser.add_argument(
+        "--carrier-bind",
+        type=_port,
+        default=0,
+        metavar="PORT",
+        help="local UDP port of the carrier's own link (with --carrier-target; default: any free port)",
+    )
     parser.add_argument("--pad-radius", type=float, default=0.25, help="carrier pad radius, m (default 0.25)")
     parser.add_argument(
         "--touchdown-speed",
@@ -145,32 +164,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
 
 
-def _default_scenario() -> Any:
-    """Fallback when planning.scenario is not there: lander hovering at 2 m, static carrier."""
-    import numpy as np
-
-    from planning.carrier import StaticCarrier
-    from planning.model import QuadrotorParams
-
-    class _S:
-        name = "builtin-hover"
-        params = QuadrotorParams()
-        start_state = QuadrotorParams().hover_state([0.0, 0.0, 2.0])
-        carrier = StaticCarrier((3.0, 0.0, 2.0))
-        pad_offset_m = np.zeros(3)
-
-    return _S()
-
-
-def _load(name: str) -> Any:
-    try:
-        from planning.scenario import load_scenario
-    except ModuleNotFoundError:
-        return _default_scenario()
-    return load_scenario(name)
-
-
-def build_world(args: argparse.Namespace, log: Any) -> Any:
+def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWorld:
     """MockWorld from parsed arguments (raises InputError on bad values)."""
     import math
 
@@ -208,7 +202,9 @@ def build_world(args: argparse.Namespace, log: Any) -> Any:
     gust = abs(args.wind) / 4.0 if args.gust is None else args.gust
     if not (math.isfinite(gust) and 0.0 <= gust <= 20.0):
         raise InputError(f"--gust = {gust}: must be in [0, 20]")
-    sc = _load(args.scenario)
+    from planning.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
     n = args.noise
     dist = Disturbances(
         wind_mean_enu_mps=(args.wind, 0.0, 0.0),
@@ -268,11 +264,14 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         log=lambda s: print(s, file=sys.stderr, flush=True),
         tlog=tlog,
+        carrier_bind=None if args.carrier_target is None else (args.bind_host, args.carrier_bind),
+        carrier_target=args.carrier_target,
     )
     try:
         stats = asyncio.run(server.run())
     except OSError as exc:
-        raise InputError(f"cannot bind udp {args.bind_host}:{args.bind}: {exc.strerror}") from None
+        ports = f"{args.bind}" if args.carrier_target is None else f"{args.bind} / {args.carrier_bind}"
+        raise InputError(f"cannot bind udp {args.bind_host}:{ports}: {exc.strerror}") from None
     print(f"mock: stopped. {stats.summary()}", file=sys.stderr, flush=True)
     if world.crashed:
         print(f"mock: the lander crashed: {world.crash_reason}", file=sys.stderr, flush=True)

@@ -2,7 +2,8 @@
 
 Like PX4 SITL's onboard link it binds one local port (default 14580), sends everything to a
 configured target (default 127.0.0.1:14540) and also to every peer that has sent it something in
-the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). All behaviour lives in the
+the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). The carrier (system 2)
+shares that link, or has one of its own (own port, own target). All behaviour lives in the
 sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module only moves bytes and time.
 
 Incoming datagrams are split and checked by the codec's frame parser
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mav_link.codec import Decoder, DecoderCounters, Encoder
-from mav_link.mock.px4_behaviour import MockWorld, OutMsg
+from mav_link.mock.px4_behaviour import CARRIER_SYSID, MockWorld, OutMsg
 
 PEER_TIMEOUT_S = 10.0
 MAX_PEERS = 16
@@ -62,6 +63,10 @@ class ServerStats:
         )
 
 
+def _addr(a: tuple[str, int] | None) -> str:
+    return "none" if a is None else f"{a[0]}:{a[1]}"
+
+
 class _Encoder:
     """One codec :class:`~mav_link.codec.Encoder` per (system, component): own sequence numbers."""
 
@@ -76,19 +81,41 @@ class _Encoder:
         return enc.pack(out.msg)
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, server: MockServer) -> None:
+class _Endpoint(asyncio.DatagramProtocol):
+    """One UDP link of the mock: its socket, its configured target and the peers it has heard."""
+
+    def __init__(self, server: MockServer, target: tuple[str, int] | None) -> None:
         self.server = server
+        self.target = target
+        self.peers: dict[tuple[str, int], float] = {}  # address -> last heard (monotonic s)
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+            del self.peers[min(self.peers, key=lambda a: self.peers[a])]
+        self.peers[addr] = time.monotonic()
         self.server.on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
         self.server.stats.send_errors += 1
 
+    def destinations(self) -> list[tuple[str, int]]:
+        now = time.monotonic()
+        for a in [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]:
+            del self.peers[a]
+        dests = list(self.peers)
+        if self.target is not None and self.target not in self.peers:
+            dests.append(self.target)
+        return dests
+
 
 class MockServer:
-    """Runs a :class:`MockWorld` on a UDP socket in (scaled) real time."""
+    """Runs a :class:`MockWorld` on UDP in (scaled) real time: one link for both systems, or the
+    carrier (system 2) on a link of its own (``carrier_bind``/``carrier_target``), as a carrier
+    with its own radio would be."""
 
     def __init__(
         self,
@@ -100,14 +127,21 @@ class MockServer:
         duration_s: float | None = None,
         log: Callable[[str], None] | None = None,
         tlog: Any = None,
+        carrier_bind: tuple[str, int] | None = None,
+        carrier_target: tuple[str, int] | None = None,
     ) -> None:
         """``tlog``: an object with ``write_frames(data, t_s)`` and ``close()`` (e.g.
-        :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out."""
+        :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out.
+        ``carrier_bind``: give the carrier its own socket (sending to ``carrier_target`` and its
+        peers); None: the carrier shares the lander's link (as by default)."""
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError("speed must be > 0")
+        if carrier_target is not None and carrier_bind is None:
+            raise ValueError("carrier_target needs carrier_bind (the carrier's own socket)")
         self.world = world
         self.bind = bind
         self.target = target
+        self.carrier_bind = carrier_bind
         self.speed = speed
         self.duration_s = duration_s
         self.stats = ServerStats()
@@ -116,11 +150,12 @@ class MockServer:
         self._enc = _Encoder()
         self._frames = Decoder()  # only its frame parser and counters are used
         self.stats.rx = self._frames.counters
-        self._peers: dict[tuple[str, int], float] = {}
-        self._transport: asyncio.DatagramTransport | None = None
+        self._lander_link = _Endpoint(self, target)
+        self._carrier_link = self._lander_link if carrier_bind is None else _Endpoint(self, carrier_target)
         self._stop = asyncio.Event()
-        self.ready = asyncio.Event()  # set once the socket is bound (see ``bound``)
+        self.ready = asyncio.Event()  # set once the sockets are bound (see ``bound``)
         self.bound: tuple[str, int] = bind
+        self.carrier_bound: tuple[str, int] | None = None  # the carrier's own socket, once bound
         self._t0_wall = 0.0
         self._sim_offset = 0.0
 
@@ -133,15 +168,11 @@ class MockServer:
 
     # input --------------------------------------------------------------------------------------
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Handle one datagram from ``addr`` (on either link): replies go out by source system."""
         st = self.stats
         st.datagrams_in += 1
-        now_wall = time.monotonic()
         if self._tlog is not None:
             self._tlog.write_frames(data)
-        if addr not in self._peers and len(self._peers) >= MAX_PEERS:
-            oldest = min(self._peers, key=lambda a: self._peers[a])
-            del self._peers[oldest]
-        self._peers[addr] = now_wall
         now = self.sim_now()
         outs: list[OutMsg] = []
         for m in self._frames.parse_frames(data):  # never raises; counts what it drops
@@ -155,20 +186,14 @@ class MockServer:
         self._send(outs)
 
     # output -------------------------------------------------------------------------------------
-    def _destinations(self) -> list[tuple[str, int]]:
-        now = time.monotonic()
-        for a in [a for a, t in self._peers.items() if now - t > PEER_TIMEOUT_S]:
-            del self._peers[a]
-        dests = list(self._peers)
-        if self.target is not None and self.target not in self._peers:
-            dests.append(self.target)
-        return dests
-
     def _send(self, outs: list[OutMsg]) -> None:
-        if not outs or self._transport is None:
+        if not outs:
             return
-        dests = self._destinations()
+        dests: dict[int, list[tuple[str, int]]] = {}
         for o in outs:
+            link = self._carrier_link if o.src_system == CARRIER_SYSID else self._lander_link
+            if link.transport is None:
+                continue
             try:
                 buf = self._enc.encode(o)
             except Exception as exc:  # a message that cannot be packed is a bug: log, go on
@@ -176,9 +201,11 @@ class MockServer:
                 continue
             if self._tlog is not None:
                 self._tlog.write(buf)
-            for d in dests:
+            if id(link) not in dests:
+                dests[id(link)] = link.destinations()
+            for d in dests[id(link)]:
                 try:
-                    self._transport.sendto(buf, d)
+                    link.transport.sendto(buf, d)
                     self.stats.datagrams_out += 1
                 except OSError:
                     self.stats.send_errors += 1
@@ -186,18 +213,27 @@ class MockServer:
     # main loop ----------------------------------------------------------------------------------
     async def run(self) -> ServerStats:
         loop = asyncio.get_running_loop()
-        transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=self.bind)
-        self._transport = transport
-        self.bound = transport.get_extra_info("sockname")[:2]
+        await loop.create_datagram_endpoint(lambda: self._lander_link, local_addr=self.bind)
+        assert self._lander_link.transport is not None
+        self.bound = self._lander_link.transport.get_extra_info("sockname")[:2]
+        if self.carrier_bind is not None:
+            try:
+                await loop.create_datagram_endpoint(lambda: self._carrier_link, local_addr=self.carrier_bind)
+            except OSError:
+                self._lander_link.transport.close()
+                raise
+            assert self._carrier_link.transport is not None
+            self.carrier_bound = self._carrier_link.transport.get_extra_info("sockname")[:2]
         self.ready.set()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.stop)
-        self._log(
-            f"mock: bound udp {self.bound[0]}:{self.bound[1]}, target "
-            f"{self.target[0] + ':' + str(self.target[1]) if self.target else 'none'}, "
-            f"speed {self.speed}x"
-        )
+        self._log(f"mock: bound udp {_addr(self.bound)}, target {_addr(self.target)}, speed {self.speed}x")
+        if self.carrier_bound is not None:
+            self._log(
+                f"mock: carrier (system {CARRIER_SYSID}) on its own link: bound udp "
+                f"{_addr(self.carrier_bound)}, target {_addr(self._carrier_link.target)}"
+            )
         self._t0_wall = time.monotonic()
         t_start_wall = self._t0_wall
         tick_wall = 0.002
@@ -222,7 +258,9 @@ class MockServer:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     loop.remove_signal_handler(sig)
-            transport.close()
+            for link in {id(x): x for x in (self._lander_link, self._carrier_link)}.values():
+                if link.transport is not None:
+                    link.transport.close()
             if self._tlog is not None:
                 self._tlog.close()
             self.stats.sim_time_s = self.world.t_s

@@ -181,3 +181,51 @@ def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
     conn.close()
     assert seen[(1, "HEARTBEAT")] >= 1 and seen[(2, "HEARTBEAT")] >= 1
     assert seen[(1, "ATTITUDE")] == pytest.approx(50, abs=3)  # 100 Hz for 0.5 s
+
+
+@pytest.mark.asyncio
+async def test_carrier_on_a_link_of_its_own_reaches_a_shared_decoder() -> None:
+    """Carrier (system 2) on its own socket and target: the lander link carries only system 1,
+    the carrier's link only system 2, and a companion with one decoder behind both links sees
+    both vehicles; a command to the carrier on its link is answered there."""
+    from mav_link import px4
+    from mav_link.codec import DecoderConfig
+    from mav_link.connection import ConnectionSpec
+    from mav_link.states import CarrierState, VehicleState
+    from mav_link.transport import UdpLink, open_link
+
+    cfg = DecoderConfig(vehicle_system_id=1, carrier_system_id=2)
+    any_port = ConnectionSpec("udpin", host="127.0.0.1", port=0)
+    lander = await open_link(any_port, cfg)
+    carrier = await open_link(any_port, cfg, decoder=lander.decoder)
+    assert isinstance(lander, UdpLink) and isinstance(carrier, UdpLink)
+    world = MockWorld(MockConfig(disturbances=Disturbances.none()))
+    server = MockServer(
+        world,
+        ("127.0.0.1", 0),
+        lander.local_address,
+        duration_s=30.0,
+        log=lambda s: None,
+        carrier_bind=("127.0.0.1", 0),
+        carrier_target=carrier.local_address,
+    )
+    task = asyncio.create_task(server.run())
+    on_lander = lander.subscribe(lambda e: isinstance(e, CarrierState), maxsize=4)
+    on_carrier = carrier.subscribe(lambda e: isinstance(e, VehicleState), maxsize=4)
+    try:
+        await asyncio.wait_for(server.ready.wait(), 10.0)
+        assert server.carrier_bound is not None and server.carrier_bound != server.bound
+        st = await carrier.wait_for(lambda e: isinstance(e, CarrierState), 10.0)
+        assert isinstance(st, CarrierState) and st.system_id == 2
+        assert await lander.wait_vehicle(10.0) is not None
+        assert lander.carrier is not None  # one decoder behind both links holds both states
+        ack = await px4.command_long(carrier, 512, (148.0,), target_system=2, timeout_s=5.0)
+        assert ack.system_id == 2 and ack.accepted
+        assert lander.peer == server.bound and carrier.peer == server.carrier_bound
+        assert await on_lander.get(0.0) is None  # nothing from system 2 on the lander's link
+        assert await on_carrier.get(0.0) is None  # nothing from system 1 on the carrier's link
+    finally:
+        server.stop()
+        await asyncio.wait_for(task, 10.0)
+        await lander.close()
+        await carrier.close()
