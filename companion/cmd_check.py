@@ -132,7 +132,8 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
 
     from companion import preflight as pf
     from mav_link.codec import MAV_AUTOPILOT_PX4, Decoder, DecoderConfig
-    from mav_link.transport import LinkClosed, open_link, start_heartbeat
+    from mav_link.transport import LinkClosed, TlogReplayLink, open_link, start_heartbeat
+    from planning.errors import InputError
 
     mon = pf.LinkMonitor()
     probe = _Probe(mon, exp.vehicle_system_id)
@@ -150,17 +151,26 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
         signing_key=key,
         decoder=decoder,
     )
-    hb_task = start_heartbeat(link, 1.0)
+    replay = isinstance(link, TlogReplayLink)
+    hb_task = None if replay else start_heartbeat(link, 1.0)
     vid = exp.vehicle_system_id
     mav = link.encoder.mav
     listened = 0.0
     try:
         t0 = time.monotonic()
-        while mon.autopilot_heartbeat(vid) is None and time.monotonic() - t0 < args.timeout:
+        if isinstance(link, TlogReplayLink):  # a recorded log: all of it, as fast as it reads
+            bound_s = max(60.0, 10.0 * args.timeout)
+            try:
+                await asyncio.wait_for(link.finished.wait(), bound_s)
+            except TimeoutError:
+                raise InputError(f"{args.connect}: replay not finished after {bound_s:.0f} s") from None
+            listened = mon.window_s_at(vid, link.now_s())
+        while not replay and mon.autopilot_heartbeat(vid) is None and time.monotonic() - t0 < args.timeout:
             await asyncio.sleep(0.05)
-        listened = time.monotonic() - t0
+        if not replay:
+            listened = time.monotonic() - t0
         hb = mon.autopilot_heartbeat(vid)
-        if hb is not None:
+        if hb is not None and not replay:
             probe.px4 = hb.autopilot == MAV_AUTOPILOT_PX4
             t1 = time.monotonic()
             window = max(1.0, float(args.listen))
@@ -178,12 +188,13 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
                     next_ts = now + 0.25
                 await asyncio.sleep(0.02)
             listened += time.monotonic() - t1
-        mon.finish(time.monotonic())
+        mon.finish(link.now_s())
     except LinkClosed:
-        mon.finish(time.monotonic())
+        mon.finish(link.now_s())
     finally:
-        hb_task.cancel()
-        await asyncio.gather(hb_task, return_exceptions=True)
+        if hb_task is not None:
+            hb_task.cancel()
+            await asyncio.gather(hb_task, return_exceptions=True)
         veh, car = link.vehicle, link.carrier
         counters = link.counters().decoder
         await link.close()
@@ -197,8 +208,12 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
         bad_crc=counters.bad_crc,
         decoded=counters.decoded,
     )
-    rows: list[Any] = pf.check_link(mon, facts, exp, listened)
-    if mon.autopilot_heartbeat(vid) is not None:
+    rows: list[Any] = pf.check_link(mon, facts, exp, listened, live=not replay)
+    if replay:
+        rows.append(
+            pf.CheckRow("px4", "parameters", pf.Status.INFO, "not readable from a recorded log", "-", "")
+        )
+    elif mon.autopilot_heartbeat(vid) is not None:
         rows += pf.check_params(probe.params, exp)
     return rows
 

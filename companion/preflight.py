@@ -233,7 +233,8 @@ class LinkMonitor:
     """Accumulates what the link delivered: per-system message counts and times, heartbeats,
     TIMESYNC round trips, SYSTEM_TIME, signed frames. Fed by the I/O edge, read by the checks."""
 
-    def __init__(self) -> None:
+    def __init__(self, autopilot_component_id: int = 1) -> None:
+        self.autopilot_component_id = autopilot_component_id
         self.first_s: dict[tuple[int, str], float] = {}
         self.last_s: dict[tuple[int, str], float] = {}
         self.counts: dict[tuple[int, str], int] = defaultdict(int)
@@ -258,6 +259,8 @@ class LinkMonitor:
     ) -> None:
         if seq is not None:
             self.seq.setdefault((system_id, component_id), SeqStats()).add(seq)
+        if component_id != self.autopilot_component_id:
+            return  # rates and signing are about the autopilot (not e.g. a companion on the system)
         key = (system_id, msg_type)
         self.counts[key] += 1
         self.first_s.setdefault(key, now_s)
@@ -287,10 +290,11 @@ class LinkMonitor:
 
     def window_s(self, system_id: int) -> float:
         """How long the system has been observed: its first message to the end of the window (s)."""
+        return 0.0 if self.end_s is None else self.window_s_at(system_id, self.end_s)
+
+    def window_s_at(self, system_id: int, end_s: float) -> float:
         t0 = self.system_first_s.get(system_id)
-        if t0 is None or self.end_s is None:
-            return 0.0
-        return max(0.0, self.end_s - t0)
+        return 0.0 if t0 is None else max(0.0, end_s - t0)
 
     def rate_hz(self, system_id: int, msg_type: str) -> float:
         """Messages per second over the system's observation window (0 if never seen)."""
@@ -358,8 +362,11 @@ def _best_rate(mon: LinkMonitor, sysid: int, types: Sequence[str]) -> tuple[floa
     return best
 
 
-def check_link(mon: LinkMonitor, facts: StateFacts, exp: Expectations, window_s: float) -> list[CheckRow]:
-    """Heartbeats, telemetry rates, carrier frame, clock, signing."""
+def check_link(
+    mon: LinkMonitor, facts: StateFacts, exp: Expectations, window_s: float, live: bool = True
+) -> list[CheckRow]:
+    """Heartbeats, telemetry rates, carrier frame, clock, signing. ``live=False`` (a recorded
+    log): the round trip cannot be measured, so the clock rows are left out."""
     rows: list[CheckRow] = []
     g = "link"
     vid = exp.vehicle_system_id
@@ -432,7 +439,12 @@ def check_link(mon: LinkMonitor, facts: StateFacts, exp: Expectations, window_s:
     warnings = [(sid, sev, text) for sid, sev, text in mon.status_texts if sev <= 4]
     for sid, sev, text in warnings[-5:]:
         rows.append(CheckRow(g, f"STATUSTEXT from system {sid}", Status.INFO, text, f"severity {sev}", ""))
-    rows += _clock_rows(mon)
+    if live:
+        rows += _clock_rows(mon)
+    else:
+        rows.append(
+            CheckRow("clock", "round trip", Status.INFO, "not measurable from a recorded log", "-", "")
+        )
     rows += _signing_rows(mon, facts, exp)
     return rows
 

@@ -67,24 +67,19 @@ def mock(target_port: int, log: Path, *extra: str, duration_s: float = 100.0) ->
         stop(proc)
 
 
-def run_check(port: int, tmp_path: Path, *extra: str, timeout_s: float = 180.0) -> tuple[int, str, dict]:
-    out = tmp_path / f"check-{port}.json"
-    cmd = [
-        sys.executable,
-        "-m",
-        "companion.cli",
-        "check",
-        "--connect",
-        f"udpin://127.0.0.1:{port}",
-        "--timeout",
-        "20",
-        "--json",
-        str(out),
-        *extra,
-    ]
+def run_check_args(tmp_path: Path, *args: str, timeout_s: float = 180.0) -> tuple[int, str, dict]:
+    """`avc-lander check ARGS --json FILE` as a subprocess: (exit status, output, the JSON)."""
+    out = tmp_path / f"check-{len(list(tmp_path.glob('check-*.json')))}.json"
+    cmd = [sys.executable, "-m", "companion.cli", "check", "--json", str(out), *args]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
     data = json.loads(out.read_text()) if out.exists() else {}
     return r.returncode, r.stdout + r.stderr, data
+
+
+def run_check(port: int, tmp_path: Path, *extra: str, timeout_s: float = 180.0) -> tuple[int, str, dict]:
+    return run_check_args(
+        tmp_path, "--connect", f"udpin://127.0.0.1:{port}", "--timeout", "20", *extra, timeout_s=timeout_s
+    )
 
 
 def rows_named(data: dict, part: str) -> list[dict]:
