@@ -13,7 +13,9 @@
 #   --system-site-packages  let the venv see the interpreter's packages (e.g. the distribution's
 #                           python3-numpy/python3-scipy on a small ARM board)
 #   --no-deps               install avc-lander itself only (its dependencies are there already)
-#   --wheels DIR            offline: install from the wheels in DIR only (pip --no-index)
+#   --wheels DIR            offline: install from the wheels in DIR only (pip --no-index); make
+#                           DIR where the index is reachable, same Python and CPU architecture:
+#                           pip download -d DIR . setuptools wheel [MAVProxy]
 #   --with-mavproxy         also install MAVProxy into the venv (the router alternative)
 #   --no-systemd            do not create the user or install units (also automatic when not
 #                           root or when systemd is not running)
@@ -55,7 +57,7 @@ while [ $# -gt 0 ]; do
         --with-mavproxy) WITH_MAVPROXY=1; shift ;;
         --no-systemd) USE_SYSTEMD=0; shift ;;
         --uninstall) UNINSTALL=1; shift ;;
-        -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
 done
