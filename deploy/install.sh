@@ -57,7 +57,7 @@ while [ $# -gt 0 ]; do
         --with-mavproxy) WITH_MAVPROXY=1; shift ;;
         --no-systemd) USE_SYSTEMD=0; shift ;;
         --uninstall) UNINSTALL=1; shift ;;
-        -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
+        -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
 done
