@@ -116,3 +116,14 @@ def test_full_install_with_dependencies_plans(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert s.returncode == 0, s.stderr
+
+
+def test_help_documents_every_option() -> None:
+    r = _install("--help")
+    assert r.returncode == 0
+    import re
+
+    parsed = set(re.findall(r"^\s+(--[a-z-]+)\)", INSTALL.read_text(), flags=re.M))
+    assert {"--prefix", "--uninstall", "--no-systemd", "--with-mavproxy", "--wheels"} <= parsed
+    for opt in parsed:
+        assert opt in r.stdout, opt
