@@ -652,9 +652,12 @@ class MockWorld:
         self, sysid: int, streams: dict[int, _Stream], msg: Msg, now_s: float
     ) -> list[OutMsg]:
         mid = _as_int(msg.param1)
+        if not 0 <= mid <= 0xFFFF:  # not a message id (MESSAGE_INTERVAL.message_id is uint16)
+            return [self._ack(sysid, msg, mavlink2.MAV_RESULT_DENIED)]
         if int(msg.command) == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
             s = streams.get(mid)
             iv = -1 if s is None or not math.isfinite(s.interval_s) else round(s.interval_s * 1e6)
+            iv = min(iv, 2**31 - 1)  # int32 on the wire: a longer interval reads as ~36 min
             return [
                 self._out(sysid, mavlink2.MAVLink_message_interval_message(mid, iv)),
                 self._ack(sysid, msg, mavlink2.MAV_RESULT_ACCEPTED),

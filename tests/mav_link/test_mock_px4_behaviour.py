@@ -18,6 +18,7 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 
 from mav_link import frames
+from mav_link.codec import Encoder
 from mav_link.mock.px4_behaviour import MockConfig, MockWorld, OutMsg
 from mav_link.mock.vehicle import Disturbances
 from planning.carrier import StaticCarrier
@@ -358,6 +359,19 @@ def test_ping_and_timesync_answered() -> None:
     assert o[0].msg.ts1 == 987654321 and o[0].msg.tc1 >= 0
 
 
+def test_message_interval_of_a_non_message_id_or_a_huge_interval_still_packs() -> None:
+    h = Harness(quiet())
+    out = h.send(cmd(510, -1.0))  # GET for id -1: not a message id
+    assert [o.msg.get_type() for o in out] == ["COMMAND_ACK"] and out[0].msg.result == m.MAV_RESULT_DENIED
+    assert h.send(cmd(511, 30.0, 1e30))[0].msg.result == m.MAV_RESULT_ACCEPTED  # ATTITUDE every 1e24 s
+    out = h.send(cmd(510, 30.0))
+    iv = [o.msg for o in out if o.msg.get_type() == "MESSAGE_INTERVAL"]
+    assert len(iv) == 1 and iv[0].interval_us == 2**31 - 1
+    enc = Encoder(1, 1)
+    for o in out:
+        enc.pack(o.msg)
+
+
 def test_set_message_interval_changes_and_disables_a_stream() -> None:
     h = Harness(quiet())
     assert h.send(cmd(511, 30, 100000))[-1].msg.result == m.MAV_RESULT_ACCEPTED  # ATTITUDE 10 Hz
@@ -611,7 +625,10 @@ def test_fuzzed_messages_never_raise_and_never_make_nan() -> None:
     assert np.all(np.isfinite(h.w.vehicle.true_state))
     assert 0.0 <= h.params_value("COM_OF_LOSS_T") <= 60.0
     assert h.params_value("NAV_RCL_ACT") in (0, 1, 2, 3, 4, 5, 6)
+    encoders: dict[tuple[int, int], Encoder] = {}
     for _, o in h.out:
+        key = (o.src_system, o.src_component)
+        encoders.setdefault(key, Encoder(*key)).pack(o.msg)  # every answer fits its wire format
         for name in o.msg.get_fieldnames():
             v = getattr(o.msg, name)
             vals = v if isinstance(v, list) else [v]
