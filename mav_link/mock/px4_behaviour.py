@@ -55,6 +55,17 @@ from mav_link.mock.vehicle import (
     VehicleSim,
     fast_quat_from_z_axis,
 )
+from mav_link.px4 import (
+    HOLD_MODE,
+    LAND_MODE,
+    OFFBOARD_MODE,
+    RTL_MODE,
+    Px4AutoSubMode,
+    Px4MainMode,
+    encode_custom_mode,
+    mode_name,
+)
+from mav_link.states import LandedState
 from planning.carrier import CarrierMotion, StaticCarrier
 from planning.model import FloatArray, QuadrotorParams
 
@@ -64,14 +75,9 @@ LANDER_SYSID = 1
 CARRIER_SYSID = 2
 AUTOPILOT_COMPID = 1
 
-# PX4 custom modes (px4_custom_mode.h)
-MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 3, 4, 6
-SUB_TAKEOFF, SUB_LOITER, SUB_RTL, SUB_LAND = 2, 3, 5, 6
-LOITER = (MAIN_AUTO, SUB_LOITER)
-OFFBOARD = (MAIN_OFFBOARD, 0)
-LAND = (MAIN_AUTO, SUB_LAND)
-RTL = (MAIN_AUTO, SUB_RTL)
-TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
+# PX4 custom modes (main, sub): the same definitions the companion side uses (mav_link.px4)
+LOITER, OFFBOARD, LAND, RTL = HOLD_MODE, OFFBOARD_MODE, LAND_MODE, RTL_MODE
+TAKEOFF: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 _SUPPORTED_MODES = {LOITER, OFFBOARD, LAND, RTL, TAKEOFF}
 
 MAV_MODE_FLAG_CUSTOM = 1
@@ -79,8 +85,6 @@ MAV_MODE_FLAG_AUTO = 4
 MAV_MODE_FLAG_GUIDED = 8
 MAV_MODE_FLAG_STABILIZE = 16
 MAV_MODE_FLAG_ARMED = 128
-
-LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
 
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 
@@ -412,21 +416,21 @@ class MockWorld:
 
     def landed_state(self) -> int:
         if self.landed:
-            return LANDED_ON_GROUND
+            return LandedState.ON_GROUND
         if self.armed and self.mode in (LAND, RTL):
-            return LANDED_LANDING
-        return LANDED_IN_AIR
+            return LandedState.LANDING
+        return LandedState.IN_AIR
 
     def base_mode(self) -> int:
         b = MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE
-        if self.mode[0] == MAIN_AUTO:
+        if self.mode[0] == Px4MainMode.AUTO:
             b |= MAV_MODE_FLAG_AUTO | MAV_MODE_FLAG_GUIDED
         if self.armed:
             b |= MAV_MODE_FLAG_ARMED
         return b
 
     def custom_mode(self) -> int:
-        return (self.mode[0] << 16) | (self.mode[1] << 24)
+        return encode_custom_mode(*self.mode)
 
     def system_status(self) -> int:
         if self.crashed:
@@ -447,19 +451,8 @@ class MockWorld:
         if mode in (LOITER, LAND, RTL, TAKEOFF):
             self._hold_pos = self.vehicle.true_state[0:3].copy()
             self._hold_yaw = self._yaw_enu()
-        self._log(f"mode {self._mode_name(self.mode)} -> {self._mode_name(mode)} ({why})")
+        self._log(f"mode {mode_name(*self.mode)} -> {mode_name(*mode)} ({why})")
         self.mode = mode
-
-    @staticmethod
-    def _mode_name(mode: tuple[int, int]) -> str:
-        names = {
-            LOITER: "AUTO.LOITER",
-            OFFBOARD: "OFFBOARD",
-            LAND: "AUTO.LAND",
-            RTL: "AUTO.RTL",
-            TAKEOFF: "AUTO.TAKEOFF",
-        }
-        return names.get(mode, f"MODE({mode[0]},{mode[1]})")
 
     # ------------------------------------------------------------------ input
     def handle(self, msg: Msg, now_s: float) -> list[OutMsg]:
@@ -616,13 +609,13 @@ class MockWorld:
             ack = self._ack(LANDER_SYSID, msg, res)
             return [*texts, ack, ack]  # PX4 sends two identical ACKs (recorded)
         if cmd == mavlink2.MAV_CMD_NAV_LAND:
-            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_LAND, now_s)
+            res, texts = self._do_set_mode(1, *LAND, now_s)
             return [*texts, self._ack(LANDER_SYSID, msg, res)]
         if cmd == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_RTL, now_s)
+            res, texts = self._do_set_mode(1, *RTL, now_s)
             return [*texts, self._ack(LANDER_SYSID, msg, res)]
         if cmd == mavlink2.MAV_CMD_NAV_TAKEOFF:
-            res, texts = self._do_set_mode(1, MAIN_AUTO, SUB_TAKEOFF, now_s)
+            res, texts = self._do_set_mode(1, *TAKEOFF, now_s)
             return [*texts, self._ack(LANDER_SYSID, msg, res)]
         if cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             mid = _as_int(p1) if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE else 148
@@ -730,10 +723,10 @@ class MockWorld:
         if not int(p1) & MAV_MODE_FLAG_CUSTOM:
             return mavlink2.MAV_RESULT_DENIED, []
         main, sub = int(p2), int(p3)
-        mode = (main, sub if main == MAIN_AUTO else 0)
+        mode = (main, sub if main == Px4MainMode.AUTO else 0)
         if mode not in _SUPPORTED_MODES:
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
-                self._text(SEV_CRITICAL, f"Switching to {self._mode_name(mode)} is currently not available")
+                self._text(SEV_CRITICAL, f"Switching to {mode_name(*mode)} is currently not available")
             ]
         if mode == OFFBOARD and not self._stream.rate_ok(now_s):
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
@@ -829,9 +822,7 @@ class MockWorld:
             if self.armed:
                 action = self._failsafe_mode()
                 out.append(self._text(SEV_CRITICAL, "No offboard signal"))
-                out.append(
-                    self._text(SEV_WARNING, f"Failsafe activated: switching to {self._mode_name(action)}")
-                )
+                out.append(self._text(SEV_WARNING, f"Failsafe activated: switching to {mode_name(*action)}"))
                 self._set_mode(action, "offboard signal lost")
                 self.failsafe_from_offboard = True
         elif self.failsafe_from_offboard and self.mode != OFFBOARD and self._stream.continuous_for(t) >= 1.0:
@@ -1070,11 +1061,11 @@ class MockWorld:
             if mid == 0:
                 return tm.heartbeat(
                     MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE | MAV_MODE_FLAG_ARMED,
-                    (MAIN_OFFBOARD << 16),
+                    encode_custom_mode(*OFFBOARD),
                     int(mavlink2.MAV_STATE_ACTIVE),
                 )
             if mid == 245:
-                return tm.extended_sys_state(LANDED_IN_AIR)
+                return tm.extended_sys_state(LandedState.IN_AIR)
             if mid == 242:
                 return self._home_msg(CARRIER_SYSID, now_s)
             if mid == 1:
