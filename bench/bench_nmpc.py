@@ -109,11 +109,17 @@ def main(argv: list[str] | None = None) -> int:
     timing: dict[str, Any] = {}
     import casadi
 
-    combos = [("rate", "hpipm"), ("rate", "osqp"), ("rate", "qrqp"), ("full", "hpipm")]
+    combos = [
+        ("rate_lag", "hpipm"),
+        ("rate_lag", "osqp"),
+        ("rate_lag", "qrqp"),
+        ("rate", "hpipm"),
+        ("full", "hpipm"),
+    ]
     if casadi.has_conic("qpoases"):
-        combos.append(("rate", "qpoases"))
+        combos.append(("rate_lag", "qpoases"))
     for model, qp in combos:
-        rep = args.repeat if (model, qp) == ("rate", "hpipm") else max(100, args.repeat // 4)
+        rep = args.repeat if (model, qp) == ("rate_lag", "hpipm") else max(100, args.repeat // 4)
         tm = nmpc_timing(rep, model, qp)
         timing[f"{model}/{qp}"] = tm
         print(f"{model:6s} {qp:8s} {tm['p50']:7.3f} {tm['p99']:7.3f} {tm['mean']:7.3f} {tm['fallbacks']:9d}")

@@ -39,7 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-replan", action="store_true", help="fly the first plan only")
     parser.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate (Hz), default 10")
     parser.add_argument("--control-hz", type=float, default=50.0, help="NMPC rate (Hz), default 50")
-    parser.add_argument("--model", choices=("rate", "full"), default="rate", help="NMPC model (default rate)")
+    parser.add_argument(
+        "--model",
+        choices=("rate_lag", "rate", "full"),
+        default="rate_lag",
+        help="NMPC model (default rate_lag: body-rate inputs with PX4's rate-loop lag)",
+    )
     parser.add_argument("--qp-solver", default="hpipm", help="CasADi QP plugin for the NMPC (default hpipm)")
     parser.add_argument("--max-time", type=float, default=15.0, help="timeout (s of sim time)")
     parser.add_argument("--out", type=Path, default=None, metavar="RUN.json")

@@ -40,7 +40,7 @@ def _lateral_plan(params: Any) -> Any:
     return Plan(t, x, u, t_l_s=t_f / 2, t_f_s=t_f, status="converged", params=params)
 
 
-def nmpc_timing(repeat: int = 400, model: str = "rate", qp_solver: str = "hpipm") -> dict[str, float]:
+def nmpc_timing(repeat: int = 400, model: str = "rate_lag", qp_solver: str = "hpipm") -> dict[str, float]:
     """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``."""
     from planning.model import QuadrotorParams, rk4_step
     from tracking.nmpc import NmpcConfig, NmpcTracker

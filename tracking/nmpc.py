@@ -2,17 +2,21 @@
 
 Model (``NmpcConfig.model``):
 
-- ``"rate"`` (default): the shared 6-DoF model (:func:`planning.model.dynamics_function`) with the
+- ``"rate"``: the shared 6-DoF model (:func:`planning.model.dynamics_function`) with the
   body rates taken as inputs instead of states, i.e. state ``[p, v, q]`` (10,), input
   ``[T_collective (N), omega_x, omega_y, omega_z (rad/s, FLU)]``. This is the model of a vehicle
   whose attitude/rate loop is closed by PX4 (the setpoints go to PX4's attitude controller): we
   command attitude, rates and thrust, PX4 makes the torques. Equal rotor split (zero torque) is used
   to call the shared function, so the translational and attitude kinematics are the shared ones.
+- ``"rate_lag"`` (default): as ``"rate"`` plus PX4's rate loop as a first-order lag
+  (``rate_time_constant_s``) from the commanded to the actual body rate; state
+  ``[p, v, q, omega]`` (13,). The reduced model "that includes PX4's attitude loop": measured in
+  the closed loop it tracks best (paper-1 with replanning, seeds 0-2: RMSE 2.1-2.6 cm, max tilt
+  21 deg, vs 14-56 cm and one crash for ``"rate"``).
 - ``"full"``: the shared 13-state model with the four rotor thrusts as inputs (as the planner uses).
   The setpoint is then the predicted attitude/rates and the summed rotor thrust.
 
-Both are measured by ``bench/bench_nmpc.py`` and the closed-loop sim; see the README for which
-tracks better.
+All are timed by ``bench/bench_nmpc.py``; see the README for the closed-loop comparison.
 
 Solver: real-time iteration (one Gauss-Newton SQP step per tick, multiple shooting, RK4), the QP
 solved by a CasADi conic plugin (``NmpcConfig.qp_solver``), warm started from the previous solution
@@ -34,7 +38,7 @@ import numpy as np
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
 from planning.trajectory import Plan
 
-ModelKind = Literal["rate", "full"]
+ModelKind = Literal["rate", "rate_lag", "full"]
 SetpointStatus = Literal["ok", "fallback"]
 
 
@@ -44,7 +48,7 @@ class NmpcConfig:
 
     horizon_s: float = 1.0
     n_intervals: int = 20
-    model: ModelKind = "rate"
+    model: ModelKind = "rate_lag"
     qp_solver: str = "hpipm"
     qp_options: tuple[tuple[str, Any], ...] = (("hpipm", {"mode": "speed"}),)
     weight_pos: tuple[float, float, float] = (300.0, 300.0, 500.0)
@@ -74,6 +78,7 @@ class NmpcConfig:
     # past the plan's end the reference keeps the final velocity plus this descent (m/s) relative
     # to it, so the feet are pressed onto the pad (as PX4's land mode does) instead of hovering
     post_plan_descent_mps: float = 0.0
+    rate_time_constant_s: float = 0.07  # model "rate_lag": commanded -> actual body rate lag
     max_bias_mps2: float = 2.0  # bound on the external-acceleration estimate used by the model
 
 
@@ -270,6 +275,7 @@ class NmpcTracker:
         self.n = c.n_intervals
         self.dt = c.horizon_s / c.n_intervals
         self.nx = 10 if c.model == "rate" else 13
+        self._rate_inputs = c.model in ("rate", "rate_lag")
         self.nu = 4
         self._ref: _RefTable | None = None
         self._ref_old: _RefTable | None = None
@@ -292,6 +298,10 @@ class NmpcTracker:
         us = ca.SX.sym("u", nu)
         if c.model == "rate":
             xdot = f13(ca.vertcat(xs, us[1:4]), ca.repmat(us[0] / 4.0, 4, 1))[0:10]
+        elif c.model == "rate_lag":
+            # PX4's rate loop as a first-order lag from the commanded to the actual body rate
+            kin = f13(xs, ca.repmat(us[0] / 4.0, 4, 1))[0:10]
+            xdot = ca.vertcat(kin, (us[1:4] - xs[10:13]) / c.rate_time_constant_s)
         else:
             xdot = f13(xs, us)
         # external acceleration (m/s^2, ENU: wind, drag, model error) estimated by the state filter,
@@ -325,6 +335,9 @@ class NmpcTracker:
         if c.model == "full":
             wx += [c.weight_rate] * 3
             wu = [c.weight_rotor] * 4
+        elif c.model == "rate_lag":
+            wx += [c.weight_rate] * 3
+            wu = [c.weight_thrust] + [c.weight_rate] * 3
         else:
             wu = [c.weight_thrust] + [c.weight_rate] * 3
         wx_s = ca.DM(sq(np.array(wx)))
@@ -390,7 +403,7 @@ class NmpcTracker:
         stride = nx + nu
         for k in range(n):
             off = k * stride + nx
-            if c.model == "rate":
+            if self._rate_inputs:
                 lbw[off] = self.limits.thrust_min_n + c.thrust_margin_n
                 ubw[off] = self.limits.thrust_max_n - c.thrust_margin_n
                 lbw[off + 1 : off + 4] = -c.max_rate_radps
@@ -491,7 +504,7 @@ class NmpcTracker:
         xr = ref[:, : self.nx].copy()
         sgn = np.where(xr[:, 6:10] @ q_meas < 0, -1.0, 1.0)
         xr[:, 6:10] *= sgn[:, None]
-        if self.config.model == "rate":
+        if self._rate_inputs:
             ur = np.column_stack([ref[:-1, 13:17].sum(axis=1), ref[:-1, 10:13]])
         else:
             ur = ref[:-1, 13:17].copy()
@@ -575,7 +588,7 @@ class NmpcTracker:
         lead = min(max(self.config.thrust_lead_s / self.dt, 0.0), float(self.n - 1))
         jl = min(int(lead), self.n - 2)
         al = lead - jl
-        if self.config.model == "rate":
+        if self._rate_inputs:
             thrust = float((1 - al) * us[jl, 0] + al * us[jl + 1, 0])
             rate = us[0, 1:4]
         else:

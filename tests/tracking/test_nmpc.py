@@ -22,11 +22,11 @@ HOVER_THR = 0.5
 
 
 @lru_cache(maxsize=4)
-def _tracker(model: str = "rate") -> NmpcTracker:
+def _tracker(model: str = "rate_lag") -> NmpcTracker:
     return NmpcTracker(P, NmpcConfig(model=model))  # type: ignore[arg-type]
 
 
-def _fresh(model: str = "rate") -> NmpcTracker:
+def _fresh(model: str = "rate_lag") -> NmpcTracker:
     return NmpcTracker(P, NmpcConfig(model=model))  # type: ignore[arg-type]
 
 
@@ -57,7 +57,7 @@ def _assert_valid(sp: AttitudeSetpoint, limits: SetpointLimits) -> None:
     assert float(np.max(np.abs(sp.body_rate_flu_radps))) <= limits.max_rate_radps + 1e-12
 
 
-@pytest.mark.parametrize("model", ["rate", "full"])
+@pytest.mark.parametrize("model", ["rate_lag", "rate", "full"])
 def test_hover_equilibrium_holds(model: str) -> None:
     tr = _fresh(model)
     target = np.array([0.3, -0.2, 1.5])
