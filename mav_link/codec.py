@@ -141,21 +141,6 @@ def _finite(*vals: float) -> bool:
     return all(map(math.isfinite, vals))
 
 
-def _euler_ned_frd_to_quat(roll: float, pitch: float, yaw: float) -> FloatArray:
-    """ZYX (yaw, pitch, roll) Euler angles to quaternion [w,x,y,z] FRD->NED."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-
-
 @dataclass(slots=True)
 class _Kin:
     """Mutable per-system kinematics (NED/FRD as received, converted on output)."""
@@ -451,7 +436,7 @@ class Decoder:
         if not _finite(m.roll, m.pitch, m.yaw) or max(abs(m.roll), abs(m.pitch), abs(m.yaw)) > 7.0:
             raise _Reject(f"ATTITUDE: angles ({m.roll}, {m.pitch}, {m.yaw}) not finite or > 7 rad")
         self._check_rates("ATTITUDE", m.rollspeed, m.pitchspeed, m.yawspeed)
-        q = _euler_ned_frd_to_quat(m.roll, m.pitch, m.yaw)
+        q = frames.quat_ned_frd_from_euler(m.roll, m.pitch, m.yaw)
         self._set_attitude(kin, q, (m.rollspeed, m.pitchspeed, m.yawspeed), now_s)
         return self._emit(kin, is_vehicle, "ATTITUDE", now_s, int(m.time_boot_ms))
 

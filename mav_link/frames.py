@@ -84,3 +84,28 @@ def yaw_ned_to_enu_rad(yaw_ned_rad: float) -> float:
 def yaw_enu_to_ned_rad(yaw_enu_rad: float) -> float:
     """Planner yaw to PX4 heading, wrapped to (-pi, pi]."""
     return math.remainder(math.pi / 2 - yaw_enu_rad, 2 * math.pi)
+
+
+def quat_ned_frd_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
+    """PX4 ATTITUDE angles (intrinsic ZYX: yaw, then pitch, then roll of FRD against NED) to the
+    FRD->NED quaternion [w,x,y,z]."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def euler_from_quat_ned_frd(q_ned_frd_wxyz: npt.ArrayLike) -> tuple[float, float, float]:
+    """Inverse of :func:`quat_ned_frd_from_euler`: (roll, pitch, yaw) rad, pitch in [-pi/2, pi/2]."""
+    w, x, y, z = (float(v) for v in np.asarray(q_ned_frd_wxyz, dtype=float))
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw

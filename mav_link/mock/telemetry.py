@@ -79,15 +79,6 @@ class GeoOrigin:
         return lat, lon, alt
 
 
-def _euler_ned_frd(q: FloatArray) -> tuple[float, float, float]:
-    """ZYX Euler (roll, pitch, yaw) rad of a FRD->NED quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
 @dataclass(frozen=True)
 class NedView:
     """One state (13,) seen in PX4 conventions (local NED position/velocity, FRD->NED attitude)."""
@@ -122,7 +113,7 @@ def heartbeat(base_mode: int, custom_mode: int, system_status: int) -> mavlink2.
 
 
 def attitude(t_boot_ms: int, v: NedView) -> mavlink2.MAVLink_message:
-    r, p, y = _euler_ned_frd(v.q_ned_frd_wxyz)
+    r, p, y = frames.euler_from_quat_ned_frd(v.q_ned_frd_wxyz)
     w = v.rate_frd_radps
     return mavlink2.MAVLink_attitude_message(t_boot_ms, r, p, y, float(w[0]), float(w[1]), float(w[2]))
 
@@ -195,7 +186,7 @@ def global_position_int(
     t_boot_ms: int, origin: GeoOrigin, p_local_enu_m: FloatArray, v: NedView, home_alt_m: float
 ) -> mavlink2.MAVLink_message:
     lat, lon, alt = origin.to_geodetic(p_local_enu_m)
-    _, _, yaw = _euler_ned_frd(v.q_ned_frd_wxyz)
+    _, _, yaw = frames.euler_from_quat_ned_frd(v.q_ned_frd_wxyz)
     hdg = round(math.degrees(yaw) * 100.0) % 36000
     u = v.vel_ned_mps * 100.0
     return mavlink2.MAVLink_global_position_int_message(
@@ -264,7 +255,7 @@ def gps_global_origin(t_usec: int, origin: GeoOrigin) -> mavlink2.MAVLink_messag
 
 
 def vfr_hud(v: NedView, alt_amsl_m: float, throttle_pct: float) -> mavlink2.MAVLink_message:
-    _, _, yaw = _euler_ned_frd(v.q_ned_frd_wxyz)
+    _, _, yaw = frames.euler_from_quat_ned_frd(v.q_ned_frd_wxyz)
     gs = float(np.hypot(v.vel_ned_mps[0], v.vel_ned_mps[1]))
     return mavlink2.MAVLink_vfr_hud_message(
         airspeed=gs,

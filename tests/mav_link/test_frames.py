@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -188,3 +189,16 @@ def test_body_rates_follow_attitude_kinematics(q_enu_flu: np.ndarray, w_flu: np.
     rb = Rotation.from_quat([*b[1:], b[0]])
     w_frd = (ra.inv() * rb).as_rotvec() / dt
     assert np.allclose(w_frd, frames.flu_to_frd(w_flu), atol=1e-5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(angle, st.floats(-1.5, 1.5, allow_nan=False), angle)
+def test_px4_euler_angles_round_trip_and_match_scipy(roll: float, pitch: float, yaw: float) -> None:
+    """ATTITUDE's angles (intrinsic ZYX of FRD against NED) <-> the FRD->NED quaternion."""
+    q = frames.quat_ned_frd_from_euler(roll, pitch, yaw)
+    ref = quat_from_scipy(Rotation.from_euler("ZYX", [yaw, pitch, roll]))
+    assert abs(abs(float(np.dot(q, ref))) - 1.0) < 1e-9
+    r2, p2, y2 = frames.euler_from_quat_ned_frd(q)
+    assert p2 == pytest.approx(pitch, abs=1e-7)
+    assert math.remainder(r2 - roll, 2 * math.pi) == pytest.approx(0.0, abs=1e-7)
+    assert math.remainder(y2 - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-7)

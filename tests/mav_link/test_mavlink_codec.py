@@ -12,12 +12,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from scipy.spatial.transform import Rotation
 
+from mav_link import frames
 from mav_link.codec import (
     Decoder,
     DecoderConfig,
     Encoder,
     SetpointError,
-    _euler_ned_frd_to_quat,
 )
 from mav_link.px4 import (
     Px4AutoSubMode,
@@ -135,7 +135,7 @@ def test_attitude_quaternion_to_enu_flu() -> None:
 
 def test_attitude_euler_matches_scipy_and_quaternion() -> None:
     roll, pitch, yaw = 0.1, -0.2, 2.5
-    q = _euler_ned_frd_to_quat(roll, pitch, yaw)
+    q = frames.quat_ned_frd_from_euler(roll, pitch, yaw)
     x, y, z, w = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()
     assert abs(abs(float(np.dot(q, [w, x, y, z]))) - 1) < 1e-12
     d, px4 = decoder(), Px4Packer()
