@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -161,7 +161,6 @@ class _Kin:
     mode: FlightMode | None = None
     landed_state: LandedState = LandedState.UNDEFINED
     heartbeat_time_s: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class Decoder:
