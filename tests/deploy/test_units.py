@@ -66,6 +66,8 @@ KNOWN_SERVICE_KEYS = {
     "AmbientCapabilities",
     "UMask",
     "DynamicUser",
+    "IPAddressDeny",
+    "IPAddressAllow",
 }
 KNOWN_UNIT_KEYS = {
     "Description",
@@ -95,7 +97,10 @@ def test_unit_structure(unit: Path) -> None:
     families = " ".join(values(s, "Service", "RestrictAddressFamilies")).split()
     assert "AF_INET" in families
     assert not values(s, "Service", "PrivateNetwork")
-    assert not values(s, "Service", "IPAddressDeny")
+    # loopback must stay open: UDP to and from the router
+    assert values(s, "Service", "IPAddressDeny") in ([], ["any"])
+    if values(s, "Service", "IPAddressDeny"):
+        assert values(s, "Service", "IPAddressAllow") == ["localhost"]
     assert not values(s, "Service", "PrivateDevices")
     dev = values(s, "Service", "DeviceAllow")
     assert "char-ttyACM rw" in dev and "char-ttyAMA rw" in dev
@@ -111,6 +116,7 @@ def test_service_unit_runs_the_service_as_its_user() -> None:
     ]
     assert values(s, "Service", "User") == ["avc-lander"]
     assert values(s, "Service", "KillSignal") == ["SIGTERM"]  # graceful shutdown path
+    assert values(s, "Service", "IPAddressDeny") == ["any"]  # only the local router reaches it
     assert "LimitNOFILE" in {k for k, _ in s["Service"]}
     assert "MemoryMax" in {k for k, _ in s["Service"]}
     after = " ".join(values(s, "Unit", "After")).split()
