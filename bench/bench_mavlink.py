@@ -21,6 +21,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +31,7 @@ from mav_link.codec import Decoder, DecoderConfig  # noqa: E402
 from mav_link.connection import ConnectionSpec  # noqa: E402
 from mav_link.states import CommandAck, Event  # noqa: E402
 from mav_link.tlog import iter_tlog  # noqa: E402
-from mav_link.transport import open_link  # noqa: E402
+from mav_link.transport import Link, open_link  # noqa: E402
 
 DATA = ROOT / "sitl_tests" / "data"
 PX4_LOGS = ["px4_sih_offboard_attitude.tlog", "px4_sih_carrier_and_lander.tlog", "px4_sih_link_loss.tlog"]
@@ -91,30 +92,56 @@ def bench_decode(repeat: int) -> list[dict[str, float | str | int]]:
     return rows
 
 
+WARMUP = 20
+
+
+async def _round_trips(
+    link: Link,
+    samples: int,
+    command: Callable[[int], int],
+    params: Callable[[int], tuple[float, ...]],
+    pause_s: float = 0.0,
+) -> dict[str, float | int]:
+    """``samples`` COMMAND_LONG -> COMMAND_ACK round trips (after WARMUP), ms percentiles."""
+    rtts: list[float] = []
+    lost = 0
+    for i in range(samples + WARMUP):
+        cmd = command(i)
+
+        def is_ack(e: Event, c: int = cmd) -> bool:
+            return isinstance(e, CommandAck) and e.command == c
+
+        with link.subscribe(is_ack) as sub:
+            t0 = time.perf_counter()
+            await link.send(link.encoder.command_long(cmd, params(i)))
+            ev = await sub.get(1.0)
+            dt = time.perf_counter() - t0
+        if ev is None:
+            lost += 1
+        elif i >= WARMUP:
+            rtts.append(dt * 1e3)
+        if pause_s > 0:
+            await asyncio.sleep(pause_s)
+    rtts.sort()
+    nan = float("nan")
+    return {
+        "samples": len(rtts),
+        "lost": lost,
+        "p50_ms": statistics.median(rtts) if rtts else nan,
+        "p99_ms": rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))] if rtts else nan,
+        "max_ms": rtts[-1] if rtts else nan,
+    }
+
+
 async def bench_rtt(samples: int) -> dict[str, float | int]:
     proc = subprocess.Popen([sys.executable, "-c", ECHO_PEER], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
         port = int(proc.stdout.readline())
         link = await open_link(ConnectionSpec("udpout", "127.0.0.1", port))
-        rtts: list[float] = []
-        lost = 0
         try:
-            for i in range(samples + 20):
-                cmd = 31000 + (i % 1000)  # MAV_CMD_USER_1.. style ids: PX4 would ignore them
-
-                def is_ack(e: Event, c: int = cmd) -> bool:
-                    return isinstance(e, CommandAck) and e.command == c
-
-                with link.subscribe(is_ack) as sub:
-                    t0 = time.perf_counter()
-                    await link.send(link.encoder.command_long(cmd, (float(i % 256),)))
-                    ev = await sub.get(1.0)
-                    dt = time.perf_counter() - t0
-                if ev is None:
-                    lost += 1
-                elif i >= 20:  # warm-up
-                    rtts.append(dt * 1e3)
+            # MAV_CMD_USER_1.. style ids (PX4 would ignore them); the peer echoes param1
+            res = await _round_trips(link, samples, lambda i: 31000 + i % 1000, lambda i: (float(i % 256),))
             await link.send(link.encoder.command_long(0xFFFF))
         finally:
             await link.close()
@@ -123,14 +150,8 @@ async def bench_rtt(samples: int) -> dict[str, float | int]:
             proc.wait(timeout=2)
         except subprocess.TimeoutExpired:
             proc.kill()
-    rtts.sort()
-    return {
-        "samples": len(rtts),
-        "lost": lost,
-        "p50_ms": statistics.median(rtts),
-        "p99_ms": rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))],
-        "max_ms": rtts[-1],
-    }
+            proc.wait()
+    return res
 
 
 def _free_udp_port() -> int:
@@ -167,24 +188,8 @@ async def bench_rtt_mock(samples: int) -> dict[str, float | int] | None:
             err = proc.stderr.read() if proc.poll() is not None and proc.stderr else ""
             print(f"mock did not come up ({err.strip()[:200]})")
             return None
-        rtts: list[float] = []
-        lost = 0
-        for i in range(samples + 20):
-
-            def is_ack(e: Event) -> bool:
-                return isinstance(e, CommandAck) and e.command == 512
-
-            with link.subscribe(is_ack) as sub:
-                t0 = time.perf_counter()
-                await link.send(link.encoder.command_long(512, (148.0,)))
-                ev = await sub.get(1.0)
-                dt = time.perf_counter() - t0
-            if ev is None:
-                lost += 1
-            elif i >= 20:
-                rtts.append(dt * 1e3)
-            await asyncio.sleep(0.002)
-        telemetry = link.counters().decoder.decoded
+        res = await _round_trips(link, samples, lambda i: 512, lambda i: (148.0,), pause_s=0.002)
+        res["messages_decoded_meanwhile"] = link.counters().decoder.decoded
     finally:
         await link.close()
         proc.send_signal(signal.SIGINT)
@@ -192,15 +197,8 @@ async def bench_rtt_mock(samples: int) -> dict[str, float | int] | None:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
-    rtts.sort()
-    return {
-        "samples": len(rtts),
-        "lost": lost,
-        "p50_ms": statistics.median(rtts),
-        "p99_ms": rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))],
-        "max_ms": rtts[-1],
-        "messages_decoded_meanwhile": telemetry,
-    }
+            proc.wait()
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as m
 
+from mav_link.codec import Encoder
 from mav_link.mock.px4_behaviour import MockConfig, MockWorld
 from mav_link.mock.server import MockServer
 from mav_link.mock.vehicle import Disturbances
@@ -54,7 +55,7 @@ def bench_world(scenario: str, seconds: float, mode: str) -> dict[str, float]:
     """CPU cost of the sans-I/O world per simulated second in one flight mode."""
     w = MockWorld(_config(scenario, start_on_ground=(mode == "ground idle")))
     tx = m.MAVLink(None, srcSystem=1, srcComponent=191)
-    encs = {s: m.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 2)}
+    encs = {s: Encoder(s, 1) for s in (1, 2)}  # as the server packs
     sp = m.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
     parser = m.MAVLink(None)
     parser.robust_parsing = True
@@ -74,9 +75,7 @@ def bench_world(scenario: str, seconds: float, mode: str) -> dict[str, float]:
             if abs(t - 1.0) < 0.003:
                 w.handle(mode_cmd, t)
         for o in w.advance(t):
-            e = encs[o.src_system]
-            o.msg.pack(e)
-            e.seq = (e.seq + 1) % 256
+            encs[o.src_system].pack(o.msg)
             n_out += 1
     cpu = time.process_time() - c0
     if mode == "offboard 50 Hz" and w.mode != (6, 0):
