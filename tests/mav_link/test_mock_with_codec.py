@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as m
 
-from mav_link.codec import Decoder, DecoderConfig
+from mav_link.codec import Decoder, DecoderConfig, Encoder
 from mav_link.mock.px4_behaviour import MockConfig, MockWorld
 from mav_link.mock.vehicle import Disturbances
 from mav_link.states import FrameSource
@@ -29,14 +28,12 @@ def _fly(offset: tuple[float, float, float]) -> tuple[MockWorld, Decoder]:
         )
     )
     dec = Decoder(DecoderConfig(vehicle_system_id=1, carrier_system_id=2))
-    encs = {s: m.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 2)}
+    encs = {s: Encoder(s, 1) for s in (1, 2)}
     t = 0.0
     while t < 2.0 - 1e-9:
         t += 0.002
         for o in w.advance(t):
-            e = encs[o.src_system]
-            dec.feed_datagram(o.msg.pack(e), t)
-            e.seq = (e.seq + 1) % 256
+            dec.feed_datagram(encs[o.src_system].pack(o.msg), t)
     return w, dec
 
 
