@@ -38,6 +38,7 @@ from mav_link.states import (
     VehicleState,
     frozen_array,
 )
+from planning.model import quat_to_rotmat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -278,11 +279,6 @@ class Decoder:
                 events.append(ev)
         return events
 
-    def handle_message(self, m: MAVLinkMessage, now_s: float) -> Event | None:
-        """Interpret one already-decoded message (counted like a fed one; never raises)."""
-        self.counters.decoded += 1
-        return self._dispatch(m, now_s)
-
     # ------------------------------------------------------------------ dispatch
     def _dispatch(self, m: MAVLinkMessage, now_s: float) -> Event | None:
         c = self.counters
@@ -398,8 +394,6 @@ class Decoder:
         self._check_rates("ODOMETRY", m.rollspeed, m.pitchspeed, m.yawspeed)
         q_ned_frd = self._check_quat("ODOMETRY", m.q)
         if m.child_frame_id in _BODY_FRD_VEL_FRAMES:
-            from planning.model import quat_to_rotmat
-
             vel_ned = quat_to_rotmat(q_ned_frd) @ np.array([m.vx, m.vy, m.vz])
         else:
             vel_ned = np.array([m.vx, m.vy, m.vz])
