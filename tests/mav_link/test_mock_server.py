@@ -13,6 +13,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m
 
@@ -229,3 +230,37 @@ async def test_carrier_on_a_link_of_its_own_reaches_a_shared_decoder() -> None:
         await asyncio.wait_for(task, 10.0)
         await lander.close()
         await carrier.close()
+
+
+def test_receive_path_fuzz_never_raises_and_counts_every_frame() -> None:
+    """Seeded fuzz of the server's receive path (no socket needed): valid requests, bit flips,
+    truncations, junk and runs of datagrams; every frame lands in exactly one counter and the
+    world never raised (handler_errors == 0)."""
+    rng = random.Random(7)
+    world = MockWorld(MockConfig(disturbances=Disturbances.none()))
+    server = MockServer(world, ("127.0.0.1", 0), None, log=lambda s: None)
+    tx = m.MAVLink(None, srcSystem=1, srcComponent=191)
+    valid = [
+        m.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0),
+        m.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5),
+        m.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1),
+        m.MAVLink_ping_message(1, 2, 0, 0),
+    ]
+    for _ in range(3000):
+        pkt = bytearray(rng.choice(valid).pack(tx))
+        r = rng.random()
+        if r < 0.25:
+            pkt[rng.randrange(len(pkt))] ^= 1 << rng.randrange(8)
+        elif r < 0.4:
+            pkt = pkt[: rng.randrange(len(pkt))]
+        elif r < 0.5:
+            pkt = bytearray(rng.randbytes(rng.randrange(1, 300)))
+        elif r < 0.6:
+            pkt += bytes(rng.choice(valid).pack(tx))  # two frames in one datagram
+        server.on_datagram(bytes(pkt), ("127.0.0.1", 9))
+    rx = server.stats.rx
+    assert server.stats.datagrams_in == 3000 and server.stats.handler_errors == 0
+    assert rx.internal_errors == 0 and sum(server.stats.types_in.values()) == rx.decoded
+    assert rx.decoded > 1500 and rx.bad_crc > 100 and rx.truncated > 100
+    assert np.all(np.isfinite(world.vehicle.true_state))
