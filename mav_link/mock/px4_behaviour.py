@@ -39,7 +39,7 @@ import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -279,7 +279,7 @@ class Px4Params:
         return list(self._order)
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Setpoint:
     t_rx_s: float
     q_enu_flu_wxyz: FloatArray | None  # None: attitude ignored (rate mode)
@@ -289,7 +289,7 @@ class _Setpoint:
     pos_enu_m: FloatArray | None = None
     vel_enu_mps: FloatArray | None = None
     yaw_enu_rad: float | None = None
-    kind: str = "attitude"  # "attitude" | "position"
+    kind: Literal["attitude", "position"] = "attitude"
 
 
 class _StreamMonitor:
