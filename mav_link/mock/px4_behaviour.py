@@ -284,7 +284,7 @@ class _Setpoint:
     t_rx_s: float
     q_enu_flu_wxyz: FloatArray | None  # None: attitude ignored (rate mode)
     rate_flu_radps: FloatArray | None
-    thrust: float | None  # None: thrust ignored
+    thrust_normalized: float | None  # 0..1; None: thrust ignored
     # SET_POSITION_TARGET_LOCAL_NED (ENU here); None per field: ignored
     pos_enu_m: FloatArray | None = None
     vel_enu_mps: FloatArray | None = None
@@ -857,7 +857,11 @@ class MockWorld:
                     x, p_sp, None, v_ff=sp.vel_enu_mps, use_pos=sp.pos_enu_m is not None
                 )
             q = sp.q_enu_flu_wxyz if sp.q_enu_flu_wxyz is not None else x[6:10]
-            thr = sp.thrust if sp.thrust is not None else (self._cmd.thrust_normalized if self._cmd else 0.0)
+            thr = (
+                sp.thrust_normalized
+                if sp.thrust_normalized is not None
+                else (self._cmd.thrust_normalized if self._cmd else 0.0)
+            )
             return AttitudeThrustCommand(q, thr, sp.rate_flu_radps)
         if (self.vehicle.on_ground or self.vehicle.locked) and self.mode in (LOITER, LAND, RTL):
             return AttitudeThrustCommand(x[6:10], 0.0)  # armed on the ground / pad: idle
