@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--config", default=None, metavar="FILE", help="service config (TOML); defaults fly the mock"
     )
     parser.add_argument(
+        "--scenario", default=None, help="scenario for vehicle/landing parameters (overrides the config's)"
+    )
+    parser.add_argument(
         "--auto-start",
         action="store_true",
         help="arm and switch to OFFBOARD ourselves (demo, tests); without it the landing starts "
@@ -82,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
     from companion.service import RunOptions, run_service
 
     cfg = load_config(args.config)
+    if args.scenario is not None:
+        from planning.scenario import load_scenario
+
+        load_scenario(args.scenario)  # InputError now rather than in the worker
+        cfg = dataclasses.replace(cfg, scenario=args.scenario)
     if args.carrier_sysid is not None:
         if not 1 <= args.carrier_sysid <= 255:
             raise InputError(f"--carrier-sysid {args.carrier_sysid}: must be in 1..255")

@@ -84,6 +84,7 @@ class Observation:
     touchdown_reason: str = ""
     near_go_around_target: bool = False
     committed: bool = False  # in the last part of the descent: replan faults no longer abort
+    crashed: bool = False  # the vehicle reported a crash
     faults: frozenset[Fault] = frozenset()
     rel_pos_m: FloatArray | None = None
 
@@ -262,6 +263,9 @@ class Mission:
         if s in ENGAGED:
             if Fault.VEHICLE_STALE in obs.faults:
                 self._hold_now(Fault.VEHICLE_STALE, t, out)
+                return out
+            if obs.crashed:
+                self._go(State.DISARMED, t, "the vehicle reported a crash", out)
                 return out
             if not obs.armed and s != State.TOUCHDOWN:
                 self._go(State.DISARMED, t, "vehicle disarmed while engaged", out)

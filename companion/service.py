@@ -151,37 +151,43 @@ def terminal_descent_plan(
     pad_offset: FloatArray,
     t0_s: float,
     yaw_rad: float,
-    touchdown_speed_mps: float = 0.25,
-    max_accel_mps2: float = 6.0,
+    touchdown_speed_mps: float = 0.15,
+    max_accel_mps2: float = 3.0,
+    mean_descent_mps: float = 0.5,
 ) -> Plan:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
     arriving at ``touchdown_speed_mps`` downward with zero relative horizontal velocity. Absolute
     state = predicted pad + relative; attitude along the needed specific force; rotor thrusts from
-    it. The duration is the shortest that keeps the feet above the pad and the relative
-    acceleration below ``max_accel_mps2``."""
+    it. The duration is the shortest (but at least height / ``mean_descent_mps``) that keeps the
+    feet above the pad and the relative acceleration below ``max_accel_mps2``."""
     from planning.model import quat_from_z_axis
 
-    h0 = max(float(rel_p0[2]), 0.05)
-    vz0 = float(rel_v0[2])
-    T = max(0.6, 2.0 * h0 / (abs(min(vz0, 0.0)) + touchdown_speed_mps))
     n = 41
     g = params.gravity_mps2
-    for _ in range(30):
+    best: tuple[float, float, Any] | None = None  # (violation, T, profile)
+    t_min = max(0.4, float(rel_p0[2]) / mean_descent_mps)
+    for T in np.arange(t_min, t_min + 4.01, 0.1):
         t = np.linspace(0.0, T, n)
         pw = np.vander(t, 6, increasing=True)
-        rel = np.zeros((n, 3))
-        rel_v = np.zeros((n, 3))
-        rel_a = np.zeros((n, 3))
+        prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
             end_v = -touchdown_speed_mps if i == 2 else 0.0
-            c = _quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, T)
+            c = _quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
-            rel[:, i], rel_v[:, i], rel_a[:, i] = pw @ c, pw @ dc, pw @ ddc
-        if np.min(rel[:-1, 2]) > 0.0 and np.max(np.linalg.norm(rel_a, axis=1)) <= max_accel_mps2:
-            break
-        T *= 1.2
+            prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
+        undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
+        over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
+        viol = 10.0 * undershoot + over_acc
+        if best is None or viol < best[0] - 1e-9:
+            best = (viol, float(T), (t, prof))
+        if viol == 0.0:
+            break  # the shortest that keeps the feet above the pad within the acceleration bound
+    assert best is not None
+    T = best[1]
+    t, prof = best[2]
+    rel, rel_v, rel_a = prof[0], prof[1], prof[2]
     x = np.zeros((n, NX))
     u = np.zeros((n, NU))
     for k in range(n):
@@ -300,6 +306,8 @@ class GuidanceService:
         self._last_thrust_n = weight_n
         self._ticks = 0
         self._terminal = False  # flying the terminal descent (no more replans)
+        self._terminal_plan: Plan | None = None
+        self._crashed = False
         self._tick_errors = 0
         self._stream_started_s: float | None = None
         self._landing_started_s: float | None = None
@@ -368,6 +376,8 @@ class GuidanceService:
                 self._tick_evt.set()
         elif isinstance(ev, StatusText):
             self._event(f"PX4[{ev.system_id}] {ev.text}")
+            if ev.system_id == self.cfg.vehicle.system_id and ev.severity <= 2 and "crash" in ev.text.lower():
+                self._crashed = True  # the vehicle says it crashed (the mock does; PX4 may not)
 
     # ================================================================== run
     async def run(self) -> dict[str, Any]:
@@ -577,6 +587,7 @@ class GuidanceService:
             touchdown_reason=td_reason,
             near_go_around_target=near_target,
             committed=self._committed(now, rel_p),
+            crashed=self._crashed,
             faults=frozenset(faults),
             rel_pos_m=rel_p,
         )
@@ -594,7 +605,7 @@ class GuidanceService:
             and float(rel_p[2]) <= cfg.mission.terminal_height_m
         ):
             self._terminal = True
-            self.landing_plan = terminal_descent_plan(
+            self.landing_plan = self._terminal_plan = terminal_descent_plan(
                 self.params,
                 rel_p,
                 rel_v,
@@ -764,7 +775,10 @@ class GuidanceService:
         else:
             plan = self._plan_for(stream, now, x)
             if plan is not self._tracked:
-                self.tracker.set_plan(plan, now if self._tracked is not None else None)
+                # blend from the old reference, except into the terminal descent: it starts from
+                # the measured relative state, and the old plan's last metres are what it replaces
+                blend = self._tracked is not None and plan is not self._terminal_plan
+                self.tracker.set_plan(plan, now if blend else None)
                 self._tracked = plan
             self._update_hover(now, x)
             x_est = self.filter.update(now, x, self._last_thrust_n)
@@ -859,6 +873,8 @@ class GuidanceService:
             # overdue request: late once it has not arrived ``replan_deadline_s`` after its planned
             # start (it would start that far in the past), one more late per further deadline
             req = self.replanner.in_flight
+            if req is not None and (self.mission.state not in LANDING or self._terminal):
+                continue  # an answer nobody needs any more: not counted
             if req is not None:
                 deadline = cfg.timeouts.replan_deadline_s
                 over = now - (req.t_now_s + deadline)

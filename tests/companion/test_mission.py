@@ -275,3 +275,12 @@ def test_disarmed_in_flight_ends_the_mission() -> None:
     engaged(m)
     m.step(replace(BASE, t_s=3.0, offboard=True, armed=False))
     assert m.state == State.DISARMED and m.final_state_name == "aborted" and m.stream == Stream.NONE
+
+
+def test_a_reported_crash_is_never_a_landing() -> None:
+    m = Mission()
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, on_pad=True, in_air=False))
+    assert m.state == State.TOUCHDOWN
+    m.step(replace(BASE, t_s=3.1, offboard=True, on_ground=True, on_pad=True, armed=False, crashed=True))
+    assert m.state == State.DISARMED and m.final_state_name == "aborted"

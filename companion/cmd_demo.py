@@ -1,0 +1,206 @@
+"""``avc-lander demo``: the mock and the service as separate processes over loopback UDP; a landing.
+
+Starts ``avc-lander mock`` (simulated PX4 + carrier) and ``avc-lander run --auto-start`` on free
+loopback ports, shows the service's live status, prints the summary, writes the flight plot and the
+report, and cleans up every process it started (also on Ctrl-C). Light at import time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario", nargs="?", default="paper-4", help="scenario (default paper-4: moving carrier)"
+    )
+    parser.add_argument(
+        "--report", default="REPORT.json", metavar="REPORT.json", help="report (default REPORT.json)"
+    )
+    parser.add_argument(
+        "--plot", default="FLIGHT.png", metavar="FLIGHT.png", help="flight plot (default FLIGHT.png)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="mock seed (gusts, sensor noise)")
+    parser.add_argument("--wind", type=float, default=0.0, metavar="M/S", help="mock mean wind (m/s)")
+    parser.add_argument("--tlog", default=None, metavar="FILE", help="record the service's MAVLink traffic")
+    parser.add_argument(
+        "--timeout", type=float, default=90.0, metavar="S", help="give up after S s (default 90)"
+    )
+
+
+def free_udp_port() -> int:
+    """A currently free loopback UDP port (bound and released; the OS does not reuse it at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", *args]
+
+
+def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:
+    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if p.poll() is not None:
+            break
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(timeout_s)
+    return p.poll()
+
+
+def run(args: argparse.Namespace) -> int:
+    from planning.errors import InputError
+    from planning.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)  # fail early (InputError) on a bad name
+    svc_port = free_udp_port()
+    mock_port = free_udp_port()
+    workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
+    trace = workdir / "TRACE.json"
+    report = Path(args.report)
+    mock_log = workdir / "mock.log"
+    print(
+        f"avc-lander demo: scenario {sc.name} ({sc.description}); mock on 127.0.0.1:{mock_port}, "
+        f"service on 127.0.0.1:{svc_port}",
+        flush=True,
+    )
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: list[subprocess.Popen[Any]] = []
+    t0 = time.monotonic()
+    try:
+        with open(mock_log, "w") as mlog:
+            mock = subprocess.Popen(
+                _cli(
+                    "mock",
+                    "--scenario",
+                    args.scenario,
+                    "--target",
+                    f"127.0.0.1:{svc_port}",
+                    "--bind",
+                    str(mock_port),
+                    "--bind-host",
+                    "127.0.0.1",
+                    "--seed",
+                    str(args.seed),
+                    "--wind",
+                    str(args.wind),
+                    "--quiet",
+                ),
+                stdout=mlog,
+                stderr=subprocess.STDOUT,
+                env=env,
+            )
+            procs.append(mock)
+            svc_cmd = [
+                "run",
+                "--connect",
+                f"udpin://127.0.0.1:{svc_port}",
+                "--scenario",
+                args.scenario,
+                "--auto-start",
+                "--report",
+                str(report),
+                "--trace",
+                str(trace),
+                "--timeout",
+                str(args.timeout),
+            ]
+            if args.tlog:
+                svc_cmd += ["--tlog", args.tlog]
+            service = subprocess.Popen(_cli(*svc_cmd), env=env)  # inherits the terminal: live status
+            procs.append(service)
+            rc = service.wait()
+    except KeyboardInterrupt:
+        print("\navc-lander demo: interrupted, stopping the service and the mock", file=sys.stderr)
+        rc = 130
+    finally:
+        for p in reversed(procs):
+            stop_process(p)
+    wall = time.monotonic() - t0
+    if not report.is_file():
+        tail = mock_log.read_text(errors="replace")[-2000:] if mock_log.is_file() else ""
+        raise InputError(f"the service wrote no report (exit {rc}); mock log tail:\n{tail}")
+    rep = json.loads(report.read_text())
+    if trace.is_file():
+        try:
+            plot_flight(json.loads(trace.read_text()), rep, Path(args.plot), sc.name)
+            print(f"plot: {args.plot}")
+        except Exception as exc:  # a plot must not hide the flight's result
+            print(f"avc-lander demo: plot failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+    print(f"report: {report}  (demo wall time {wall:.1f} s)")
+    import shutil
+
+    shutil.rmtree(workdir, ignore_errors=True)
+    return 0 if rep.get("final_state") == "landed" else 1
+
+
+def plot_flight(trace: dict[str, Any], report: dict[str, Any], path: Path, title: str) -> None:
+    """3-D flown vs planned path with the carrier's path, and height/error over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    t = np.asarray(trace["t_s"], dtype=float)
+    pos = np.asarray(trace["pos_enu_m"], dtype=float)
+    ref = np.asarray(trace["ref_enu_m"], dtype=float)
+    car = np.asarray(
+        [[np.nan if v is None else v for v in row] for row in trace["carrier_enu_m"]], dtype=float
+    )
+    states = trace["state"]
+    engaged = np.array([s in ("APPROACH", "DESCEND", "TOUCHDOWN", "GO_AROUND", "DISARM") for s in states])
+    if not engaged.any():
+        engaged[:] = True
+    i0 = max(int(np.argmax(engaged)) - 10, 0)
+    sl = slice(i0, None)
+    fig = plt.figure(figsize=(14, 5.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(pos[sl, 0], pos[sl, 1], pos[sl, 2], "b-", label="flown (telemetry)")
+    ax.plot(ref[sl, 0], ref[sl, 1], ref[sl, 2], "r--", label="planned (tracked reference)")
+    ax.plot(car[sl, 0], car[sl, 1], car[sl, 2], "g-", label="carrier pad (estimated)")
+    ax.scatter(*pos[-1], color="b", marker="o")
+    ax.set_xlabel("E (m)")
+    ax.set_ylabel("N (m)")
+    ax.set_zlabel("U (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"{title}: {report.get('final_state')}")
+    ax2 = fig.add_subplot(2, 2, 2)
+    ax2.plot(t[sl], pos[sl, 2] - car[sl, 2], "b-", label="height above pad")
+    ax2.plot(t[sl], ref[sl, 2] - car[sl, 2], "r--", label="planned")
+    ax2.set_ylabel("m")
+    ax2.legend(fontsize=8)
+    ax2.grid(True)
+    ax3 = fig.add_subplot(2, 2, 4)
+    ax3.plot(t[sl], np.linalg.norm(pos[sl] - ref[sl], axis=1), "k-", label="|flown - planned|")
+    ax3.plot(
+        t[sl], np.linalg.norm(pos[sl, 0:2] - car[sl, 0:2], axis=1), "g-", label="horizontal distance to pad"
+    )
+    ax3.set_xlabel("service time (s)")
+    ax3.set_ylabel("m")
+    ax3.legend(fontsize=8)
+    ax3.grid(True)
+    te = report.get("touchdown_error_m")
+    ts = report.get("touchdown_relative_speed_mps")
+    fig.suptitle(
+        f"touchdown error {te if te is None else round(te, 3)} m, relative speed "
+        f"{ts if ts is None else round(ts, 2)} m/s, tracking RMSE {report.get('tracking_rmse_m')}"
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
