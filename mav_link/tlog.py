@@ -77,7 +77,10 @@ def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
 
 
 class TlogWriter:
-    """Append MAVLink packets with their time to a .tlog file (flushes every ``flush_every``)."""
+    """Append MAVLink packets with their time to a .tlog file (flushes every ``flush_every``).
+
+    A failing write (disk full, device gone) never reaches the link: it is counted in
+    ``write_errors`` and the record is lost, the flight goes on."""
 
     def __init__(self, path: str | Path, flush_every: int = 64):
         self.path = Path(path)
@@ -85,18 +88,23 @@ class TlogWriter:
         self._flush_every = max(1, flush_every)
         self._pending = 0
         self.records = 0
+        self.write_errors = 0
 
     def write(self, packet: bytes, t_s: float | None = None) -> None:
         """One record; ``t_s`` is Unix time (default now)."""
         if self._f is None or not packet:
             return
         t_us = int((time.time() if t_s is None else t_s) * 1e6) & ~0x3
-        self._f.write(_TS.pack(t_us) + bytes(packet))
+        try:
+            self._f.write(_TS.pack(t_us) + bytes(packet))
+            self._pending += 1
+            if self._pending >= self._flush_every:
+                self._pending = 0
+                self._f.flush()
+        except OSError:
+            self.write_errors += 1
+            return
         self.records += 1
-        self._pending += 1
-        if self._pending >= self._flush_every:
-            self._f.flush()
-            self._pending = 0
 
     def write_frames(self, data: bytes, t_s: float | None = None) -> None:
         """Split a datagram holding one or more packets into records (junk is not written)."""
@@ -112,5 +120,8 @@ class TlogWriter:
 
     def close(self) -> None:
         if self._f is not None:
-            self._f.close()
+            try:
+                self._f.close()  # flushes what is buffered
+            except OSError:
+                self.write_errors += 1
             self._f = None

@@ -47,6 +47,7 @@ class LinkCounters:
     events_dropped: int
     peer: str | None
     decoder: DecoderCounters
+    tlog_write_errors: int = 0  # records lost because the .tlog could not be written
 
 
 @runtime_checkable
@@ -189,6 +190,7 @@ class _LinkBase:
             events_dropped=self._events_dropped,
             peer=self._peer_str(),
             decoder=self.decoder.counters.copy(),
+            tlog_write_errors=0 if self._tlog is None else self._tlog.write_errors,
         )
 
     # ------------------------------------------------------------------ receive path

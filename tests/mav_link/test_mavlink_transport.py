@@ -471,3 +471,24 @@ def test_decoder_config_passes_through() -> None:
             await link.close()
 
     asyncio.run(go())
+
+
+@pytest.mark.asyncio
+async def test_tlog_write_failure_never_breaks_the_receive_path() -> None:
+    """Recording to a full disk (/dev/full: every flush fails with ENOSPC): records are lost and
+    counted, every datagram is still decoded and the state stays current."""
+    link = await udp_link(LOCAL_ANY, tlog_path="/dev/full")
+    sock = await raw_socket()
+    try:
+        p = Px4Packer()
+        for i in range(100):
+            sock.sendto(p.local_position_ned(float(i), 0, 0), link.local_address)
+            if i % 20 == 19:
+                await until(lambda i=i: link.counters().datagrams_in == i + 1)
+        await until(lambda: link.counters().datagrams_in == 100)
+        c = link.counters()
+        assert c.decoder.decoded == 100 and c.tlog_write_errors >= 1
+        assert link.vehicle is not None and arr(link.vehicle.pos_enu_m)[1] == 99.0
+    finally:
+        sock.close()
+        await link.close()
