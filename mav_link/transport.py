@@ -48,6 +48,7 @@ class LinkCounters:
     peer: str | None
     decoder: DecoderCounters
     tlog_write_errors: int = 0  # records lost because the .tlog could not be written
+    recv_errors: int = 0  # reads that failed (serial port gone, ...)
 
 
 @runtime_checkable
@@ -162,6 +163,7 @@ class _LinkBase:
         self._send_no_peer = 0
         self._send_backpressure = 0
         self._send_errors = 0
+        self._recv_errors = 0
         self._events_dropped = 0
 
     # ------------------------------------------------------------------ state access
@@ -191,6 +193,7 @@ class _LinkBase:
             peer=self._peer_str(),
             decoder=self.decoder.counters.copy(),
             tlog_write_errors=0 if self._tlog is None else self._tlog.write_errors,
+            recv_errors=self._recv_errors,
         )
 
     # ------------------------------------------------------------------ receive path
@@ -377,7 +380,7 @@ class SerialLink(_LinkBase):
         try:
             data = self._port.read(4096)
         except Exception:
-            self._send_errors += 1
+            self._recv_errors += 1
             return
         if data:
             self._ingest(bytes(data), time.monotonic(), stream=True)
