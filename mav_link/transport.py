@@ -379,8 +379,10 @@ class SerialLink(_LinkBase):
     def _on_readable(self) -> None:
         try:
             data = self._port.read(4096)
-        except Exception:
+        except Exception:  # port gone (USB unplugged): stop reading rather than spin on the fd
             self._recv_errors += 1
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._port.fileno())
             return
         if data:
             self._ingest(bytes(data), time.monotonic(), stream=True)
