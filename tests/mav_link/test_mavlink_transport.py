@@ -446,6 +446,25 @@ async def test_serial_link_over_a_pty() -> None:
         os.close(slave)
 
 
+@pytest.mark.asyncio
+async def test_serial_port_gone_is_counted_once_not_spun_on() -> None:
+    master, slave = os.openpty()
+    try:
+        link = await open_link(f"serial://{os.ttyname(slave)}:921600")
+        try:
+            os.close(master)  # the other end goes away: reads fail (EIO)
+            master = -1
+            await until(lambda: link.counters().recv_errors >= 1)
+            await asyncio.sleep(0.1)  # a dwell: the loop must not keep hitting the dead fd
+            assert link.counters().recv_errors == 1
+        finally:
+            await link.close()
+    finally:
+        if master >= 0:
+            os.close(master)
+        os.close(slave)
+
+
 def test_udp_bind_error_is_clear() -> None:
     async def go() -> None:
         a = await udp_link(LOCAL_ANY)
