@@ -123,6 +123,16 @@ def main(argv: list[str] | None = None) -> int:
         tm = nmpc_timing(rep, model, qp)
         timing[f"{model}/{qp}"] = tm
         print(f"{model:6s} {qp:8s} {tm['p50']:7.3f} {tm['p99']:7.3f} {tm['mean']:7.3f} {tm['fallbacks']:9d}")
+    from companion.closed_loop import compile_tracker
+
+    status: list[str] = []
+    tm = nmpc_timing(args.repeat, "rate_lag", "hpipm", prepare=lambda t: status.append(compile_tracker(t)))
+    timing["rate_lag/hpipm/compiled"] = tm
+    print(
+        f"{'rate_lag':6s} {'hpipm':8s} {tm['p50']:7.3f} {tm['p99']:7.3f} {tm['mean']:7.3f}"
+        f" {tm['fallbacks']:9d}"
+        f"   <- {status[0] if status else ''}"
+    )
     report["nmpc_ms"] = timing
     print(
         f"target: p50 <= {TARGETS['nmpc_p50_ms']} ms, p99 <= {TARGETS['nmpc_p99_ms']} ms; "

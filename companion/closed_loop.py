@@ -409,6 +409,57 @@ def run_closed_loop(
     )
 
 
+def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = "-O1") -> str:
+    """Compile the tracker's linearization (``qp_data``) to C with gcc, cached by source hash.
+
+    Measured: the CasADi virtual machine spends ~0.5 ms per tick in it, the compiled code ~0.17 ms.
+    The library lives in ``$AVC_LANDER_CACHE`` (default ``~/.cache/avc-lander``)/nmpc; the first
+    build of a configuration takes seconds, later runs load it. Returns a one-line status; on any
+    failure the tracker keeps the (equivalent) interpreted function.
+    """
+    import hashlib
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import casadi as ca
+
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        return "nmpc interpreted (no C compiler)"
+    root = Path(cache_dir or os.environ.get("AVC_LANDER_CACHE", "") or Path.home() / ".cache" / "avc-lander")
+    try:
+        cache = root / "nmpc"
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            gen = ca.CodeGenerator("qp_data.c", {"with_header": False})
+            gen.add(tracker.qp_data_function)
+            gen.generate(tmp + os.sep)
+            text = (Path(tmp) / "qp_data.c").read_text()
+        version = str(getattr(ca, "__version__", ""))
+        key = hashlib.sha256((text + opt_flag + version).encode()).hexdigest()[:16]
+        lib = cache / f"qp_data_{key}.so"
+        built = False
+        if not lib.exists():
+            src = cache / f"qp_data_{key}.c"
+            src.write_text(text)
+            part = cache / f"qp_data_{key}.{os.getpid()}.so"
+            subprocess.run(
+                [cc, opt_flag, "-fPIC", "-shared", str(src), "-o", str(part)],
+                check=True,
+                capture_output=True,
+                timeout=300,
+            )
+            part.replace(lib)  # atomic: concurrent runs never load a half-written library
+            built = True
+        tracker.use_qp_data(ca.external("qp_data", str(lib)))
+    except (OSError, subprocess.SubprocessError, RuntimeError, ValueError) as exc:
+        return f"nmpc interpreted (compile failed: {type(exc).__name__})"
+    return f"nmpc compiled ({'built' if built else 'cached'} {lib.name})"
+
+
 def planning_scenario(scenario: Any, margin_n: float) -> Any:
     """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor.
 
@@ -496,6 +547,7 @@ def simulate_scenario(
     loop_config: LoopConfig | None = None,
     planner: Any = None,
     planning_margin_n: float = 0.3,
+    compile_nmpc: bool = True,
 ) -> ScenarioRun:
     """Plan ``scenario`` (a :class:`planning.scenario.Scenario`) and fly it closed loop.
 
@@ -504,6 +556,8 @@ def simulate_scenario(
     and refines it in flight. ``planner``: a prebuilt :class:`planning.planner.Planner` (reused
     between runs of the same scenario) or None (built here from :func:`planning_scenario`).
     """
+    import dataclasses
+
     from mav_link.mock.contact import check_contact
     from mav_link.mock.vehicle import Disturbances, VehicleSim
     from planning.planner import Planner
@@ -531,6 +585,7 @@ def simulate_scenario(
     hover_true = lcfg.hover_thrust_nominal * (1.0 + dist.mass_error_fraction)
     vehicle = VehicleSim(params, scenario.start_state, rng, dist, hover_thrust_normalized=hover_true)
     tracker = NmpcTracker(params, ncfg)
+    compile_status = compile_tracker(tracker) if compile_nmpc else "nmpc interpreted"
     result = run_closed_loop(
         params=params,
         start_state=scenario.start_state,
@@ -544,4 +599,5 @@ def simulate_scenario(
         planner=CappedReplanner(planner, lcfg.replan_max_iterations) if replan else None,
         config=lcfg,
     )
+    result = dataclasses.replace(result, events=(compile_status, *result.events))
     return ScenarioRun(scenario.name, seed, replan, dist, result, initial_ms, setup_ms)

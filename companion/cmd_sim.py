@@ -46,6 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="NMPC model (default rate_lag: body-rate inputs with PX4's rate-loop lag)",
     )
     parser.add_argument("--qp-solver", default="hpipm", help="CasADi QP plugin for the NMPC (default hpipm)")
+    parser.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="do not compile the NMPC linearization to C (gcc, cached in ~/.cache/avc-lander)",
+    )
     parser.add_argument("--max-time", type=float, default=15.0, help="timeout (s of sim time)")
     parser.add_argument("--out", type=Path, default=None, metavar="RUN.json")
     parser.add_argument("--plot", type=Path, default=None, metavar="RUN.png")
@@ -137,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
         replan=not args.no_replan,
         nmpc_config=nmpc,
         loop_config=loop,
+        compile_nmpc=not args.no_compile,
     )
     d = result.to_json()
     print(summary_text(d))

@@ -40,14 +40,25 @@ def _lateral_plan(params: Any) -> Any:
     return Plan(t, x, u, t_l_s=t_f / 2, t_f_s=t_f, status="converged", params=params)
 
 
-def nmpc_timing(repeat: int = 400, model: str = "rate_lag", qp_solver: str = "hpipm") -> dict[str, float]:
-    """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``."""
+def nmpc_timing(
+    repeat: int = 400,
+    model: str = "rate_lag",
+    qp_solver: str = "hpipm",
+    prepare: Any = None,
+) -> dict[str, float]:
+    """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``.
+
+    ``prepare(tracker)`` runs once after construction (e.g. ``companion.closed_loop.compile_tracker``
+    to time the compiled linearization); None times the CasADi virtual machine.
+    """
     from planning.model import QuadrotorParams, rk4_step
     from tracking.nmpc import NmpcConfig, NmpcTracker
 
     params = QuadrotorParams()
     cfg = NmpcConfig(model=model, qp_solver=qp_solver)  # type: ignore[arg-type]
     tracker = NmpcTracker(params, cfg)
+    if prepare is not None:
+        prepare(tracker)
     plan = _lateral_plan(params)
     tracker.set_plan(plan)
     dt = 0.02

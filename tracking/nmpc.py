@@ -375,6 +375,7 @@ class NmpcTracker:
         grad = ca.mtimes(jr.T, r)
         jg = ca.jacobian(g, w)
         self._qp_data = ca.Function("qp_data", [w, par], [hess, grad, jg, g])
+        self._qp_data_sx = self._qp_data
         opts: dict[str, Any] = {"error_on_fail": False}
         if c.qp_solver == "osqp":
             opts["osqp"] = {
@@ -416,15 +417,27 @@ class NmpcTracker:
         self._ubg = np.array(ubg)
         self._lam_a: Any = None
         self._lam_x: Any = None
-        # one CasADi call per tick: linearize, solve the QP, check primal feasibility
-        nc = g.shape[0]
+        self._n_par = int(par.shape[0])
+        self._make_rti(self._qp_data)
+        self._lam_x0 = np.zeros(nw)
+        self._lam_a0 = np.zeros(int(g.shape[0]))
+        idx_x = np.array([[k * stride + i for i in range(nx)] for k in range(n + 1)])
+        idx_u = np.array([[k * stride + nx + i for i in range(nu)] for k in range(n)])
+        self._idx_x, self._idx_u = idx_x, idx_u
+
+    def _make_rti(self, qp_data: Any) -> None:
+        """Build the per-tick function around ``qp_data(w, par) -> (H, grad, A, g)``."""
+        import casadi as ca
+
+        nw = self._nw
+        nc = int(self._lbg.shape[0])
         w_m = ca.MX.sym("w", nw)
-        par_m = ca.MX.sym("par", par.shape[0])
+        par_m = ca.MX.sym("par", self._n_par)
         lbx_m = ca.MX.sym("lbx", nw)
         ubx_m = ca.MX.sym("ubx", nw)
         lamx_m = ca.MX.sym("lam_x0", nw)
         lama_m = ca.MX.sym("lam_a0", nc)
-        h_m, g_m, a_m, c_m = self._qp_data(w_m, par_m)
+        h_m, g_m, a_m, c_m = qp_data(w_m, par_m)
         lba_m = ca.DM(self._lbg) - c_m
         uba_m = ca.DM(self._ubg) - c_m
         qs = self._qp(
@@ -453,11 +466,29 @@ class NmpcTracker:
             [w_m, par_m, lbx_m, ubx_m, lamx_m, lama_m],
             [w_m + dw_m, qs["lam_x"], qs["lam_a"], viol],
         )
-        self._lam_x0 = np.zeros(nw)
-        self._lam_a0 = np.zeros(nc)
-        idx_x = np.array([[k * stride + i for i in range(nx)] for k in range(n + 1)])
-        idx_u = np.array([[k * stride + nx + i for i in range(nu)] for k in range(n)])
-        self._idx_x, self._idx_u = idx_x, idx_u
+
+    @property
+    def qp_data_function(self) -> Any:
+        """The CasADi ``qp_data(w, par) -> (H, grad, A, g)`` (SX) this tracker linearizes with:
+        what a code generator compiles (see ``companion.closed_loop.compile_tracker``)."""
+        return self._qp_data_sx
+
+    def use_qp_data(self, fn: Any) -> None:
+        """Swap in an equivalent ``qp_data`` (e.g. compiled C of :attr:`qp_data_function`).
+
+        Checked on a probe point against the symbolic one, so a stale or wrong library is refused
+        (ValueError) instead of flown.
+        """
+        ref = self._qp_data_sx
+        if fn.n_in() != 2 or fn.n_out() != 4 or fn.size1_in(0) != self._nw:
+            raise ValueError("qp_data replacement has the wrong signature")
+        rng = np.random.default_rng(7)
+        w = rng.normal(0.0, 0.3, self._nw)
+        par = rng.normal(0.0, 0.3, self._n_par)
+        for a, b in zip(ref(w, par), fn(w, par), strict=True):
+            if a.sparsity() != b.sparsity() or float(np.max(np.abs(np.asarray(a - b)))) > 1e-9:
+                raise ValueError("qp_data replacement does not match the model")
+        self._make_rti(fn)
 
     # ---------------------------------------------------------------- plans
     def set_plan(self, plan: Plan, t_now_s: float | None = None) -> None:

@@ -156,7 +156,20 @@ def test_cli_no_replan_writes_run_json_and_plot(tmp_path: Path, capsys) -> None:
     from companion.cli import main
 
     out, png = tmp_path / "run.json", tmp_path / "run.png"
-    rc = main(["sim", "paper-1", "--seed", "3", "--no-replan", "--out", str(out), "--plot", str(png)])
+    rc = main(
+        [
+            "sim",
+            "paper-1",
+            "--seed",
+            "3",
+            "--no-replan",
+            "--no-compile",
+            "--out",
+            str(out),
+            "--plot",
+            str(png),
+        ]
+    )
     d = json.loads(out.read_text())
     keys = {
         "landed",
@@ -212,3 +225,28 @@ def test_replanning_does_not_make_touchdown_worse_under_wind(name: str) -> None:
     assert off.landed and on.landed
     assert on.touchdown_error_m <= off.touchdown_error_m + 0.02
     assert on.touchdown_relative_speed_mps <= max(off.touchdown_relative_speed_mps + 0.1, 0.3)
+
+
+def test_compiled_tracker_gives_the_same_setpoints(tmp_path: Path) -> None:
+    """The C-compiled linearization is the same function: same setpoints to 1e-9."""
+    import shutil
+
+    from companion.closed_loop import compile_tracker
+    from planning.trajectory import hover_plan
+
+    a = NmpcTracker(P, NmpcConfig())
+    b = NmpcTracker(P, NmpcConfig())
+    status = compile_tracker(b, str(tmp_path))
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        assert status == "nmpc interpreted (no C compiler)"
+        return
+    assert status.startswith("nmpc compiled"), status
+    plan = hover_plan(P, np.array([0.3, 0.0, 1.0]), 5.0)
+    a.set_plan(plan)
+    b.set_plan(plan)
+    x = P.hover_state([0.0, 0.1, 0.9])
+    for k in range(5):
+        sa, sb = a.update(0.02 * k, x), b.update(0.02 * k, x)
+        assert np.allclose(sa.q_enu_flu_wxyz, sb.q_enu_flu_wxyz, atol=1e-9)
+        assert abs(sa.thrust_n - sb.thrust_n) < 1e-9
+    assert compile_tracker(NmpcTracker(P, NmpcConfig()), str(tmp_path)).startswith("nmpc compiled (cached")

@@ -242,3 +242,19 @@ def test_benchmark_timing_function_reports_percentiles() -> None:
     tm = nmpc_timing(30)
     assert tm["ticks"] == 30 and tm["fallbacks"] == 0
     assert 0.0 < tm["p50"] <= tm["p99"] <= tm["max"]
+
+
+def test_use_qp_data_refuses_a_function_that_does_not_match() -> None:
+    import casadi as ca
+
+    tr = _fresh()
+    good = tr.qp_data_function
+    w = ca.SX.sym("w", good.size1_in(0))
+    p = ca.SX.sym("p", good.size1_in(1))
+    h, g, a, c = good(w, p)
+    wrong = ca.Function("qp_data", [w, p], [h, g * 1.001, a, c])
+    with pytest.raises(ValueError):
+        tr.use_qp_data(wrong)
+    tr.use_qp_data(good)  # an equivalent one is accepted and the tracker still works
+    tr.set_plan(hover_plan(P, np.array([0.0, 0.0, 1.0]), 5.0))
+    assert tr.update(0.0, P.hover_state([0.0, 0.0, 1.0])).status == "ok"
