@@ -1,0 +1,193 @@
+"""Harness for the service's SITL tests: mock + (fault proxy) + service as subprocesses on free
+loopback ports; the result is the service's REPORT.json, its .tlog and the proxy's log.
+
+``fly(...)`` runs one landing and returns a :class:`Flight`. Every flight's tlog is checked for
+the one rule that holds in every case: no invalid setpoint ever left the service (finite, unit
+quaternion, tilt within the limit, normalized thrust in [0, 1]).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+PROXY = REPO / "sitl_tests" / "faultproxy.py"
+MAX_TILT_DEG = 35.0  # the service's default setpoint tilt limit
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Flight:
+    report: dict[str, Any]
+    proxy: dict[str, Any]
+    setpoints: list[tuple[float, list[float], float, int]]  # (t, q NED/FRD wxyz, thrust, type_mask)
+    output: str
+    rc: int
+
+    @property
+    def failsafe_faults(self) -> list[str]:
+        return [f["fault"] for f in self.report["failsafes"]]
+
+
+def read_setpoints(tlog: Path) -> list[tuple[float, list[float], float, int]]:
+    """Every SET_ATTITUDE_TARGET the service sent (system 1, component 191) in its tlog."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from mav_link.tlog import iter_tlog
+
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    out = []
+    for rec in iter_tlog(tlog):
+        for m in mav.parse_buffer(rec.data) or []:
+            if m.get_type() == "SET_ATTITUDE_TARGET" and m.get_srcComponent() == 191:
+                out.append((rec.t_s, [float(v) for v in m.q], float(m.thrust), int(m.type_mask)))
+    return out
+
+
+def assert_setpoints_valid(sps: list[tuple[float, list[float], float, int]]) -> None:
+    for t, q, thr, mask in sps:
+        assert mask == 7, f"type_mask {mask} at {t}"
+        assert all(math.isfinite(v) for v in q) and math.isfinite(thr), (t, q, thr)
+        assert abs(math.sqrt(sum(v * v for v in q)) - 1.0) < 1e-3, (t, q)
+        assert 0.0 <= thr <= 1.0, (t, thr)
+        w, x, y, z = q
+        n2 = w * w + x * x + y * y + z * z
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y) / n2))))
+        assert tilt <= MAX_TILT_DEG + 0.05, (t, tilt)
+
+
+def _stop(p: subprocess.Popen[Any], timeout_s: float = 8.0) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if p.poll() is not None:
+            return
+        p.send_signal(sig)
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+@pytest.fixture
+def fly(tmp_path: Path) -> Callable[..., Flight]:
+    procs: list[subprocess.Popen[Any]] = []
+
+    def run(
+        scenario: str = "paper-4",
+        *,
+        proxy_args: list[str] | None = None,
+        config: str | None = None,
+        service_args: list[str] = (),  # type: ignore[assignment]
+        timeout_s: float = 60.0,
+        mock_args: list[str] = (),  # type: ignore[assignment]
+    ) -> Flight:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        svc_port, mock_port = free_port(), free_port()
+        report, tlog = tmp_path / "REPORT.json", tmp_path / "service.tlog"
+        proxy_log = tmp_path / "proxy.json"
+        target = svc_port
+        if proxy_args is not None:
+            target = free_port()
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        str(PROXY),
+                        "--listen",
+                        str(target),
+                        "--service",
+                        str(svc_port),
+                        "--mock",
+                        str(mock_port),
+                        "--log",
+                        str(proxy_log),
+                        *proxy_args,
+                    ],
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "companion.cli",
+                    "mock",
+                    "--scenario",
+                    scenario,
+                    "--target",
+                    f"127.0.0.1:{target}",
+                    "--bind",
+                    str(mock_port),
+                    "--bind-host",
+                    "127.0.0.1",
+                    "--quiet",
+                    *mock_args,
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        cmd = [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{svc_port}",
+            "--scenario",
+            scenario,
+            "--auto-start",
+            "--report",
+            str(report),
+            "--tlog",
+            str(tlog),
+            "--timeout",
+            str(timeout_s),
+            *service_args,
+        ]
+        if config is not None:
+            cfg = tmp_path / "service.toml"
+            cfg.write_text(config)
+            cmd += ["--config", str(cfg)]
+        svc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            out, _ = svc.communicate(timeout=timeout_s + 30)
+        except subprocess.TimeoutExpired:
+            _stop(svc)
+            out = svc.stdout.read() if svc.stdout else ""
+        for p in reversed(procs):
+            _stop(p)
+        procs.clear()
+        time.sleep(0.1)
+        assert report.is_file(), f"no report; service output:\n{out[-3000:]}"
+        rep = json.loads(report.read_text())
+        prox = json.loads(proxy_log.read_text()) if proxy_log.is_file() else {}
+        sps = read_setpoints(tlog)
+        assert_setpoints_valid(sps)
+        return Flight(rep, prox, sps, out, svc.returncode)
+
+    yield run
+    for p in reversed(procs):
+        _stop(p)

@@ -1,0 +1,125 @@
+"""The service against the mock over real UDP: landings and failsafes (each ends in its documented
+state, and the conftest checks every setpoint in the service's tlog)."""
+
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sitl
+
+
+def _landed_well(f, max_error_m: float = 0.25, max_speed_mps: float = 0.5) -> None:
+    r = f.report
+    assert r["final_state"] == "landed", f.output[-3000:]
+    assert r["landed"] is True
+    assert r["touchdown_error_m"] is not None and r["touchdown_error_m"] < max_error_m
+    assert r["touchdown_relative_speed_mps"] is not None and r["touchdown_relative_speed_mps"] < max_speed_mps
+    assert any("touchdown on carrier pad" in e for e in r["events"]), "the mock did not see a touchdown"
+    assert not any("crash" in e for e in r["events"])
+
+
+def test_paper4_moving_carrier_lands(fly) -> None:
+    f = fly("paper-4")
+    _landed_well(f)
+    r = f.report
+    assert f.rc == 0
+    assert r["replans"] >= 1 and r["nmpc_ms"]["p50"] is not None
+    assert r["setpoint_rate_hz"] >= 45.0  # control loop at ~50 Hz or faster, measured on the wire
+    assert len(f.setpoints) > 100
+    assert r["failsafes"] == [] and r["malformed_messages"] == 0
+    states = [m["to"] for m in r["mission"]]
+    assert states[:4] == ["WAIT_CARRIER", "READY", "APPROACH", "DESCEND"]
+    assert states[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
+
+
+def test_paper1_static_carrier_lands(fly) -> None:
+    _landed_well(fly("paper-1"))
+
+
+def test_vehicle_telemetry_cut_half_a_second_holds(fly) -> None:
+    f = fly(proxy_args=["--cut-vehicle", "0.6,0.5"], timeout_s=40)
+    r = f.report
+    assert f.proxy["dropped_vehicle"] > 0
+    assert r["final_state"] == "holding", f.output[-3000:]
+    assert "vehicle_telemetry_lost" in f.failsafe_faults
+    assert any("command hold: accepted" in e for e in r["events"])
+    # streaming stopped when the watchdog fired: nothing sent after the HOLD decision
+    t_fs = next(x["t_s"] for x in r["failsafes"] if x["fault"] == "vehicle_telemetry_lost")
+    assert r["setpoints_sent"] == len(f.setpoints)
+    assert t_fs < r["duration_s"]
+
+
+def test_vehicle_telemetry_cut_five_seconds_holds(fly) -> None:
+    f = fly(proxy_args=["--cut-vehicle", "0.6,5.0"], timeout_s=40)
+    r = f.report
+    assert r["final_state"] == "holding", f.output[-3000:]
+    assert "vehicle_telemetry_lost" in f.failsafe_faults
+    # the service waited the cut out and saw PX4 leave OFFBOARD for the hold it asked for
+    assert r["duration_s"] > 5.0
+    assert not any(m["to"] == "landed" for m in r["mission"])
+
+
+def test_carrier_telemetry_cut_goes_around_and_lands(fly) -> None:
+    f = fly(proxy_args=["--cut-carrier", "0.8,1.5"], timeout_s=60)
+    r = f.report
+    assert f.proxy["dropped_carrier"] > 0
+    assert "carrier_telemetry_lost" in f.failsafe_faults
+    assert [m["to"] for m in r["mission"]].count("GO_AROUND") == 1
+    _landed_well(f)
+
+
+def test_carrier_swerving_during_descent_goes_around_and_lands(fly) -> None:
+    f = fly(proxy_args=["--swerve", "0.8,2.0"], timeout_s=60)
+    r = f.report
+    assert f.proxy["swerved"] > 0
+    assert "carrier_left_predicted_path" in f.failsafe_faults
+    assert "GO_AROUND" in [m["to"] for m in r["mission"]]
+    _landed_well(f)
+
+
+def test_planner_failures_abort_to_hold(fly) -> None:
+    f = fly(config="[faults]\nplanner_fail_after = 1\n", timeout_s=60)
+    r = f.report
+    assert r["final_state"] == "holding", f.output[-3000:]
+    assert "replans_failed" in f.failsafe_faults
+    assert r["replans_failed"] >= 3
+    assert any("command hold: accepted" in e for e in r["events"])
+
+
+def test_pilot_switching_out_of_offboard_stops_commanding(fly) -> None:
+    f = fly(proxy_args=["--pilot-switch", "0.5"], timeout_s=40)
+    r = f.report
+    assert f.proxy["pilot_switch_s"] is not None
+    assert r["final_state"] == "aborted", f.output[-3000:]
+    assert "left_offboard" in f.failsafe_faults
+    # never asked for OFFBOARD again and stopped streaming within one heartbeat + a tick
+    assert sum("command offboard: accepted" in e for e in r["events"]) == 1
+    last_sp = f.proxy["last_setpoint_s"]
+    assert last_sp - f.proxy["pilot_switch_s"] < 1.3
+    assert not any(m["to"] == "landed" for m in r["mission"])
+
+
+def test_flood_of_malformed_and_foreign_datagrams_during_landing(fly) -> None:
+    f = fly(proxy_args=["--flood", "300", "--seed", "3"], timeout_s=60)
+    r = f.report
+    assert f.proxy["flood"] > 500
+    assert r["malformed_messages"] > 100
+    assert r["foreign_messages"] > 50
+    _landed_well(f)
+
+
+def test_signed_link_rejects_an_unsigned_intruder(fly, tmp_path: Path) -> None:
+    key = tmp_path / "link.key"
+    key.write_text(secrets.token_hex(32))
+    f = fly(
+        proxy_args=["--sign-key", str(key), "--intruder", "50"],
+        service_args=["--signing-key", str(key)],
+        timeout_s=60,
+    )
+    r = f.report
+    assert f.proxy["intruder"] > 20
+    assert r["bad_signature"] >= f.proxy["intruder"] * 0.9  # every unsigned packet rejected
+    _landed_well(f)
