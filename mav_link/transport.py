@@ -81,6 +81,26 @@ class Link(Protocol):
     async def close(self) -> None: ...
 
 
+async def _pop(
+    q: deque[Event], ready: asyncio.Event, closed: Callable[[], bool], timeout_s: float | None
+) -> Event | None:
+    """Oldest event of ``q``, waiting (on ``ready``) at most ``timeout_s`` (None: forever) for one;
+    None on timeout; LinkClosed once ``closed()`` and nothing is left."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while not q:
+        if closed():
+            raise LinkClosed()
+        ready.clear()
+        remaining = None if deadline is None else deadline - time.monotonic()
+        if remaining is not None and remaining <= 0:
+            return None
+        try:
+            await asyncio.wait_for(ready.wait(), remaining)
+        except TimeoutError:
+            return None
+    return q.popleft()
+
+
 class Subscription:
     """Every event matching ``predicate`` from subscription on, in a bounded queue (oldest dropped,
     counted in ``dropped``). Use as a context manager so it unsubscribes."""
@@ -107,19 +127,10 @@ class Subscription:
 
     async def get(self, timeout_s: float | None) -> Event | None:
         """Next matching event, None on timeout (or when the link closed)."""
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not self._q:
-            if self._link._closed:
-                return None
-            self._ready.clear()
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0:
-                return None
-            try:
-                await asyncio.wait_for(self._ready.wait(), remaining)
-            except TimeoutError:
-                return None
-        return self._q.popleft()
+        try:
+            return await _pop(self._q, self._ready, lambda: self._link._closed, timeout_s)
+        except LinkClosed:
+            return None
 
     def close(self) -> None:
         if self in self._link._subs:
@@ -221,19 +232,7 @@ class _LinkBase:
 
     async def recv(self, timeout_s: float | None = None) -> Event | None:
         """Next discrete event (CommandAck, StatusText), None on timeout; LinkClosed at the end."""
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not self._events:
-            if self._closed:
-                raise LinkClosed()
-            self._event_ready.clear()
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0:
-                return None
-            try:
-                await asyncio.wait_for(self._event_ready.wait(), remaining)
-            except TimeoutError:
-                return None
-        return self._events.popleft()
+        return await _pop(self._events, self._event_ready, lambda: self._closed, timeout_s)
 
     async def wait_for(self, predicate: Callable[[Event], bool], timeout_s: float | None) -> Event | None:
         """First event (state updates included) received from now on that satisfies predicate."""
