@@ -706,16 +706,14 @@ class Encoder:
             raise SetpointError(f"attitude setpoint quaternion {q.tolist()} not a finite unit quaternion")
         self._check_thrust(thrust_norm)
         q_ned = frames.quat_enu_flu_to_ned_frd(q)
-        return self._mav.set_attitude_target_encode(
-            int(time_boot_ms) & 0xFFFFFFFF,
-            self._target(target_system),
-            target_component,
+        return self._set_attitude_target(
             TYPEMASK_IGNORE_BODY_RATES,
-            [float(x) for x in q_ned],
-            0.0,
-            0.0,
-            0.0,
-            float(thrust_norm),
+            q_ned,
+            np.zeros(3),
+            thrust_norm,
+            target_system,
+            target_component,
+            time_boot_ms,
         )
 
     def body_rate_target(
@@ -739,15 +737,36 @@ class Encoder:
             )
         self._check_thrust(thrust_norm)
         w_frd = frames.flu_to_frd(w)
+        return self._set_attitude_target(
+            TYPEMASK_IGNORE_ATTITUDE,
+            np.array([1.0, 0.0, 0.0, 0.0]),
+            w_frd,
+            thrust_norm,
+            target_system,
+            target_component,
+            time_boot_ms,
+        )
+
+    def _set_attitude_target(
+        self,
+        type_mask: int,
+        q_ned_frd_wxyz: FloatArray,
+        rates_frd_radps: FloatArray,
+        thrust_norm: float,
+        target_system: int | None,
+        target_component: int,
+        time_boot_ms: int,
+    ) -> MAVLinkMessage:
+        """SET_ATTITUDE_TARGET from already checked values in PX4's frames."""
         return self._mav.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF,
             self._target(target_system),
             target_component,
-            TYPEMASK_IGNORE_ATTITUDE,
-            [1.0, 0.0, 0.0, 0.0],
-            float(w_frd[0]),
-            float(w_frd[1]),
-            float(w_frd[2]),
+            type_mask,
+            [float(x) for x in q_ned_frd_wxyz],
+            float(rates_frd_radps[0]),
+            float(rates_frd_radps[1]),
+            float(rates_frd_radps[2]),
             float(thrust_norm),
         )
 
