@@ -231,6 +231,14 @@ def _name(raw: Any) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
+def _ned_to_enu_within(ned: tuple[float, float, float], limit: float) -> tuple[FloatArray | None, bool]:
+    """(ENU vector, False) if every NED component is finite and within +-limit, else (None, True)."""
+    v = np.array(ned, dtype=float)
+    if not np.all(np.isfinite(v)) or np.any(np.abs(v) > limit):
+        return None, True
+    return frames.ned_to_enu(v), False
+
+
 class Px4Params:
     """PX4-like parameter store, ordered by name (index = position), typed int32 / real32."""
 
@@ -546,20 +554,17 @@ class MockWorld:
             self.counters.rejected_setpoints += 1
             return
         mask = int(msg.type_mask)
-        pos = vel = None
+        pos: FloatArray | None = None
+        vel: FloatArray | None = None
         yaw = None
+        bad = False
         if (mask & 7) == 0:
-            p = np.array([msg.x, msg.y, msg.z], dtype=float)
-            if not np.all(np.isfinite(p)) or np.any(np.abs(p) > 1e5):
-                self.counters.rejected_setpoints += 1
-                return
-            pos = frames.ned_to_enu(p)
-        if (mask & 56) == 0:
-            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            if not np.all(np.isfinite(v)) or np.any(np.abs(v) > 100.0):
-                self.counters.rejected_setpoints += 1
-                return
-            vel = frames.ned_to_enu(v)
+            pos, bad = _ned_to_enu_within((msg.x, msg.y, msg.z), 1e5)
+        if (mask & 56) == 0 and not bad:
+            vel, bad = _ned_to_enu_within((msg.vx, msg.vy, msg.vz), 100.0)
+        if bad:
+            self.counters.rejected_setpoints += 1
+            return
         if pos is None and vel is None:
             self.counters.rejected_setpoints += 1  # acceleration-only is not modelled
             return
