@@ -11,7 +11,7 @@ datagrams toward the service; ``--swerve AMP,DUR`` shifts the carrier's reported
 (a smooth excursion of amplitude AMP metres over DUR seconds, then back) from the ``near`` trigger;
 ``--flood RATE`` injects junk (random bytes, bad CRC, truncated frames, foreign systems with NaN
 values, spoofed companion-component packets) toward the service for 6 s; ``--pilot-switch DELAY``
-sends DO_SET_MODE POSCTL to the mock as a ground station would; ``--sign-key FILE`` signs
+sends DO_SET_MODE AUTO.LOITER (Hold) to the mock as a ground station would; ``--sign-key FILE`` signs
 everything toward the service (the key holder's link) and ``--intruder RATE`` adds unsigned
 packets claiming to be the vehicle. What happened is written as JSON to ``--log``.
 
@@ -226,7 +226,7 @@ class Proxy:
                 and t >= self.a.pilot_switch
             ):
                 gcs = self._encoder(255, 190)
-                msg = gcs.command_long_encode(1, 1, 176, 0, 1.0, 3.0, 0, 0, 0, 0, 0)  # POSCTL
+                msg = gcs.command_long_encode(1, 1, 176, 0, 1.0, 4.0, 3.0, 0, 0, 0, 0)  # AUTO.LOITER (Hold)
                 if self.to_mock is not None:
                     self.to_mock.sendto(bytes(msg.pack(gcs)), self.mock_addr)
                 self.stats["pilot_switch_s"] = self.now()
