@@ -85,3 +85,63 @@ def test_check_through_mavproxy(tmp_path: Path) -> None:
         assert rows_named(data, f"packet sequence (system {sid})")[0]["status"] == "OK", out
     log = (tmp_path / "mavproxy.log").read_text()
     assert "Detected vehicle 1:1" in log and "Detected vehicle 2:1" in log
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_service_lands_through_mavproxy(tmp_path: Path) -> None:
+    """The service flies the landing (static carrier, paper-1) with MAVProxy's extra hop between it
+    and the mock: telemetry down, arming / OFFBOARD / setpoints up, all through the router.
+    Needs the CPU the service needs: on a loaded 2-core machine replans arrive late and the
+    landing can end in a go-around or a hold (the assertion then names the failsafes)."""
+    import json
+
+    master, service, gcs = free_udp_port(), free_udp_port(), free_udp_port()
+    cfg = tmp_path / "config.toml"
+    cfg.write_text('scenario = "paper-1"\n')
+    report = tmp_path / "REPORT.json"
+    router = None
+    try:
+        router = start_router(master, service, gcs, tmp_path)
+        time.sleep(1.0)
+        assert router.poll() is None, (tmp_path / "mavproxy.log").read_text()
+        with mock(master, tmp_path / "mock.log", "--scenario", "paper-1", duration_s=200.0):
+            r = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "companion.cli",
+                    "run",
+                    "--connect",
+                    f"udpin://127.0.0.1:{service}",
+                    "--config",
+                    str(cfg),
+                    "--auto-start",
+                    "--quiet",
+                    "--report",
+                    str(report),
+                    "--timeout",
+                    "150",
+                ],
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+                timeout=240,
+            )
+        assert router.poll() is None, "router died: " + (tmp_path / "mavproxy.log").read_text()
+    finally:
+        stop(router)
+    mock_log = (tmp_path / "mock.log").read_text()
+    assert r.returncode == 0, r.stdout + r.stderr + mock_log
+    rep = json.loads(report.read_text())
+    assert rep["final_state"] == "landed", rep
+    # the hop must not starve the link: no telemetry watchdog, no lost OFFBOARD (replan faults
+    # from CPU load on a shared machine may cost a go-around, which is part of landing)
+    link_faults = {"vehicle_telemetry_lost", "carrier_telemetry_lost", "left_offboard"}
+    assert not [f for f in rep["failsafes"] if f["fault"] in link_faults], rep["failsafes"]
+    assert rep["malformed_messages"] == 0
+    assert rep["setpoint_rate_hz"] > 2.0  # PX4 leaves OFFBOARD below 2 Hz
+    assert "crash" not in mock_log
+    log = (tmp_path / "mavproxy.log").read_text()
+    assert "Mode OFFBOARD" in log  # the mode change went up through the router and came back
