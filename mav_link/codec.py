@@ -472,6 +472,8 @@ class Decoder:
             result_name=MAV_RESULT_NAMES.get(result, f"RESULT({result})"),
             progress=int(getattr(m, "progress", 0)),
             time_s=now_s,
+            target_system=int(getattr(m, "target_system", 0)),
+            target_component=int(getattr(m, "target_component", 0)),
         )
 
     def _on_statustext(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:

@@ -137,8 +137,10 @@ async def command_long(
     if sysid is None:
         sysid = link.decoder.vehicle_system_id or link.decoder.config.vehicle_system_id or 1
 
-    def is_ack(ev: Any) -> bool:
-        return isinstance(ev, _Ack) and ev.command == command and ev.system_id == sysid
+    me = (link.encoder.system_id, link.encoder.component_id)
+
+    def is_ack(ev: Any) -> bool:  # PX4's answer to us, not to another requester on the link
+        return isinstance(ev, _Ack) and ev.command == command and ev.system_id == sysid and ev.is_for(*me)
 
     with link.subscribe(is_ack, maxsize=16) as acks:  # every matching ACK from the first send on
 

@@ -142,7 +142,8 @@ class CarrierState:
 @dataclass(frozen=True, slots=True)
 class CommandAck:
     """COMMAND_ACK: ``result`` is MAV_RESULT (0 accepted, 1 temporarily rejected, 2 denied,
-    3 unsupported, 4 failed, 5 in progress, 6 cancelled)."""
+    3 unsupported, 4 failed, 5 in progress, 6 cancelled). ``target_system``/``target_component``:
+    whom PX4 answered (0 = not said, as in MAVLink 1)."""
 
     system_id: int
     component_id: int
@@ -151,6 +152,12 @@ class CommandAck:
     result_name: str
     progress: int
     time_s: float
+    target_system: int = 0
+    target_component: int = 0
+
+    def is_for(self, system_id: int, component_id: int) -> bool:
+        """True unless the ACK names another requester (e.g. a ground station on the same link)."""
+        return self.target_system in (0, system_id) and self.target_component in (0, component_id)
 
     @property
     def accepted(self) -> bool:

@@ -385,6 +385,26 @@ async def test_arm_denied_raises_with_result_code() -> None:
 
 
 @pytest.mark.asyncio
+async def test_ack_to_another_requester_is_not_taken_for_ours() -> None:
+    """A ground station on the same link arms too: PX4's ACK to it (target 255/190) must not
+    answer our command; PX4's answer to us (1/191) does."""
+    px4, addr = await fake_px4()
+    px4.policy = lambda m: []
+    link = await open_link(f"udpout://{addr[0]}:{addr[1]}")
+    try:
+        task = asyncio.create_task(px4cmd.arm(link, timeout_s=5.0, retries=0))
+        await until(lambda: len(px4.of_type("COMMAND_LONG")) == 1)
+        px4.send(px4.packer.command_ack(400, 0, target_system=255, target_component=190))
+        px4.send(px4.packer.command_ack(400, 2))  # to us: denied
+        with pytest.raises(CommandRejected) as info:
+            await asyncio.wait_for(task, 10.0)
+        assert info.value.result == 2
+    finally:
+        px4.close()
+        await link.close()
+
+
+@pytest.mark.asyncio
 async def test_command_retries_then_times_out() -> None:
     px4, addr = await fake_px4()
     px4.policy = lambda m: []  # silent
