@@ -83,6 +83,7 @@ class TimeoutsConfig:
     wait_carrier_s: float = 30.0
     command_ack_s: float = 1.0
     planner_start_s: float = 60.0
+    planner_hang_s: float = 2.5  # no answer this long: the worker is stuck (trips the watchdog)
 
 
 @dataclass(frozen=True)

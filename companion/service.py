@@ -296,6 +296,7 @@ class GuidanceService:
         self._cold_request = False
         self._req_carriers: dict[int, Any] = {}
         self._lead_s = {True: 0.6, False: 0.2}  # planned start ahead of the request (cold, warm)
+        self._compute_hist: dict[bool, list[float]] = {True: [], False: []}
         # telemetry facts
         self._last_carrier_meas: tuple[float, FloatArray] | None = None
         self._offboard_ack_s = -math.inf
@@ -876,9 +877,14 @@ class GuidanceService:
             if req is not None and (self.mission.state not in LANDING or self._terminal):
                 continue  # an answer nobody needs any more: not counted
             if req is not None:
+                # a request is late once, when it has not arrived ``replan_deadline_s`` after its
+                # planned start; a worker that hangs (no answer for ``planner_hang_s``) counts as
+                # late for every replan it blocks, so it trips the watchdog
                 deadline = cfg.timeouts.replan_deadline_s
                 over = now - (req.t_now_s + deadline)
-                marks = 0 if over < 0 else 1 + int(over / deadline)
+                marks = 0 if over < 0 else 1
+                if now - self.replanner.in_flight_since_s > cfg.timeouts.planner_hang_s:
+                    marks = cfg.timeouts.max_replan_failures
                 if marks > self._late_marks:
                     self._late_marks = marks
                     self.replan_watch.record("late")
@@ -937,9 +943,12 @@ class GuidanceService:
         self.rec.replan_ms.append(rep.compute_ms)
         if rep.compute_ms > 0:
             cold = self._cold_request
-            # lead time for the next request of this kind: compute time plus a margin (EMA)
-            new = min(max(1.2 * rep.compute_ms / 1e3 + 0.03, 0.05), 3.0 if cold else 1.0)
-            self._lead_s[cold] = 0.7 * self._lead_s[cold] + 0.3 * new
+            # lead time for the next request of this kind: the slowest of the last few compute
+            # times plus a margin (the plan then starts when it arrives, not before)
+            hist = self._compute_hist[cold]
+            hist.append(rep.compute_ms / 1e3)
+            del hist[:-5]
+            self._lead_s[cold] = min(max(1.1 * max(hist) + 0.03, 0.05), 3.0 if cold else 1.0)
         carrier = self._req_carriers.pop(rep.seq, None)
         self._req_carriers = {rep.seq: carrier} if carrier is not None else {}
         req_late = self._late_marks > 0
