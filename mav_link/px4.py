@@ -80,6 +80,9 @@ RTL_MODE: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_ID_GPS_GLOBAL_ORIGIN = 49
+MSG_ID_HOME_POSITION = 242
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
@@ -194,3 +197,10 @@ async def set_hold(link: Link, **kw: Any) -> CommandAck:
 
 async def set_land(link: Link, **kw: Any) -> CommandAck:
     return await set_mode(link, *LAND_MODE, **kw)
+
+
+async def request_message(link: Link, message_id: int, **kw: Any) -> CommandAck:
+    """MAV_CMD_REQUEST_MESSAGE: have the autopilot send ``message_id`` once (e.g. GPS_GLOBAL_ORIGIN,
+    which PX4 sends only once at start: a companion that joins later must ask for it, for the
+    vehicle and, with ``target_system``, for the carrier)."""
+    return await command_long(link, MAV_CMD_REQUEST_MESSAGE, (float(message_id),), **kw)

@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -264,3 +265,46 @@ def test_receive_path_fuzz_never_raises_and_counts_every_frame() -> None:
     assert rx.internal_errors == 0 and sum(server.stats.types_in.values()) == rx.decoded
     assert rx.decoded > 1500 and rx.bad_crc > 100 and rx.truncated > 100
     assert np.all(np.isfinite(world.vehicle.true_state))
+
+
+@pytest.mark.asyncio
+async def test_late_companion_requests_the_origins_and_switches_to_the_shared_frame() -> None:
+    """PX4 sends GPS_GLOBAL_ORIGIN once, at start. A companion that joins later places the carrier
+    through HOME_POSITION until it asks both systems for their origins; with them equal the
+    carrier comes from its LOCAL_POSITION_NED/ODOMETRY in the shared local frame."""
+    from mav_link import px4
+    from mav_link.codec import DecoderConfig
+    from mav_link.states import CarrierState, FrameSource
+    from mav_link.transport import UdpLink, open_link
+
+    port = _free_port()
+    world = MockWorld(MockConfig(disturbances=Disturbances.none()))
+    server = MockServer(world, ("127.0.0.1", 0), ("127.0.0.1", port), duration_s=30.0, log=lambda s: None)
+    task = asyncio.create_task(server.run())
+    link: UdpLink | None = None
+    try:
+        await asyncio.wait_for(server.ready.wait(), 10.0)
+        deadline = time.monotonic() + 10.0
+        while world.t_s < 0.2:  # the boot-time origins went out to nobody
+            assert time.monotonic() < deadline
+            await asyncio.sleep(0.01)
+        opened = await open_link(f"udpin://127.0.0.1:{port}", DecoderConfig(carrier_system_id=2))
+        assert isinstance(opened, UdpLink)
+        link = opened
+        via_home = await link.wait_for(lambda e: isinstance(e, CarrierState), 10.0)
+        assert isinstance(via_home, CarrierState) and via_home.frame_source is FrameSource.GLOBAL_VIA_HOME
+        assert link.vehicle is not None and link.vehicle.origin is None
+        for sysid in (1, 2):
+            ack = await px4.request_message(link, px4.MSG_ID_GPS_GLOBAL_ORIGIN, target_system=sysid)
+            assert ack.accepted and ack.system_id == sysid
+        local = await link.wait_for(
+            lambda e: isinstance(e, CarrierState) and e.frame_source is FrameSource.LOCAL_NED, 10.0
+        )
+        assert isinstance(local, CarrierState)
+        carrier_enu_m = world.carrier.position_m(world.t_s)
+        assert np.allclose(local.pos_enu_m, carrier_enu_m, atol=0.05)  # static carrier, no noise
+    finally:
+        server.stop()
+        await asyncio.wait_for(task, 10.0)
+        if link is not None:
+            await link.close()
