@@ -487,6 +487,24 @@ def test_climbing_into_the_carrier_from_below_is_a_crash() -> None:
     assert h.w.crashed and "below" in h.w.crash_reason
 
 
+def test_carrier_driving_into_the_hovering_lander_from_the_side_is_a_crash() -> None:
+    from planning.carrier import ConstantVelocityCarrier
+
+    x0 = P.hover_state([0.0, 0.0, 2.0])  # holding position level with the pad plane
+    h = Harness(
+        quiet(
+            start_state=x0,
+            start_on_ground=False,
+            carrier=ConstantVelocityCarrier((-2.0, 0.0, 2.0), (1.0, 0.0, 0.0)),
+        )
+    )
+    h.run(3.0)
+    assert h.w.crashed and "off the pad" in h.w.crash_reason  # its edge hit the lander
+    crit = [_s(x.text) for x in h.of_type("STATUSTEXT") if x.severity == m.MAV_SEVERITY_CRITICAL]
+    assert any(t.startswith("crash: hit the carrier") for t in crit)
+    assert not h.w.touchdown
+
+
 def test_garbage_in_never_raises() -> None:
     h = Harness(quiet())
     assert h.w.handle(object(), 0.0) == []
