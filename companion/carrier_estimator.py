@@ -12,15 +12,17 @@ The filter is an EKF (the CT model is nonlinear in omega), with white-accelerati
 a random walk on omega; measurements are position + velocity (6,), gated by Mahalanobis distance.
 
 Latency compensation: each sample is placed at its *send* time on our clock, ``t = time_boot_ms /
-1000 + offset``, where ``offset`` is the smallest ``receive - boot`` seen (the least-delayed message;
-it may creep up slowly for clock drift). Queueing delays and jitter therefore do not bend the track,
-and predictions from the filter's time to "now" bridge the transport delay. Without a boot timestamp
-the receive time is used. Pure numerics: no I/O.
+1000 + offset``, where ``offset`` is the smallest ``receive - boot`` over the last
+``offset_window_s`` (the least-delayed message; a sliding window follows clocks that run at
+slightly different rates, e.g. a simulator behind real time). Queueing delays and jitter therefore
+do not bend the track, and predictions from the filter's time to "now" bridge the transport delay.
+Without a boot timestamp the receive time is used. Pure numerics: no I/O.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,7 +43,7 @@ class CarrierFilterConfig:
     reset_after_rejects: int = 8
     min_turn_radps: float = 0.05
     model: str = "auto"  # "cv" | "ct" | "auto"
-    offset_drift_per_s: float = 1e-4  # allowed clock drift between the carrier and us
+    offset_window_s: float = 2.0  # the clock offset is the smallest receive - boot over this window
 
 
 @dataclass(frozen=True)
@@ -118,8 +120,7 @@ class CarrierEstimator:
         self.cov = np.eye(7)
         self.t_s = math.nan  # time of the filter state (our clock, latency-compensated)
         self.last_receive_s = -math.inf
-        self._offset_s: float | None = None
-        self._offset_t: float = 0.0
+        self._offsets: deque[tuple[float, float]] = deque()  # (receive, receive - boot), increasing
         self._last_boot_ms = -1
         self._consecutive_rejects = 0
         self._max_residuals = max_residuals
@@ -132,16 +133,13 @@ class CarrierEstimator:
             return receive_s
         boot_s = time_boot_ms / 1000.0
         cand = receive_s - boot_s
-        if self._offset_s is None:
-            self._offset_s, self._offset_t = cand, receive_s
-        else:
-            # the offset may creep up by the allowed drift; a smaller candidate wins at once
-            allowed = self._offset_s + self.config.offset_drift_per_s * max(receive_s - self._offset_t, 0.0)
-            if cand < allowed:
-                self._offset_s, self._offset_t = cand, receive_s
-            else:
-                self._offset_s, self._offset_t = allowed, receive_s
-        return boot_s + self._offset_s
+        q = self._offsets
+        while q and q[-1][1] >= cand:  # monotonic queue: sliding-window minimum in O(1) amortized
+            q.pop()
+        q.append((receive_s, cand))
+        while q[0][0] < receive_s - self.config.offset_window_s:
+            q.popleft()
+        return boot_s + q[0][1]
 
     # ------------------------------------------------------------------ filter
     def _q(self, dt: float) -> FloatArray:
