@@ -38,6 +38,7 @@ from mav_link.states import (
     VehicleState,
     frozen_array,
 )
+from planning.errors import InputError
 from planning.model import quat_to_rotmat
 
 FloatArray = npt.NDArray[np.float64]
@@ -128,6 +129,29 @@ class DecoderConfig:
     max_abs_rate_radps: float = 100.0
     quat_norm_tol: float = 0.01
     shared_origin_tol_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        """Bad configuration is an InputError naming the field (not a silent fallback)."""
+        for name in ("vehicle_system_id", "carrier_system_id"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and 1 <= v <= 255):
+                raise InputError(f"{name} = {v!r}: must be a MAVLink system id 1..255")
+        if self.carrier_system_id is not None and self.carrier_system_id == self.vehicle_system_id:
+            raise InputError(f"vehicle and carrier system ids must differ (both {self.carrier_system_id})")
+        if not (isinstance(self.autopilot_component_id, int) and 0 <= self.autopilot_component_id <= 255):
+            raise InputError(f"autopilot_component_id = {self.autopilot_component_id!r}: must be 0..255")
+        if self.carrier_frame not in ("auto", "local", "global"):
+            raise InputError(f"carrier_frame = {self.carrier_frame!r}: must be auto, local or global")
+        for name in (
+            "max_abs_pos_m",
+            "max_abs_vel_mps",
+            "max_abs_rate_radps",
+            "quat_norm_tol",
+            "shared_origin_tol_m",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} = {v!r}: must be finite and > 0")
 
 
 class _Reject(Exception):

@@ -432,3 +432,21 @@ def test_long_statustext_reassembled_from_chunks() -> None:
     txt = one(d.feed_datagram(px4.pack(px4.mav.statustext_encode(3, b.encode(), 7, 1)), 1.1), StatusText)
     assert txt.text == long_text and txt.severity == 3
     assert d.counters.applied == 2
+
+
+@pytest.mark.parametrize(
+    ("kw", "needle"),
+    [
+        ({"vehicle_system_id": 0}, "vehicle_system_id"),
+        ({"carrier_system_id": 256}, "carrier_system_id"),
+        ({"vehicle_system_id": 3, "carrier_system_id": 3}, "must differ"),
+        ({"carrier_frame": "ned"}, "carrier_frame"),
+        ({"max_abs_vel_mps": math.nan}, "max_abs_vel_mps"),
+        ({"autopilot_component_id": -1}, "autopilot_component_id"),
+    ],
+)
+def test_bad_decoder_config_is_a_clear_input_error(kw: dict[str, Any], needle: str) -> None:
+    from planning.errors import InputError
+
+    with pytest.raises(InputError, match=needle):
+        DecoderConfig(**kw)
