@@ -139,9 +139,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--carrier-bind",
         type=_port,
-        default=0,
+        default=None,
         metavar="PORT",
-        help="local UDP port of the carrier's own link (with --carrier-target; default: any free port)",
+        help="local UDP port of the carrier's own link (alone: it answers whoever talks to it there; "
+        "with --carrier-target and no --carrier-bind: any free port)",
     )
     parser.add_argument("--pad-radius", type=float, default=0.25, help="carrier pad radius, m (default 0.25)")
     parser.add_argument(
@@ -256,6 +257,8 @@ def run(args: argparse.Namespace) -> int:
             tlog = TlogWriter(args.tlog)
         except OSError as exc:
             raise InputError(f"--tlog {args.tlog}: {exc.strerror}") from None
+    own_link = args.carrier_target is not None or args.carrier_bind is not None
+    carrier_bind = (args.bind_host, args.carrier_bind or 0) if own_link else None
     server = MockServer(
         world,
         (args.bind_host, args.bind),
@@ -264,13 +267,13 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         log=lambda s: print(s, file=sys.stderr, flush=True),
         tlog=tlog,
-        carrier_bind=None if args.carrier_target is None else (args.bind_host, args.carrier_bind),
+        carrier_bind=carrier_bind,
         carrier_target=args.carrier_target,
     )
     try:
         stats = asyncio.run(server.run())
     except OSError as exc:
-        ports = f"{args.bind}" if args.carrier_target is None else f"{args.bind} / {args.carrier_bind}"
+        ports = f"{args.bind}" if carrier_bind is None else f"{args.bind} / {carrier_bind[1]}"
         raise InputError(f"cannot bind udp {args.bind_host}:{ports}: {exc.strerror}") from None
     print(f"mock: stopped. {stats.summary()}", file=sys.stderr, flush=True)
     if world.crashed:

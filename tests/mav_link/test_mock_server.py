@@ -149,6 +149,21 @@ def test_cli_bad_input_is_one_clear_error(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr
 
 
+def test_cli_carrier_port_in_use_is_one_clear_error() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        busy = str(held.getsockname()[1])
+        r = subprocess.run(
+            _mock_cmd("--bind", str(_free_port()), "--carrier-bind", busy, "--duration", "1"),
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert r.returncode == 2 and "cannot bind" in r.stderr and busy in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
     from pymavlink import mavutil
 
