@@ -102,7 +102,7 @@ class MissionConfig:
     touchdown_height_m: float = 0.08  # feet this close above the pad count as contact
     touchdown_confirm_s: float = 0.3
     replan_min_remaining_s: float = 0.6
-    terminal_height_m: float = 1.0  # below this above the pad: terminal descent relative to the pad
+    terminal_height_m: float = 1.3  # below this above the pad (in the cone): terminal descent relative to it
     terminal_touchdown_speed_mps: float = 0.15
     commit_s: float = 1.0  # descent this close to the planned touchdown: replan faults do not abort
     commit_height_m: float = 0.3

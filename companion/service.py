@@ -152,22 +152,25 @@ def terminal_descent_plan(
     t0_s: float,
     yaw_rad: float,
     touchdown_speed_mps: float = 0.15,
-    max_accel_mps2: float = 3.0,
+    max_accel_mps2: float = 4.0,
     mean_descent_mps: float = 0.5,
+    duration_s: float | None = None,
 ) -> Plan:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
     arriving at ``touchdown_speed_mps`` downward with zero relative horizontal velocity. Absolute
     state = predicted pad + relative; attitude along the needed specific force; rotor thrusts from
     it. The duration is the shortest (but at least height / ``mean_descent_mps``) that keeps the
-    feet above the pad and the relative acceleration below ``max_accel_mps2``."""
+    feet above the pad and the relative acceleration below ``max_accel_mps2``; ``duration_s``
+    fixes it (a refresh toward the same touchdown time with a newer carrier prediction)."""
     from planning.model import quat_from_z_axis
 
     n = 41
     g = params.gravity_mps2
     best: tuple[float, float, Any] | None = None  # (violation, T, profile)
     t_min = max(0.4, float(rel_p0[2]) / mean_descent_mps)
-    for T in np.arange(t_min, t_min + 4.01, 0.1):
+    durations = [duration_s] if duration_s is not None else list(np.arange(t_min, t_min + 4.01, 0.1))
+    for T in durations:
         t = np.linspace(0.0, T, n)
         pw = np.vander(t, 6, increasing=True)
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
