@@ -32,6 +32,12 @@ from planning.trajectory import Plan
 
 _MIN_REMAINING_S = 0.3  # below this a warm start has nothing left to re-plan
 _MIN_PHASE1_S = 0.3  # with less of phase 1 left than this, replan as a descent
+# Weight (per second of t_f change) of the touchdown-time anchor on warm replans. The paper's
+# objective keeps gaining from a later touchdown on a shorter horizon (paper-3, replanned 0.1 s in:
+# weight 0 -> t_f 3.97 s, 50 -> 3.45 s, 1000 -> 3.09 s = the plan's), so an exact penalty well
+# above that gain but below the virtual-control weight (1e4) moves touchdown only when the
+# dynamics or constraints require it (cf. the authors' code, which freezes both phase durations).
+TF_ANCHOR_WEIGHT = 1000.0
 
 
 @dataclass
@@ -99,6 +105,15 @@ class Planner:
         t_start = time.perf_counter()
         sc = self.scenario
         x0 = np.asarray(start_state, dtype=float)
+        if x0.shape != (13,) or not np.all(np.isfinite(x0)) or not math.isfinite(t_now_s):
+            x_safe = np.nan_to_num(x0.reshape(-1)[:13] if x0.size >= 13 else np.zeros(13))
+            return self._failed(
+                x_safe,
+                0.0 if not math.isfinite(t_now_s) else t_now_s,
+                "failed",
+                "start state or time not finite",
+                t_start,
+            )
         car: CarrierMotion = ShiftedCarrier(sc.carrier if carrier is None else carrier, t_now_s)
         lc_plan: PointMassPlan | None = None
         ft: FlightTime | None = None
@@ -132,7 +147,8 @@ class Planner:
                 ref = init_straight(sc, x0, t_l, t_f, car)
             else:
                 ref = init_zero(sc, t_l, t_f)
-        res = problem.iterate(ref, x0, car, max_iterations)
+        anchor = (ref.t_f_s, TF_ANCHOR_WEIGHT) if used == "warm" else None
+        res = problem.iterate(ref, x0, car, max_iterations, tf_anchor=anchor)
         t = node_times(sc.n_nodes, sc.l_node, res.t_l_s, res.t_f_s)
         finite = bool(np.all(np.isfinite(res.x)) and np.all(np.isfinite(t)))
         if not finite or np.any(np.diff(t) <= 0):

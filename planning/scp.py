@@ -127,6 +127,10 @@ class ScpProblem:
         # objective weights (paper: ones; time integral: linearized trapezoid weights)
         self.w_sigma = cp.Parameter(n, nonneg=True, name="w_sigma")
         self.w_t = cp.Parameter(2, name="w_t")
+        # touchdown-time anchor for receding-horizon replans: w_anchor |t_f - t_f,anchor|
+        self.w_anchor = cp.Parameter(nonneg=True, name="w_anchor")
+        self.tf_anchor = cp.Parameter(name="tf_anchor")
+        self.anchor_dev = cp.Variable(nonneg=True, name="anchor_dev")  # >= |t_f - t_f,anchor|
 
         X, U, T1, T2 = self.X, self.U, self.T1, self.T2
         tf = T1 + T2
@@ -185,13 +189,18 @@ class ScpProblem:
             + self.w_t[1] * T2
             + sc.scp.w_tr * tr_cost
             + sc.scp.w_vc * (cp.sum(self.vc) + cp.sum(self.nfz_slack))
+            + self.w_anchor * self.anchor_dev
         )
+        cons += [self.anchor_dev >= tf - self.tf_anchor, self.anchor_dev >= self.tf_anchor - tf]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         assert self.problem.is_dcp(dpp=True)  # type: ignore[call-arg]
 
     # ------------------------------------------------------------------------------------------
     def _set_parameters(self, ref: Reference, x0: FloatArray, carrier: CarrierMotion) -> float:
-        """Refresh every reference-dependent parameter; returns the discretization time (ms)."""
+        """Refresh every reference-dependent parameter; returns the discretization time (ms).
+
+        Raises ``FloatingPointError`` when the linearization is not finite (a diverging reference).
+        """
         sc = self.scenario
         n, l = self.n, self.l
         pad = sc.pad_offset_m
@@ -202,6 +211,9 @@ class ScpProblem:
         t0 = time.perf_counter()
         disc = discretize(sc.params, ref.x, ref.u, phase, share)
         d_ms = (time.perf_counter() - t0) * 1e3
+        for arr in (disc.a, disc.b_minus, disc.b_plus, disc.s, disc.c, ref.x, x0):
+            if not np.all(np.isfinite(arr)):
+                raise FloatingPointError("non-finite linearization (diverging reference or state)")
         self.A.value = disc.a.reshape(-1, NX)
         self.Bm.value = disc.b_minus.reshape(-1, NU)
         self.Bp.value = disc.b_plus.reshape(-1, NU)
@@ -285,16 +297,30 @@ class ScpProblem:
         x0: FloatArray,
         carrier: CarrierMotion | None = None,
         max_iterations: int | None = None,
+        tf_anchor: tuple[float, float] | None = None,
     ) -> ScpResult:
-        """Run Algorithm 1's SCP loop from ``init``; returns the last iterate."""
+        """Run Algorithm 1's SCP loop from ``init``; returns the last iterate, never raises.
+
+        ``tf_anchor = (t_f, weight)`` adds ``weight |t_f - t_f,anchor|`` to the cost: replans keep
+        the touchdown time they inherited unless moving it pays (the paper's objective alone is not
+        time-consistent, so receding-horizon replans would otherwise keep postponing touchdown).
+        """
         sc = self.scenario
+        self.w_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[1])
+        self.tf_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[0])
         car = sc.carrier if carrier is None else carrier
         imax = sc.scp.max_iterations if max_iterations is None else max_iterations
         ref = init
         res = ScpResult("failed", init.x, init.u, init.t_l_s, init.t_f_s, 0)
         for it in range(1, imax + 1):
             t0 = time.perf_counter()
-            d_ms = self._set_parameters(ref, x0, car)
+            try:
+                d_ms = self._set_parameters(ref, x0, car)
+            except (FloatingPointError, ValueError) as exc:
+                res.iterations = it
+                res.status = "failed"
+                res.message = f"{exc} at iteration {it}"
+                return res
             ts = time.perf_counter()
             status = solve_clarabel(self.problem)
             res.solver_ms.append((time.perf_counter() - ts) * 1e3)

@@ -89,8 +89,8 @@ def test_replan_in_the_descent_phase(paper_case: tuple[Scenario, Planner, PlanRe
 @pytest.mark.parametrize("name", ["paper-2", "paper-4"])
 def test_receding_horizon_replans_along_a_perturbed_flight(name: str) -> None:
     """What the service does: replan every 0.25 s from a noisy state near the plan, warm-started
-    from the last good plan. Every replan is usable, and once past the entry node the planner
-    stays in the descent variant."""
+    from the last good plan. Every replan is usable, touchdown is not postponed (the t_f anchor),
+    and once past the entry node the planner stays in the descent variant."""
     sc, planner, r = solved(name)
     p = r.plan
     rng = np.random.default_rng(7)
@@ -105,7 +105,19 @@ def test_receding_horizon_replans_along_a_perturbed_flight(name: str) -> None:
         end = r2.plan.state[-1, 0:3]
         assert np.linalg.norm(end - sc.pad_position_m(t + r2.plan.t_f_s)) < 1e-3
         phases.append(r2.phase)
+        assert abs((t + r2.plan.t_f_s) - p.t_f_s) < 0.1
         prev = r2.plan
     assert "descent" in phases
     first = phases.index("descent")
     assert all(ph == "descent" for ph in phases[first:])
+
+
+def test_non_finite_start_gives_a_failed_plan_not_an_exception() -> None:
+    sc, planner, r = solved("paper-1")
+    x = sc.start_state.copy()
+    x[4] = float("nan")
+    for kwargs in ({}, {"warm_start": r.plan}):
+        bad = planner.plan(x, 0.5, **kwargs)  # type: ignore[arg-type]
+        assert bad.plan.status == "failed" and not bad.plan.usable
+        assert "not finite" in bad.plan.message
+    assert not planner.plan(sc.start_state, float("inf")).plan.usable
