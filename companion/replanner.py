@@ -65,6 +65,12 @@ def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fa
     """Worker process entry point (module-level so that spawn can import it)."""
     with contextlib.suppress(OSError, AttributeError):
         os.nice(5)
+    parent = os.getppid()
+    with contextlib.suppress(Exception):  # Linux: die with the service even if it is SIGKILLed
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
     try:
         from companion.closed_loop import planning_scenario
         from planning.planner import Planner
@@ -80,7 +86,12 @@ def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fa
     rep_q.put(_Ready(setup_ms, warm_ms))
     served = 0
     while True:
-        req = req_q.get()
+        try:
+            req = req_q.get(timeout=1.0)
+        except queue.Empty:
+            if os.getppid() != parent:
+                return  # the service is gone (no PDEATHSIG on this platform): do not linger
+            continue
         if req is None:
             return
         with contextlib.suppress(queue.Empty):  # only the newest request matters

@@ -128,8 +128,8 @@ def quintic_plan(
     return Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
 
 
-def _quintic_coeffs(p0: float, v0: float, p1: float, v1: float, T: float) -> FloatArray:
-    """p(t) = sum c_i t^i with p, v given at 0 and T, zero accelerations at both ends."""
+def _quintic_coeffs(p0: float, v0: float, p1: float, v1: float, T: float, a0: float = 0.0) -> FloatArray:
+    """p(t) = sum c_i t^i with p, v given at 0 and T, acceleration ``a0`` at 0 and zero at T."""
     a = np.array(
         [
             [1, 0, 0, 0, 0, 0],
@@ -140,7 +140,7 @@ def _quintic_coeffs(p0: float, v0: float, p1: float, v1: float, T: float) -> Flo
             [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
         ]
     )
-    return np.asarray(np.linalg.solve(a, np.array([p0, v0, 0.0, p1, v1, 0.0])), dtype=float)
+    return np.asarray(np.linalg.solve(a, np.array([p0, v0, a0, p1, v1, 0.0])), dtype=float)
 
 
 def terminal_descent_plan(
@@ -168,7 +168,11 @@ def terminal_descent_plan(
     n = 41
     g = params.gravity_mps2
     best: tuple[float, float, Any] | None = None  # (violation, T, profile)
+    h0 = max(float(rel_p0[2]), 0.05)
+    vz0 = float(rel_v0[2])
     t_min = max(0.4, float(rel_p0[2]) / mean_descent_mps)
+    # coming in fast: start braking at once (the deceleration that stops the sink within the height)
+    a0 = min(vz0 * vz0 / (2.0 * h0), max_accel_mps2) if vz0 < 0 else 0.0
     durations = [duration_s] if duration_s is not None else list(np.arange(t_min, t_min + 4.01, 0.1))
     for T in durations:
         t = np.linspace(0.0, T, n)
@@ -176,7 +180,9 @@ def terminal_descent_plan(
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
             end_v = -touchdown_speed_mps if i == 2 else 0.0
-            c = _quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T))
+            c = _quintic_coeffs(
+                float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), a0 if i == 2 else 0.0
+            )
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
@@ -416,6 +422,9 @@ class GuidanceService:
                 with contextlib.suppress(Exception):
                     await ln.close()
             self.status.close()
+        timer = getattr(self, "_exit_timer", None)
+        if timer is not None:
+            timer.cancel()
         report = self._report()
         if self.opts.report_path:
             write_json(self.opts.report_path, report)
@@ -428,6 +437,28 @@ class GuidanceService:
             self._stop_reason = why
             self._log(f"stopping: {why}")
             self._stop.set()
+            # safety net: a shutdown that does not finish in time still writes the report and exits
+            import threading
+
+            self._exit_timer = threading.Timer(15.0, self._forced_exit)
+            self._exit_timer.daemon = True
+            self._exit_timer.start()
+
+    def _forced_exit(self) -> None:
+        import faulthandler
+        import os
+        import sys
+
+        print("avc-lander run: shutdown did not finish in 15 s; stacks follow, exiting", file=sys.stderr)
+        faulthandler.dump_traceback(file=sys.stderr)
+        try:
+            self.rec.events.append("forced exit: shutdown did not finish in 15 s")
+            if self.opts.report_path:
+                write_json(self.opts.report_path, self._report())
+        finally:
+            with contextlib.suppress(Exception):
+                self.replanner.close(timeout_s=0.5)
+            os._exit(70)
 
     async def _supervisor(self) -> None:
         deadline = None if self.opts.timeout_s is None else self._t_start + self.opts.timeout_s
@@ -473,8 +504,11 @@ class GuidanceService:
         period = 1.0 / self.cfg.rates.control_hz
         min_gap = period * 0.6
         while True:
+            # asyncio.timeout, not wait_for: in 3.11 wait_for can swallow a cancellation that
+            # races with the event (the TaskGroup would then wait for this loop forever)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._tick_evt.wait(), timeout=period)
+                async with asyncio.timeout(period):
+                    await self._tick_evt.wait()
             self._tick_evt.clear()
             now = time.monotonic()
             if self._last_tick_s is not None and now - self._last_tick_s < min_gap:

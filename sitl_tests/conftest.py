@@ -8,6 +8,7 @@ quaternion, tilt within the limit, normalized thrust in [0, 1]).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -171,12 +172,16 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
             cfg = tmp_path / "service.toml"
             cfg.write_text(config)
             cmd += ["--config", str(cfg)]
-        svc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        svc = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        )
         try:
             out, _ = svc.communicate(timeout=timeout_s + 30)
         except subprocess.TimeoutExpired:
             _stop(svc)
-            out = svc.stdout.read() if svc.stdout else ""
+            out = "(service did not exit in time)"
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(svc.pid, signal.SIGKILL)  # anything the service left behind (worker, tracker)
         for p in reversed(procs):
             _stop(p)
         procs.clear()

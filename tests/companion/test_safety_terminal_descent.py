@@ -1,0 +1,63 @@
+"""Terminal descent (the last metres relative to the predicted pad) and the go-around climb:
+checked against their definitions independently (finite differences, end conditions)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.carrier_estimator import CarrierPrediction
+from companion.service import quintic_plan, terminal_descent_plan
+from planning.model import QuadrotorParams, quat_to_rotmat
+
+P = QuadrotorParams()
+CIRCLE = CarrierPrediction(2.0, (1.0, 0.0, 0.5), (0.0, 1.0, 0.0), omega_radps=1.0)
+
+
+@pytest.mark.parametrize(
+    ("rel_p", "rel_v"),
+    [
+        ((0.1, 0.1, 0.8), (0.5, -0.3, -2.0)),
+        ((0.0, 0.0, 1.2), (0.0, 0.0, -0.3)),
+        ((0.4, -0.2, 0.9), (-1, 0.5, -1.2)),
+    ],
+)
+def test_terminal_descent_lands_on_the_moving_pad(rel_p: tuple, rel_v: tuple) -> None:
+    t0 = 2.0
+    pl = terminal_descent_plan(P, np.array(rel_p), np.array(rel_v), CIRCLE, np.zeros(3), t0, 0.3)
+    t_abs = t0 + pl.t_s
+    pad = np.array([CIRCLE.position_m(t) for t in t_abs])
+    pad_v = np.array([CIRCLE.velocity_mps(t) for t in t_abs])
+    rel = pl.state[:, 0:3] - pad
+    # starts at the given relative state, ends on the pad centre, gently, moving with the carrier
+    np.testing.assert_allclose(rel[0], rel_p, atol=1e-9)
+    np.testing.assert_allclose(pl.state[0, 3:6] - pad_v[0], rel_v, atol=1e-9)
+    np.testing.assert_allclose(rel[-1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(pl.state[-1, 3:6] - pad_v[-1], [0.0, 0.0, -0.15], atol=1e-9)
+    assert np.min(rel[:-1, 2]) > -1e-6  # never below the pad plane
+    assert pl.t_f_s >= rel_p[2] / 0.5 - 1e-9  # mean descent no faster than 0.5 m/s
+    # velocity is the derivative of position (central differences on the node grid)
+    dt = np.diff(pl.t_s)
+    vmid = np.diff(pl.state[:, 0:3], axis=0) / dt[:, None]
+    np.testing.assert_allclose(vmid, 0.5 * (pl.state[1:, 3:6] + pl.state[:-1, 3:6]), atol=5e-3)
+    # attitude and thrust give the plan's acceleration: R e_z T / m - g = dv/dt
+    acc = np.diff(pl.state[:, 3:6], axis=0) / dt[:, None]
+    for k in range(5, 35, 5):
+        thrust = pl.rotor_thrust_n[k].sum()
+        a_model = quat_to_rotmat(pl.state[k, 6:10])[:, 2] * thrust / P.mass_kg - np.array(
+            [0, 0, P.gravity_mps2]
+        )
+        np.testing.assert_allclose(a_model, 0.5 * (acc[k - 1] + acc[k]), atol=0.15)
+
+
+def test_go_around_climbs_rest_to_rest() -> None:
+    x0 = P.hover_state([0.0, 0.0, 1.0])
+    x0[3:6] = [0.5, 0.0, -1.0]  # descending when the go-around starts
+    pl = quintic_plan(P, x0, np.array([1.0, 2.0, 2.5]), 2.5, 10.0)
+    np.testing.assert_allclose(pl.state[0, 0:6], x0[0:6], atol=1e-9)
+    np.testing.assert_allclose(pl.state[-1, 0:3], [1.0, 2.0, 2.5], atol=1e-9)
+    np.testing.assert_allclose(pl.state[-1, 3:6], 0.0, atol=1e-9)
+    assert pl.t0_s == 10.0 and pl.usable
+    assert np.all(pl.rotor_thrust_n >= P.rotor_thrust_min_n) and np.all(
+        pl.rotor_thrust_n <= P.rotor_thrust_max_n
+    )
