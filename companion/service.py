@@ -155,6 +155,7 @@ def terminal_descent_plan(
     max_accel_mps2: float = 4.0,
     mean_descent_mps: float = 0.5,
     duration_s: float | None = None,
+    rel_a0: FloatArray | None = None,
 ) -> Plan:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
@@ -173,6 +174,7 @@ def terminal_descent_plan(
     t_min = max(0.4, float(rel_p0[2]) / mean_descent_mps)
     # coming in fast: start braking at once (the deceleration that stops the sink within the height)
     a0 = min(vz0 * vz0 / (2.0 * h0), max_accel_mps2) if vz0 < 0 else 0.0
+    acc0 = np.array([0.0, 0.0, a0]) if rel_a0 is None else np.asarray(rel_a0, dtype=float)
     durations = [duration_s] if duration_s is not None else list(np.arange(t_min, t_min + 4.01, 0.1))
     for T in durations:
         t = np.linspace(0.0, T, n)
@@ -180,9 +182,7 @@ def terminal_descent_plan(
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
             end_v = -touchdown_speed_mps if i == 2 else 0.0
-            c = _quintic_coeffs(
-                float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), a0 if i == 2 else 0.0
-            )
+            c = _quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
@@ -317,6 +317,7 @@ class GuidanceService:
         self._ticks = 0
         self._terminal = False  # flying the terminal descent (no more replans)
         self._terminal_plan: Plan | None = None
+        self._terminal_refresh_s = 0.0
         self._crashed = False
         self._tick_errors = 0
         self._stream_started_s: float | None = None
@@ -654,10 +655,13 @@ class GuidanceService:
                 touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
             )
             self.landing_carrier = pred
+            self._terminal_refresh_s = now
             self._event(
                 f"terminal descent from {float(rel_p[2]):.2f} m above the pad "
                 f"({self.landing_plan.t_f_s:.2f} s, relative to the predicted pad)"
             )
+        elif st == State.DESCEND and self._terminal and pred is not None and x is not None:
+            self._refresh_terminal(now, pred, x)
         if st not in LANDING:
             self._terminal = False
         # touchdown figures: horizontal offset and relative speed at the last tick before the
@@ -815,7 +819,7 @@ class GuidanceService:
             if plan is not self._tracked:
                 # blend from the old reference, except into the terminal descent: it starts from
                 # the measured relative state, and the old plan's last metres are what it replaces
-                blend = self._tracked is not None and plan is not self._terminal_plan
+                blend = self._tracked is not None and not self._terminal
                 self.tracker.set_plan(plan, now if blend else None)
                 self._tracked = plan
             self._update_hover(now, x)
@@ -945,6 +949,35 @@ class GuidanceService:
                 self._late_marks = 0
                 self._fresh_plan_needed = False
                 self._next_replan_s = now + period
+
+    def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:
+        """Every 0.25 s re-aim the terminal descent at the newest carrier prediction, continuing
+        the current reference (relative position, velocity and acceleration) to touchdown at the
+        same time: the prediction made at the cone entry drifts over seconds on a turning carrier."""
+        tp = self.landing_plan
+        if tp is None:
+            return
+        t_rem = tp.t0_s + tp.t_f_s - now
+        if now - self._terminal_refresh_s < 0.25 or t_rem < 0.6:
+            return
+        tr = now - tp.t0_s
+        s0, s1 = tp.sample(tr - 0.01).state, tp.sample(tr + 0.01).state
+        ref = tp.sample(tr).state
+        acc_abs = (s1[3:6] - s0[3:6]) / 0.02
+        self.landing_plan = terminal_descent_plan(
+            self.params,
+            ref[0:3] - (pred.position_m(now) + self.pad_offset),
+            ref[3:6] - pred.velocity_mps(now),
+            pred,
+            self.pad_offset,
+            now,
+            yaw_of(x[6:10]),
+            touchdown_speed_mps=self.cfg.mission.terminal_touchdown_speed_mps,
+            duration_s=t_rem,
+            rel_a0=acc_abs - pred.acceleration_mps2(now),
+        )
+        self.landing_carrier = pred
+        self._terminal_refresh_s = now
 
     def _committed(self, now: float, rel_p: FloatArray | None) -> bool:
         """In the last part of the descent (plan ends within ``commit_s`` or the feet are within
