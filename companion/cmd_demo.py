@@ -186,7 +186,9 @@ def plot_flight(trace: dict[str, Any], report: dict[str, Any], path: Path, title
     ax2.legend(fontsize=8)
     ax2.grid(True)
     ax3 = fig.add_subplot(2, 2, 4)
-    ax3.plot(t[sl], np.linalg.norm(pos[sl] - ref[sl], axis=1), "k-", label="|flown - planned|")
+    flying = np.array([s in ("APPROACH", "DESCEND", "GO_AROUND", "READY") for s in states])
+    err = np.where(flying, np.linalg.norm(pos - ref, axis=1), np.nan)  # on the pad there is no plan
+    ax3.plot(t[sl], err[sl], "k-", label="|flown - planned|")
     ax3.plot(
         t[sl], np.linalg.norm(pos[sl, 0:2] - car[sl, 0:2], axis=1), "g-", label="horizontal distance to pad"
     )
@@ -198,7 +200,8 @@ def plot_flight(trace: dict[str, Any], report: dict[str, Any], path: Path, title
     ts = report.get("touchdown_relative_speed_mps")
     fig.suptitle(
         f"touchdown error {te if te is None else round(te, 3)} m, relative speed "
-        f"{ts if ts is None else round(ts, 2)} m/s, tracking RMSE {report.get('tracking_rmse_m')}"
+        f"{ts if ts is None else round(ts, 2)} m/s, tracking RMSE "
+        f"{rm if (rm := report.get('tracking_rmse_m')) is None else round(rm, 3)} m"
     )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
