@@ -741,6 +741,14 @@ class GuidanceService:
         target = np.asarray(base, dtype=float) + self.pad_offset
         target = target + np.array([0.0, 0.0, self.scenario.safe_height_m + m.go_around_height_m])
         target[2] = max(target[2], x[2] + 0.3)  # never descend in a go-around
+        pad_z = float(base[2] + self.pad_offset[2])
+        d_xy = x[0:2] - (np.asarray(base, dtype=float)[0:2] + self.pad_offset[0:2])
+        dist = float(np.linalg.norm(d_xy))
+        if x[2] < pad_z + 0.3 and dist < m.go_around_clearance_m:
+            # below the carrier: a climb would hit it from below; first step out sideways, same
+            # height (the re-approach then plans around it)
+            away = d_xy / dist if dist > 1e-3 else np.array([1.0, 0.0])
+            target = np.array([*(x[0:2] + away * (m.go_around_clearance_m - dist)), x[2]])
         self.go_around_target = target
         self.go_around_plan = quintic_plan(self.params, x, target, m.go_around_time_s, now)
         self._event(f"go-around to {np.round(target, 2).tolist()} (ENU m)")
