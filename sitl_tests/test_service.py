@@ -135,3 +135,13 @@ def test_signed_link_rejects_an_unsigned_intruder(fly, tmp_path: Path) -> None:
     assert r["bad_signature"] >= 20
     assert r["bad_signature"] <= f.proxy["intruder"]
     _landed_well(f, max_error_m=None)
+
+
+@pytest.mark.parametrize("scenario", ["paper-2", "paper-3"])
+def test_other_paper_scenarios_land(fly, scenario: str) -> None:
+    """paper-2 (carrier right above the start, NFZ around it) and paper-3 (real-flight table):
+    the landing ends on the pad; paper-2 may need its go-around (the first plans from the live
+    state can be infeasible), which steps out sideways from under the carrier."""
+    f = fly(scenario, timeout_s=70)
+    _landed_well(f)
+    assert set(f.failsafe_faults) <= {"replans_failed", "no_first_plan"}
