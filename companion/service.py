@@ -261,6 +261,11 @@ class GuidanceService:
                 max_rate_radps=cfg.limits.max_rate_radps,
             ),
         )
+        # pay the tracker's first-call costs (reference table, first QP: ~60 ms) before any
+        # telemetry arrives, not in the first control ticks; READY's hold plan replaces this one
+        warm = hover_plan(self.params, np.array([0.0, 0.0, 1.0]), 2.0)
+        self.tracker.set_plan(warm)
+        self.tracker.update(0.5, self.params.hover_state([0.0, 0.0, 1.0]))
         weight_n = self.params.mass_kg * self.params.gravity_mps2
         self.hover_est = HoverThrustEstimator(
             ThrustMap(cfg.vehicle.hover_thrust, weight_n, cfg.vehicle.motor_curve_k), self.params.gravity_mps2
@@ -502,23 +507,28 @@ class GuidanceService:
 
     # ================================================================== control loop
     async def _control_loop(self) -> None:
-        period = 1.0 / self.cfg.rates.control_hz
+        """Tick on fresh attitude/odometry telemetry (so the setpoint follows it within the compute
+        time), but not closer than 0.6 periods to the last tick, and at the latest one period after
+        it (so the rate never falls below ``control_hz`` even when telemetry stalls)."""
+        period = 0.9 / self.cfg.rates.control_hz  # 10 % margin: timer wake-ups come late
         min_gap = period * 0.6
+        last = time.monotonic()
         while True:
             # asyncio.timeout, not wait_for: in 3.11 wait_for can swallow a cancellation that
             # races with the event (the TaskGroup would then wait for this loop forever)
             with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(period):
+                async with asyncio.timeout(max(last + period - time.monotonic(), 0.0)):
                     await self._tick_evt.wait()
             self._tick_evt.clear()
             now = time.monotonic()
-            if self._last_tick_s is not None and now - self._last_tick_s < min_gap:
-                await asyncio.sleep(min_gap - (now - self._last_tick_s))
-                now = time.monotonic()
+            if now - last < min_gap:
+                continue  # too soon after the last tick: wait for the next sample (or the period)
+            last = now
             rx = self._tick_rx_s
             self._tick_rx_s = None
             try:
                 out = self._tick(now)
+                self.rec.tick_ms.append((time.monotonic() - now) * 1e3)
             except Exception as exc:  # a bug must not take the stream down silently: count, go on
                 self._tick_errors += 1
                 self._event(f"control tick error {type(exc).__name__}: {exc}")

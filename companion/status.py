@@ -106,6 +106,7 @@ class FlightRecord:
     nmpc_ms: list[float] = field(default_factory=list)
     replan_ms: list[float] = field(default_factory=list)
     latency_ms: list[float] = field(default_factory=list)
+    tick_ms: list[float] = field(default_factory=list)  # control tick compute (watchdogs..encode)
     sq_track_err: list[float] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     failsafes: list[dict[str, Any]] = field(default_factory=list)
@@ -160,6 +161,7 @@ def report_dict(
         "final_state": final_state,
         "setpoint_rate_hz": rec.setpoints_sent / rec.stream_time_s if rec.stream_time_s > 0 else None,
         "latency_ms": {"p50": pct(rec.latency_ms, 50), "p99": pct(rec.latency_ms, 99)},
+        "tick_ms": {"p50": pct(rec.tick_ms, 50), "p99": pct(rec.tick_ms, 99)},
         "malformed_messages": malformed,
         "failsafes": list(rec.failsafes),
         "setpoints_sent": rec.setpoints_sent,
