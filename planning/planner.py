@@ -38,6 +38,11 @@ _MIN_PHASE1_S = 0.3  # with less of phase 1 left than this, replan as a descent
 # above that gain but below the virtual-control weight (1e4) moves touchdown only when the
 # dynamics or constraints require it (cf. the authors' code, which freezes both phase durations).
 TF_ANCHOR_WEIGHT = 1000.0
+# SCP iterations a warm replan may take unless the caller says otherwise: starting next to the
+# answer it converges in 2-3 (measured along paper-2/-4 flights), and a capped result whose
+# virtual control meets (55) is dynamically feasible ("max_iterations", usable); a replan must
+# be fast more than it must be polished.
+WARM_MAX_ITERATIONS = 3
 
 
 @dataclass
@@ -100,7 +105,8 @@ class Planner:
 
         ``carrier`` predicts the carrier on the scenario clock (default: the scenario's own motion);
         ``warm_start`` is the previous plan: shifted to ``t_now_s`` it becomes the SCP reference
-        (no LC solve), and once the vehicle is past its entry node the descent variant is used.
+        (no LC solve, touchdown time anchored, at most ``WARM_MAX_ITERATIONS`` iterations unless
+        ``max_iterations`` is given), and once past its entry node the descent variant is used.
         """
         t_start = time.perf_counter()
         sc = self.scenario
@@ -148,6 +154,8 @@ class Planner:
             else:
                 ref = init_zero(sc, t_l, t_f)
         anchor = (ref.t_f_s, TF_ANCHOR_WEIGHT) if used == "warm" else None
+        if used == "warm" and max_iterations is None:
+            max_iterations = WARM_MAX_ITERATIONS
         res = problem.iterate(ref, x0, car, max_iterations, tf_anchor=anchor)
         t = node_times(sc.n_nodes, sc.l_node, res.t_l_s, res.t_f_s)
         finite = bool(np.all(np.isfinite(res.x)) and np.all(np.isfinite(t)))

@@ -68,10 +68,14 @@ def test_replan_from_the_flown_state_warm_starts(paper_case: tuple[Scenario, Pla
     p = r.plan
     t_now = 0.5
     x_now = p.sample(t_now).state
-    r2 = planner.plan(x_now, t_now, warm_start=p)
+    r2 = planner.plan(x_now, t_now, warm_start=p, max_iterations=50)
     assert r2.init == "warm" and r2.phase == "approach"
     assert r2.plan.status == "converged"
     assert r2.scp.iterations <= r.scp.iterations  # no worse than the cold start
+    # by default a warm replan is capped, and a capped replan is still dynamically feasible
+    r3 = planner.plan(x_now, t_now, warm_start=p)
+    assert r3.scp.iterations <= 3 and r3.plan.usable
+    assert r3.scp.virtual_control_l1 <= sc.scp.eps_vc
     assert np.allclose(r2.plan.state[0], x_now, atol=1e-7)
     assert np.linalg.norm(r2.plan.state[-1, 0:3] - sc.pad_position_m(t_now + r2.plan.t_f_s)) < 1e-4
 
