@@ -197,7 +197,7 @@ def find_flight_time(
     start_pos_m: FloatArray,
     start_vel_mps: FloatArray,
     *,
-    margin: float = 1.5,
+    margin: float = 2.0,
     t_hi_s: float = 60.0,
     tol_s: float = 0.02,
     carrier: CarrierMotion | None = None,

@@ -121,42 +121,56 @@ class Planner:
                 t_start,
             )
         car: CarrierMotion = ShiftedCarrier(sc.carrier if carrier is None else carrier, t_now_s)
-        lc_plan: PointMassPlan | None = None
-        ft: FlightTime | None = None
-        phase = "approach"
-        problem = self.scp
-        ref: Reference | None = None
-        used: str = init
         if warm_start is not None and warm_start.usable:
             ref, phase = self._shifted_reference(warm_start, x0, t_now_s)
             if ref is not None:
-                used = "warm"
                 problem = self.scp_descent if phase == "descent" else self.scp
-        if ref is None:
-            phase = "approach"
-            t_l, t_f, ft = self._times(x0, car, at_scenario_start=(t_now_s == 0.0))
-            if not math.isfinite(t_f):
-                return self._failed(x0, t_now_s, "infeasible", "no feasible time of flight (LC)", t_start)
+                res = problem.iterate(
+                    ref,
+                    x0,
+                    car,
+                    WARM_MAX_ITERATIONS if max_iterations is None else max_iterations,
+                    tf_anchor=(ref.t_f_s, TF_ANCHOR_WEIGHT),
+                )
+                return self._result(res, ref, t_now_s, None, "warm", None, phase, t_start)
+        t_l, t_f, ft = self._times(x0, car, at_scenario_start=(t_now_s == 0.0))
+        if not math.isfinite(t_f):
+            return self._failed(x0, t_now_s, "infeasible", "no feasible time of flight (LC)", t_start)
+        # The searched time comes from the point-mass model, which knows neither the attitude
+        # dynamics nor the body-rate bound: when the 6-DoF problem fails there, longer times are
+        # tried (paper-2 from a live state needed ~2x the 3-DoF minimum; measured).
+        stretches = (1.0, 1.5, 2.25) if ft is not None else (1.0,)
+        for k, stretch in enumerate(stretches):
+            lc_plan: PointMassPlan | None = None
+            tl_k, tf_k = t_l * stretch, t_f * stretch
             if init == "lc":
-                lc_plan = self.lc.solve(x0[0:3], x0[3:6], t_l, t_f, sc.scp.objective, carrier=car)
+                lc_plan = self.lc.solve(x0[0:3], x0[3:6], tl_k, tf_k, sc.scp.objective, carrier=car)
                 if lc_plan.status != "optimal":
-                    return self._failed(
-                        x0,
-                        t_now_s,
-                        "infeasible" if lc_plan.status == "infeasible" else "failed",
-                        f"LC problem {lc_plan.status}",
-                        t_start,
-                        lc_plan,
-                    )
+                    status = "infeasible" if lc_plan.status == "infeasible" else "failed"
+                    return self._failed(x0, t_now_s, status, f"LC problem {lc_plan.status}", t_start, lc_plan)
                 ref = init_from_lc(lc_plan, sc)
             elif init == "straight":
-                ref = init_straight(sc, x0, t_l, t_f, car)
+                ref = init_straight(sc, x0, tl_k, tf_k, car)
             else:
-                ref = init_zero(sc, t_l, t_f)
-        anchor = (ref.t_f_s, TF_ANCHOR_WEIGHT) if used == "warm" else None
-        if used == "warm" and max_iterations is None:
-            max_iterations = WARM_MAX_ITERATIONS
-        res = problem.iterate(ref, x0, car, max_iterations, tf_anchor=anchor)
+                ref = init_zero(sc, tl_k, tf_k)
+            res = self.scp.iterate(ref, x0, car, max_iterations)
+            out = self._result(res, ref, t_now_s, lc_plan, init, ft, "approach", t_start)
+            if out.plan.usable or k == len(stretches) - 1:
+                return out
+        raise AssertionError("unreachable")
+
+    def _result(
+        self,
+        res: ScpResult,
+        ref: Reference,
+        t_now_s: float,
+        lc_plan: PointMassPlan | None,
+        init: str,
+        ft: FlightTime | None,
+        phase: str,
+        t_start: float,
+    ) -> PlanResult:
+        sc = self.scenario
         t = node_times(sc.n_nodes, sc.l_node, res.t_l_s, res.t_f_s)
         finite = bool(np.all(np.isfinite(res.x)) and np.all(np.isfinite(t)))
         if not finite or np.any(np.diff(t) <= 0):
@@ -173,7 +187,7 @@ class Planner:
             message=res.message,
             phase=phase,
         )
-        return PlanResult(plan, lc_plan, res, used, ft, (time.perf_counter() - t_start) * 1e3, phase)
+        return PlanResult(plan, lc_plan, res, init, ft, (time.perf_counter() - t_start) * 1e3, phase)
 
     def _shifted_reference(self, prev: Plan, x0: FloatArray, t_now_s: float) -> tuple[Reference | None, str]:
         """The previous plan seen from ``t_now_s``: same end time, node grid re-spread."""

@@ -77,7 +77,7 @@ class Scenario:
     l_node: int
     t_l_guess_s: float | None
     t_f_guess_s: float | None
-    time_margin: float = 1.5
+    time_margin: float = 2.0
     max_speed_mps: float = 15.0
     scp: ScpSettings = field(default_factory=ScpSettings)
     description: str = ""
@@ -347,11 +347,11 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
 
     tsec = root.sub("time", required=False)
     t_l = t_f = None
-    margin = 1.5
+    margin = 2.0
     if tsec is not None:
         t_l = tsec.optional_number("t_l_guess_s", lo=0, lo_open=True, hi=600)
         t_f = tsec.optional_number("t_f_guess_s", lo=0, lo_open=True, hi=600)
-        margin = tsec.number("margin", 1.5, lo=1.0, hi=10.0)
+        margin = tsec.number("margin", 2.0, lo=1.0, hi=10.0)
         tsec.finish()
         if (t_l is None) != (t_f is None):
             raise InputError("time: give both t_l_guess_s and t_f_guess_s, or neither")

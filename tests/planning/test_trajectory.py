@@ -125,3 +125,19 @@ def test_non_finite_start_gives_a_failed_plan_not_an_exception() -> None:
         assert bad.plan.status == "failed" and not bad.plan.usable
         assert "not finite" in bad.plan.message
     assert not planner.plan(sc.start_state, float("inf")).plan.usable
+
+
+@pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3", "paper-4"])
+def test_cold_plans_from_live_states_are_usable(name: str) -> None:
+    """What the service does when it engages: no guess applies (t_now != 0), so the time of flight
+    is searched from a noisy state near the scenario's start; every such plan must be flyable."""
+    sc, planner, _ = solved(name)
+    rng = np.random.default_rng(11)
+    for k in range(3):
+        x = sc.start_state.copy()
+        x[0:3] += rng.normal(0.0, 0.05, 3)
+        x[3:6] += rng.normal(0.0, 0.05, 3)
+        r = planner.plan(x, 1.0 + k)
+        assert r.flight_time is not None  # the search ran
+        assert r.plan.usable, r.plan.message
+        assert np.linalg.norm(r.plan.state[-1, 0:3] - sc.pad_position_m(1.0 + k + r.plan.t_f_s)) < 1e-4
