@@ -95,6 +95,7 @@ class MissionConfig:
     go_around_attempts: int = 1
     go_around_height_m: float = 1.0  # above the pad, on top of the scenario's safe height
     go_around_time_s: float = 2.5
+    min_plan_height_m: float = 0.15  # plans reaching below this (local z, m) are rejected
     go_around_clearance_m: float = 2.0  # below the pad and closer than this: step out sideways first
     carrier_deviation_m: float = 0.35  # carrier off the planned-for path during DESCEND -> ABORT
     carrier_reacquire_s: float = 3.0  # after a go-around, wait this long for the carrier, then HOLD

@@ -1053,6 +1053,17 @@ class GuidanceService:
             if self.landing_plan is None:
                 self._fresh_plan_needed = True
             return
+        floor = self.cfg.mission.min_plan_height_m
+        low = float(np.min(rep.plan.state[:, 2]))
+        if low < floor:
+            # below the local origin's ground level (+ margin): never fly it (a plan that dips into
+            # the ground from a low start); counted as a failed replan
+            self.rec.replans_failed += 1
+            self.replan_watch.record("failed")
+            self._event(f"replan {rep.seq} rejected: goes down to z = {low:.2f} m (< {floor:.2f} m)")
+            if self.landing_plan is None:
+                self._fresh_plan_needed = True
+            return
         self.rec.replans_ok += 1
         self.replan_watch.record("ok")
         self.landing_plan = rep.plan

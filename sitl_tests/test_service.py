@@ -137,19 +137,15 @@ def test_signed_link_rejects_an_unsigned_intruder(fly, tmp_path: Path) -> None:
     _landed_well(f, max_error_m=None)
 
 
-def test_paper3_lands(fly) -> None:
-    """paper-3 (the paper's real-flight table, static carrier)."""
-    f = fly("paper-3", timeout_s=70)
-    _landed_well(f)
-
-
-def test_paper2_carrier_above_the_start_ends_safely(fly) -> None:
-    """paper-2: the carrier is right above the start with a no-fly zone around it. The planner's
-    first plans from the live state are often infeasible here; the service then goes around
-    (sideways: never climbing into the carrier from below) and re-approaches. Measured here it
-    lands in most runs and otherwise holds after its one go-around; both are documented ends and
-    neither may be a crash."""
-    f = fly("paper-2", timeout_s=70)
+@pytest.mark.parametrize("scenario", ["paper-2", "paper-3"])
+def test_low_start_and_carrier_above_scenarios_end_safely(fly, scenario: str) -> None:
+    """paper-2 (carrier right above the start, no-fly zone around it) and paper-3 (start 0.3 m
+    above the ground, carrier above): the planner's plans from the live state are often
+    infeasible here or dip below the ground (rejected: below ``min_plan_height_m``); the service
+    then goes around (sideways from under the carrier, never climbing into it) and re-approaches.
+    Measured here both land in most runs and otherwise hold after the one go-around; both are
+    documented ends, neither may be a crash or a plan into the ground."""
+    f = fly(scenario, timeout_s=70)
     r = f.report
     assert r["final_state"] in ("landed", "holding"), f.output[-3000:]
     assert not any("crash" in e for e in r["events"])
