@@ -69,6 +69,7 @@ from companion.safety import (
 from companion.status import FlightRecord, StatusLine, StatusSnapshot, report_dict, write_json
 from planning.model import NU, NX, FloatArray, QuadrotorParams, tilt_rad
 from planning.trajectory import Plan, hover_plan
+from tracking.reference import quintic_coeffs
 
 
 @dataclass(frozen=True)
@@ -100,22 +101,12 @@ def quintic_plan(
     n = 31
     t = np.linspace(0.0, duration_s, n)
     T = float(duration_s)
-    a = np.array(
-        [
-            [1, 0, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0, 0],
-            [0, 0, 2, 0, 0, 0],
-            [1, T, T**2, T**3, T**4, T**5],
-            [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
-            [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
-        ]
-    )
     pw = np.vander(t, 6, increasing=True)
     x = np.zeros((n, NX))
     x[:, 6] = 1.0
     az = np.zeros(n)
     for i in range(3):
-        c = np.linalg.solve(a, np.array([x0[i], x0[3 + i], 0.0, p_end[i], 0.0, 0.0]))
+        c = quintic_coeffs(float(x0[i]), float(x0[3 + i]), float(p_end[i]), 0.0, T)
         dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
         ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
         x[:, i] = pw @ c
@@ -126,21 +117,6 @@ def quintic_plan(
     u_each = np.clip(u_each, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
     u = np.repeat(u_each[:, None], NU, axis=1)
     return Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
-
-
-def _quintic_coeffs(p0: float, v0: float, p1: float, v1: float, T: float, a0: float = 0.0) -> FloatArray:
-    """p(t) = sum c_i t^i with p, v given at 0 and T, acceleration ``a0`` at 0 and zero at T."""
-    a = np.array(
-        [
-            [1, 0, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0, 0],
-            [0, 0, 2, 0, 0, 0],
-            [1, T, T**2, T**3, T**4, T**5],
-            [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
-            [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
-        ]
-    )
-    return np.asarray(np.linalg.solve(a, np.array([p0, v0, a0, p1, v1, 0.0])), dtype=float)
 
 
 def terminal_descent_plan(
@@ -182,7 +158,7 @@ def terminal_descent_plan(
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
             end_v = -touchdown_speed_mps if i == 2 else 0.0
-            c = _quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), float(acc0[i]))
+            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc

@@ -13,8 +13,9 @@ from planning.model import NU, NX, FloatArray, QuadrotorParams
 from planning.trajectory import Plan
 
 
-def _quintic(p0: float, v0: float, p1: float, v1: float, t_f: float) -> FloatArray:
-    """Coefficients c (6,) of p(t) = sum c_i t^i: p, v given at 0 and t_f, zero accelerations."""
+def quintic_coeffs(p0: float, v0: float, p1: float, v1: float, t_f: float, a0: float = 0.0) -> FloatArray:
+    """Coefficients c (6,) of p(t) = sum c_i t^i with p, v given at 0 and ``t_f``, acceleration
+    ``a0`` at 0 and zero at ``t_f`` (SI units of whatever p is)."""
     a = np.array(
         [
             [1, 0, 0, 0, 0, 0],
@@ -26,7 +27,7 @@ def _quintic(p0: float, v0: float, p1: float, v1: float, t_f: float) -> FloatArr
         ],
         dtype=float,
     )
-    return np.asarray(np.linalg.solve(a, np.array([p0, v0, 0.0, p1, v1, 0.0])), dtype=float)
+    return np.asarray(np.linalg.solve(a, np.array([p0, v0, a0, p1, v1, 0.0])), dtype=float)
 
 
 def vertical_plan(
@@ -44,7 +45,9 @@ def vertical_plan(
     with vertical speed ``end_vz_mps``, starting with ``start_vz_mps`` (zero accelerations at both
     ends). Returns a converged :class:`Plan`."""
     start = np.asarray(start_m, dtype=float)
-    c = _quintic(float(start[2]), float(start_vz_mps), float(end_z_m), float(end_vz_mps), float(duration_s))
+    c = quintic_coeffs(
+        float(start[2]), float(start_vz_mps), float(end_z_m), float(end_vz_mps), float(duration_s)
+    )
     t = np.linspace(0.0, duration_s, n_nodes)
     powers = np.vander(t, 6, increasing=True)
     z = powers @ c
