@@ -32,17 +32,19 @@ from planning.trajectory import Plan
 
 _MIN_REMAINING_S = 0.3  # below this a warm start has nothing left to re-plan
 _MIN_PHASE1_S = 0.3  # with less of phase 1 left than this, replan as a descent
-# Weight (per second of t_f change) of the touchdown-time anchor on warm replans. The paper's
-# objective keeps gaining from a later touchdown on a shorter horizon (paper-3, replanned 0.1 s in:
-# weight 0 -> t_f 3.97 s, 50 -> 3.45 s, 1000 -> 3.09 s = the plan's), so an exact penalty well
-# above that gain but below the virtual-control weight (1e4) moves touchdown only when the
-# dynamics or constraints require it (cf. the authors' code, which freezes both phase durations).
-TF_ANCHOR_WEIGHT = 1000.0
-# SCP iterations a warm replan may take unless the caller says otherwise: starting next to the
-# answer it converges in 2-3 (measured along paper-2/-4 flights), and a capped result whose
-# virtual control meets (55) is dynamically feasible ("max_iterations", usable); a replan must
-# be fast more than it must be polished.
-WARM_MAX_ITERATIONS = 3
+# Touchdown-time anchor for warm replans (``tf_anchor_weight``, per second of t_f change), off by
+# default. The paper's objective keeps gaining from a later touchdown on a shorter horizon
+# (paper-3 replanned 0.1 s in: weight 0 -> t_f 3.97 s, 50 -> 3.45 s, 1000 -> 3.09 s = the plan's),
+# but pinning t_f (1000) made warm replans from the service's live states miss (55) after 10
+# iterations in 1-4 of ~20 replans per demo landing (0 of ~45 without it, measured): callers that
+# need a fixed arrival ask for it; the sim and the service reject replans that postpone touchdown.
+TF_ANCHOR_DEFAULT = 0.0
+# SCP iterations a warm replan may take unless the caller says otherwise. Along planned flights it
+# converges in 2-4; from the service's live states a cap of 3 left the virtual control above (55)
+# in 2-5 of ~20 replans per landing ("failed", and three in a row abort the approach: measured in
+# the demo), while the in-process sim's cap of 10 never did. A capped result that meets (55) is
+# dynamically feasible ("max_iterations", usable).
+WARM_MAX_ITERATIONS = 10
 
 
 @dataclass
@@ -100,13 +102,15 @@ class Planner:
         carrier: CarrierMotion | None = None,
         warm_start: Plan | None = None,
         max_iterations: int | None = None,
+        tf_anchor_weight: float = TF_ANCHOR_DEFAULT,
     ) -> PlanResult:
         """Plan from ``start_state`` (13,) at ``t_now_s`` (scenario clock).
 
         ``carrier`` predicts the carrier on the scenario clock (default: the scenario's own motion);
         ``warm_start`` is the previous plan: shifted to ``t_now_s`` it becomes the SCP reference
-        (no LC solve, touchdown time anchored, at most ``WARM_MAX_ITERATIONS`` iterations unless
-        ``max_iterations`` is given), and once past its entry node the descent variant is used.
+        (no LC solve, at most ``WARM_MAX_ITERATIONS`` iterations unless ``max_iterations`` is given;
+        ``tf_anchor_weight > 0`` penalizes moving the touchdown time), and once past its entry node
+        the descent variant is used.
         """
         t_start = time.perf_counter()
         sc = self.scenario
@@ -130,7 +134,7 @@ class Planner:
                     x0,
                     car,
                     WARM_MAX_ITERATIONS if max_iterations is None else max_iterations,
-                    tf_anchor=(ref.t_f_s, TF_ANCHOR_WEIGHT),
+                    tf_anchor=(ref.t_f_s, tf_anchor_weight) if tf_anchor_weight > 0 else None,
                 )
                 return self._result(res, ref, t_now_s, None, "warm", None, phase, t_start)
         t_l, t_f, ft = self._times(x0, car, at_scenario_start=(t_now_s == 0.0))

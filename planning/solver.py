@@ -10,10 +10,10 @@ import cvxpy as cp
 # problems and, when the solve succeeds, changes neither the iteration count nor the optimum beyond
 # solver tolerance (measured on paper-1: 33.6 -> 14.2 ms per SCP subproblem). Without it Clarabel
 # occasionally fails numerically on replans from perturbed states (measured: 9 of 45 replans along
-# paper-4), so a solve that fails is repeated with refinement on. An "almost solved" result
-# (Clarabel's reduced tolerances, ~1e-4) is kept: it happens near convergence on paper-2/-3 (20-40 %
-# of their subproblems), retrying it doubled their solve time, and every plan's constraints and
-# dynamics are re-checked independently by the tests.
+# paper-4), so a solve that does not end OPTIMAL is repeated with refinement on. The fast path is
+# capped at 40 interior-point iterations: near convergence on paper-2/-3 it could stall for 52-174
+# iterations before reporting "almost solved" (reduced tolerances, ~1e-4, too coarse for the
+# 1e-4 virtual-control test (55)), so a stall now costs 40 iterations plus one robust solve.
 FAST_SETTINGS: dict[str, object] = {"iterative_refinement_enable": False, "max_iter": 40}
 # explicit, since CVXPY keeps the Clarabel instance (and its settings) between solves
 ROBUST_SETTINGS: dict[str, object] = {"iterative_refinement_enable": True, "max_iter": 200}
@@ -32,6 +32,6 @@ def _solve(problem: cp.Problem, settings: dict[str, object]) -> str:
 def solve_clarabel(problem: cp.Problem) -> str:
     """Solve ``problem`` with Clarabel (fast settings, then defaults if needed); return the status."""
     status = _solve(problem, FAST_SETTINGS)
-    if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+    if status != cp.OPTIMAL:
         status = _solve(problem, ROBUST_SETTINGS)
     return status

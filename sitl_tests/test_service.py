@@ -82,7 +82,8 @@ def test_carrier_swerving_during_descent_aborts(fly) -> None:
     carrier-cut test)."""
     f = fly(proxy_args=["--swerve", "0.8,2.0"], config="[mission]\ngo_around_attempts = 0\n", timeout_s=60)
     r = f.report
-    assert f.proxy["swerved"] > 0 and f.proxy["trigger_near_s"] is not None
+    transitions = [m["to"] for m in r["mission"]]
+    assert f.proxy["swerved"] > 0 and f.proxy["trigger_near_s"] is not None, (transitions, r["failsafes"], r["events"][-12:])
     assert r["final_state"] == "holding", f.output[-3000:]
     assert "carrier_left_predicted_path" in f.failsafe_faults
     assert [m["to"] for m in r["mission"]][-2:] == ["ABORT", "HOLD"]

@@ -72,10 +72,10 @@ def test_replan_from_the_flown_state_warm_starts(paper_case: tuple[Scenario, Pla
     assert r2.init == "warm" and r2.phase == "approach"
     assert r2.plan.status == "converged"
     assert r2.scp.iterations <= r.scp.iterations  # no worse than the cold start
-    # by default a warm replan is capped, and a capped replan is still dynamically feasible
-    r3 = planner.plan(x_now, t_now, warm_start=p)
-    assert r3.scp.iterations <= 3 and r3.plan.usable
-    assert r3.scp.virtual_control_l1 <= sc.scp.eps_vc
+    # a warm replan capped below what it needs is still dynamically feasible when (55) holds
+    r3 = planner.plan(x_now, t_now, warm_start=p, max_iterations=2)
+    assert r3.scp.iterations <= 2
+    assert r3.plan.usable == (r3.scp.virtual_control_l1 <= sc.scp.eps_vc)
     assert np.allclose(r2.plan.state[0], x_now, atol=1e-7)
     assert np.linalg.norm(r2.plan.state[-1, 0:3] - sc.pad_position_m(t_now + r2.plan.t_f_s)) < 1e-4
 
@@ -93,8 +93,8 @@ def test_replan_in_the_descent_phase(paper_case: tuple[Scenario, Planner, PlanRe
 @pytest.mark.parametrize("name", ["paper-2", "paper-4"])
 def test_receding_horizon_replans_along_a_perturbed_flight(name: str) -> None:
     """What the service does: replan every 0.25 s from a noisy state near the plan, warm-started
-    from the last good plan. Every replan is usable, touchdown is not postponed (the t_f anchor),
-    and once past the entry node the planner stays in the descent variant."""
+    from the last good plan. Every replan is usable, touchdown is not postponed when the t_f
+    anchor is asked for, and once past the entry node the planner stays in the descent variant."""
     sc, planner, r = solved(name)
     p = r.plan
     rng = np.random.default_rng(7)
@@ -104,7 +104,7 @@ def test_receding_horizon_replans_along_a_perturbed_flight(name: str) -> None:
         x = p.sample(t).state.copy()
         x[0:3] += rng.normal(0.0, 0.02, 3)
         x[3:6] += rng.normal(0.0, 0.05, 3)
-        r2 = planner.plan(x, float(t), warm_start=prev, max_iterations=10)
+        r2 = planner.plan(x, float(t), warm_start=prev, max_iterations=10, tf_anchor_weight=1000.0)
         assert r2.plan.usable, (t, r2.plan.message)
         end = r2.plan.state[-1, 0:3]
         assert np.linalg.norm(end - sc.pad_position_m(t + r2.plan.t_f_s)) < 1e-3
