@@ -35,6 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mav_link.frames import ned_to_enu
 from mav_link.signing import load_key
 
 OFFBOARD_MAIN = 6
@@ -129,7 +130,8 @@ class Proxy:
             if (int(m.custom_mode) >> 16) & 0xFF == OFFBOARD_MAIN:
                 self.trigger_offboard = self.now()
         elif mtype == "LOCAL_POSITION_NED":
-            p = (float(m.y), float(m.x), -float(m.z))  # ENU
+            e, n, u = ned_to_enu([float(m.x), float(m.y), float(m.z)])
+            p = (float(e), float(n), float(u))
             if sysid == 1:
                 self.lander_pos = p
             elif sysid == 2:

@@ -83,7 +83,11 @@ def test_carrier_swerving_during_descent_aborts(fly) -> None:
     f = fly(proxy_args=["--swerve", "0.8,2.0"], config="[mission]\ngo_around_attempts = 0\n", timeout_s=60)
     r = f.report
     transitions = [m["to"] for m in r["mission"]]
-    assert f.proxy["swerved"] > 0 and f.proxy["trigger_near_s"] is not None, (transitions, r["failsafes"], r["events"][-12:])
+    assert f.proxy["swerved"] > 0 and f.proxy["trigger_near_s"] is not None, (
+        transitions,
+        r["failsafes"],
+        r["events"][-12:],
+    )
     assert r["final_state"] == "holding", f.output[-3000:]
     assert "carrier_left_predicted_path" in f.failsafe_faults
     assert [m["to"] for m in r["mission"]][-2:] == ["ABORT", "HOLD"]
