@@ -45,11 +45,12 @@ def closed_loop_figures(
     from mav_link.mock.vehicle import Disturbances
     from planning.planner import Planner
     from planning.scenario import load_scenario
+    from tracking.nmpc import NmpcConfig
 
     out = []
     for name in names:
         sc = load_scenario(name)
-        planner = Planner(planning_scenario(sc, 0.3))
+        planner = Planner(planning_scenario(sc, 0.3), start_rate_max_radps=NmpcConfig().max_rate_radps)
         planner.warm_up()
         dist = Disturbances.mild()
         if wind_mps is not None:

@@ -160,8 +160,11 @@ class LoopResult:
 
 
 def plan_unflyable(plan: Plan, params: QuadrotorParams, cfg: LoopConfig) -> str:
-    """Why ``plan`` should not be flown ('' when it may): body rates or tilt beyond the limits."""
-    rate = float(np.max(np.abs(plan.state[:, 10:13])))
+    """Why ``plan`` should not be flown ('' when it may): body rates or tilt beyond the limits.
+
+    Rates count from node 3: node 2 may carry the tracker's rate limit (the start transition from
+    a measured state, :class:`planning.planner.Planner` ``start_rate_max_radps``)."""
+    rate = float(np.max(np.abs(plan.state[2:, 10:13])))
     if rate > cfg.plan_max_rate_factor * params.body_rate_max_radps:
         return f"body rate {rate:.2f} rad/s"
     s2 = float(np.max(plan.state[:, 7] ** 2 + plan.state[:, 8] ** 2))
@@ -569,7 +572,9 @@ def simulate_scenario(
     params = scenario.params
     t0 = time.perf_counter()
     if planner is None:
-        planner = Planner(planning_scenario(scenario, planning_margin_n))
+        planner = Planner(
+            planning_scenario(scenario, planning_margin_n), start_rate_max_radps=ncfg.max_rate_radps
+        )
         planner.warm_up()
     setup_ms = (time.perf_counter() - t0) * 1e3
     t0 = time.perf_counter()

@@ -138,7 +138,10 @@ def run(args: argparse.Namespace) -> int:
                     from companion.closed_loop import planning_scenario
                     from planning.planner import Planner
 
-                    planner = Planner(planning_scenario(sc, cfg.limits.planning_margin_n))
+                    planner = Planner(
+                        planning_scenario(sc, cfg.limits.planning_margin_n),
+                        start_rate_max_radps=cfg.limits.max_rate_radps,
+                    )
                     planner.warm_up()
                 assert v.pos_enu_m is not None and v.vel_enu_mps is not None
                 assert v.q_enu_flu_wxyz is not None and v.rates_flu_radps is not None

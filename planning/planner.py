@@ -63,9 +63,14 @@ class PlanResult:
 class Planner:
     """LC + SCP for one scenario shape (vehicle, nodes, constraints), reusable across replans."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, *, start_rate_max_radps: float | None = None) -> None:
+        """``start_rate_max_radps``: the body-rate bound at node 2 of every plan (see
+        :meth:`planning.scp.ScpProblem.iterate`): a service or simulation that plans from measured
+        states passes its tracker's rate limit; None keeps the scenario's bound on every node (the
+        paper's problem, used for plans from the scenario's start)."""
         t0 = time.perf_counter()
         self.scenario = scenario
+        self.start_rate_max_radps = start_rate_max_radps
         self.lc = LosslessProblem(scenario)
         self.scp = ScpProblem(scenario)
         self.scp_descent = ScpProblem(scenario, descent=True)
@@ -103,6 +108,7 @@ class Planner:
         warm_start: Plan | None = None,
         max_iterations: int | None = None,
         tf_anchor_weight: float = TF_ANCHOR_DEFAULT,
+        cold_fallback: bool = True,
     ) -> PlanResult:
         """Plan from ``start_state`` (13,) at ``t_now_s`` (scenario clock).
 
@@ -110,7 +116,8 @@ class Planner:
         ``warm_start`` is the previous plan: shifted to ``t_now_s`` it becomes the SCP reference
         (no LC solve, at most ``WARM_MAX_ITERATIONS`` iterations unless ``max_iterations`` is given;
         ``tf_anchor_weight > 0`` penalizes moving the touchdown time), and once past its entry node
-        the descent variant is used.
+        the descent variant is used. When a warm approach replan is not usable and ``cold_fallback``,
+        the plan is made again as a cold one from ``start_state`` (``PlanResult.init`` says so).
         """
         t_start = time.perf_counter()
         sc = self.scenario
@@ -125,6 +132,7 @@ class Planner:
                 t_start,
             )
         car: CarrierMotion = ShiftedCarrier(sc.carrier if carrier is None else carrier, t_now_s)
+        warm_failed = False
         if warm_start is not None and warm_start.usable:
             ref, phase = self._shifted_reference(warm_start, x0, t_now_s)
             if ref is not None:
@@ -135,8 +143,17 @@ class Planner:
                     car,
                     WARM_MAX_ITERATIONS if max_iterations is None else max_iterations,
                     tf_anchor=(ref.t_f_s, tf_anchor_weight) if tf_anchor_weight > 0 else None,
+                    start_rate_max_radps=self.start_rate_max_radps,
                 )
-                return self._result(res, ref, t_now_s, None, "warm", None, phase, t_start)
+                out = self._result(res, ref, t_now_s, None, "warm", None, phase, t_start)
+                if out.plan.usable or not cold_fallback or phase == "descent":
+                    return out  # (no cold fallback inside the cone: it would climb back to the ball)
+                warm_failed = True
+                # The shifted plan can be a reference the SCP cannot leave: from a state far off it
+                # (a gust, a late plan) it stalls at a fixed point whose virtual control on the
+                # first interval never vanishes, or diverges. A cold plan from the same state
+                # (LC guess, searched time of flight) converged on all 21 such replans dumped
+                # by the service (measured); it costs one more solve, ~150 ms.
         t_l, t_f, ft = self._times(x0, car, at_scenario_start=(t_now_s == 0.0))
         if not math.isfinite(t_f):
             return self._failed(x0, t_now_s, "infeasible", "no feasible time of flight (LC)", t_start)
@@ -157,8 +174,11 @@ class Planner:
                 ref = init_straight(sc, x0, tl_k, tf_k, car)
             else:
                 ref = init_zero(sc, tl_k, tf_k)
-            res = self.scp.iterate(ref, x0, car, max_iterations)
-            out = self._result(res, ref, t_now_s, lc_plan, init, ft, "approach", t_start)
+            res = self.scp.iterate(
+                ref, x0, car, max_iterations, start_rate_max_radps=self.start_rate_max_radps
+            )
+            how = f"{init} after a failed warm start" if warm_failed else init
+            out = self._result(res, ref, t_now_s, lc_plan, how, ft, "approach", t_start)
             if out.plan.usable or k == len(stretches) - 1:
                 return out
         raise AssertionError("unreachable")

@@ -105,6 +105,8 @@ class ScpProblem:
         self.S = cp.Parameter((k, NX), name="S")
         self.C = cp.Parameter((k, NX), name="C")
         self.x0 = cp.Parameter(NX, name="x0")
+        # body-rate bound (53f) on nodes 2..N; node 2 may get the vehicle's own limit (``iterate``)
+        self.rate_max = cp.Parameter((n - 1, 3), nonneg=True, name="rate_max")
         self.Xref = cp.Parameter((n, NX), name="Xref")
         self.T1ref = cp.Parameter(name="T1ref")
         self.TFref = cp.Parameter(name="TFref")
@@ -155,7 +157,7 @@ class ScpProblem:
             prm.rotor_thrust_min_n <= U,
             prm.rotor_thrust_max_n >= U,
             # state bounds from node 2 on: a measured start state may already violate them
-            cp.abs(X[1:, 10:13]) <= prm.body_rate_max_radps,
+            cp.abs(X[1:, 10:13]) <= self.rate_max,
             cp.norm(X[1:, 3:6], axis=1) <= sc.max_speed_mps,
             T1 >= _T_MIN_S,
             T2 >= _T_MIN_S,
@@ -165,7 +167,11 @@ class ScpProblem:
         if not descent:
             cons.append(cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam))
         if sc.terminal_attitude == "level":
-            cons.append(X[n - 1, 6:10] == np.array([1.0, 0.0, 0.0, 0.0]))
+            # level with zero heading: the vector part vanishes. The scalar part is left free: the
+            # quaternion's norm is not a constraint of the convex subproblem and drifts by 1e-4 to
+            # 4e-3 along a plan, so pinning q_w = 1 left that drift as virtual control on q_w at
+            # the last intervals, just above (55) (measured on replans dumped by the service).
+            cons.append(X[n - 1, 7:10] == 0)
         d = X[c0 : n - 1, 0:3] - self.P0 - cp.multiply(self.Va, T1) - cp.multiply(self.Vb, T2)
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
         # Virtual buffers on the linearized NFZ (as virtual control is to the dynamics): a poor
@@ -298,14 +304,27 @@ class ScpProblem:
         carrier: CarrierMotion | None = None,
         max_iterations: int | None = None,
         tf_anchor: tuple[float, float] | None = None,
+        start_rate_max_radps: float | None = None,
     ) -> ScpResult:
         """Run Algorithm 1's SCP loop from ``init``; returns the last iterate, never raises.
 
         ``tf_anchor = (t_f, weight)`` adds ``weight |t_f - t_f,anchor|`` to the cost: replans keep
         the touchdown time they inherited unless moving it pays (the paper's objective alone is not
         time-consistent, so receding-horizon replans would otherwise keep postponing touchdown).
+
+        ``start_rate_max_radps`` bounds the body rates at node 2 (the end of the first interval)
+        instead of the plan's ``body_rate_max_radps`` when larger: a measured start state comes from
+        a vehicle whose attitude loop is not held to the plan's (gentle) bound, and from such a state
+        the plan's bound can be unreachable within one interval. Then the SCP converges to a fixed
+        point whose virtual control on the attitude of interval 1 never vanishes (measured on
+        replans dumped by the service: 3 of 3 failed that way, all 3 converge with node 2 relaxed).
         """
         sc = self.scenario
+        rate = sc.params.body_rate_max_radps
+        rm = np.full((self.n - 1, 3), rate)
+        if start_rate_max_radps is not None:
+            rm[0] = max(rate, float(start_rate_max_radps))
+        self.rate_max.value = rm
         self.w_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[1])
         self.tf_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[0])
         car = sc.carrier if carrier is None else carrier

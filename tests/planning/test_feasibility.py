@@ -77,8 +77,11 @@ def test_constraints_hold_at_nodes(paper_case: tuple[Scenario, Planner, PlanResu
     assert np.linalg.norm(x[-1, 0:3] - sc.pad_position_m(t[-1])) < 1e-4
     assert np.linalg.norm(x[-1, 3:6] - sc.pad_velocity_mps(t[-1])) < 1e-4
     assert np.abs(x[-1, 10:13]).max() < 1e-6
-    if sc.terminal_attitude == "level":
-        assert np.allclose(x[-1, 6:10], [1, 0, 0, 0], atol=1e-6)
+    if sc.terminal_attitude == "level":  # level, zero heading: the attitude q/|q| is the identity
+        assert np.allclose(x[-1, 6:10] / np.linalg.norm(x[-1, 6:10]), [1, 0, 0, 0], atol=1e-6)
+    # the quaternion's norm is not constrained by the convex subproblem: it stays near 1 only
+    # because the dynamics preserve it
+    assert np.abs(np.linalg.norm(x[:, 6:10], axis=1) - 1.0).max() < 1e-3
     # NFZ on phase-1 nodes 2..l (the true ellipsoid, not its linearisation: Theorem 2)
     for z in sc.nfz:
         h = np.asarray(z.h_diag)
