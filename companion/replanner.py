@@ -61,7 +61,9 @@ class _Fatal:
     message: str
 
 
-def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fail_after: int) -> None:
+def _worker_main(
+    req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, start_rate_radps: float, fail_after: int
+) -> None:
     """Worker process entry point (module-level so that spawn can import it)."""
     with contextlib.suppress(OSError, AttributeError):
         os.nice(5)
@@ -77,13 +79,16 @@ def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fa
         from planning.scenario import load_scenario
 
         t0 = time.perf_counter()
-        planner = Planner(planning_scenario(load_scenario(scenario_name), margin_n))
+        planner = Planner(
+            planning_scenario(load_scenario(scenario_name), margin_n), start_rate_max_radps=start_rate_radps
+        )
         setup_ms = (time.perf_counter() - t0) * 1e3
         warm_ms = planner.warm_up()
     except Exception as exc:  # reported, the service decides (no landing without a planner)
         rep_q.put(_Fatal(f"{type(exc).__name__}: {exc}"))
         return
     rep_q.put(_Ready(setup_ms, warm_ms))
+    dump_dir = os.environ.get("AVC_LANDER_DUMP_FAILED_PLANS")
     served = 0
     while True:
         try:
@@ -110,6 +115,8 @@ def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fa
             plan = res.plan
             ok = bool(plan.usable) and bool(np.all(np.isfinite(plan.state)))
             ms = (time.perf_counter() - t0) * 1e3
+            if not ok and dump_dir:
+                _dump(dump_dir, scenario_name, margin_n, req, plan.message)
             rep_q.put(
                 PlanReply(req.seq, ok, plan if ok else None, str(plan.status), plan.message, ms, res.phase)
             )
@@ -118,16 +125,34 @@ def _worker_main(req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, fa
             rep_q.put(PlanReply(req.seq, False, None, "error", f"{type(exc).__name__}: {exc}", ms, ""))
 
 
+def _dump(dump_dir: str, scenario_name: str, margin_n: float, req: PlanRequest, message: str) -> None:
+    """Keep a failed request for offline study (``AVC_LANDER_DUMP_FAILED_PLANS=DIR``)."""
+    import pickle
+    from pathlib import Path
+
+    with contextlib.suppress(OSError):
+        d = Path(dump_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        name = f"failed-{os.getpid()}-{req.seq:05d}.pkl"
+        with open(d / name, "wb") as fh:
+            pickle.dump(
+                {"scenario": scenario_name, "margin_n": margin_n, "request": req, "message": message}, fh
+            )
+
+
 class Replanner:
     """Parent-side handle of the worker. Non-blocking: :meth:`submit` and :meth:`poll` never wait."""
 
-    def __init__(self, scenario_name: str, planning_margin_n: float, fail_after: int = -1) -> None:
+    def __init__(
+        self, scenario_name: str, planning_margin_n: float, start_rate_max_radps: float, fail_after: int = -1
+    ) -> None:
+        """``start_rate_max_radps``: the tracker's body-rate limit, the plans' bound at node 2."""
         import multiprocessing as mp
 
         self._ctx = mp.get_context("spawn")
         self._req: Any = self._ctx.Queue()
         self._rep: Any = self._ctx.Queue()
-        self._args = (scenario_name, float(planning_margin_n), int(fail_after))
+        self._args = (scenario_name, float(planning_margin_n), float(start_rate_max_radps), int(fail_after))
         self._proc: Any = None
         self.ready = False
         self.fatal: str | None = None

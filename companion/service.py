@@ -132,14 +132,19 @@ def terminal_descent_plan(
     mean_descent_mps: float = 0.5,
     duration_s: float | None = None,
     rel_a0: FloatArray | None = None,
+    rotor_margin_n: float = 0.0,
 ) -> Plan:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
     arriving at ``touchdown_speed_mps`` downward with zero relative horizontal velocity. Absolute
     state = predicted pad + relative; attitude along the needed specific force; rotor thrusts from
     it. The duration is the shortest (but at least height / ``mean_descent_mps``) that keeps the
-    feet above the pad and the relative acceleration below ``max_accel_mps2``; ``duration_s``
-    fixes it (a refresh toward the same touchdown time with a newer carrier prediction)."""
+    feet above the pad, the relative acceleration below ``max_accel_mps2`` and the collective
+    thrust within the rotor bounds ``rotor_margin_n`` inside the vehicle's (a quadrotor sinks at
+    most at ``g - 4 T_min / m``: the paper's vehicle with the 0.3 N margin only at 0.7 m/s^2, and a
+    quintic that asked for more left the vehicle behind its reference, then touching down at
+    0.6-0.7 m/s, measured on paper-2); ``duration_s`` fixes it (a refresh toward the same touchdown
+    time with a newer carrier prediction)."""
     from planning.model import quat_from_z_axis
 
     n = 41
@@ -148,6 +153,9 @@ def terminal_descent_plan(
     h0 = max(float(rel_p0[2]), 0.05)
     vz0 = float(rel_v0[2])
     t_min = max(0.4, float(rel_p0[2]) / mean_descent_mps)
+    g_vec = np.array([0.0, 0.0, g])
+    f_min = 4.0 * (params.rotor_thrust_min_n + rotor_margin_n) / params.mass_kg
+    f_max = 4.0 * (params.rotor_thrust_max_n - rotor_margin_n) / params.mass_kg
     # coming in fast: start braking at once (the deceleration that stops the sink within the height)
     a0 = min(vz0 * vz0 / (2.0 * h0), max_accel_mps2) if vz0 < 0 else 0.0
     acc0 = np.array([0.0, 0.0, a0]) if rel_a0 is None else np.asarray(rel_a0, dtype=float)
@@ -164,7 +172,10 @@ def terminal_descent_plan(
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
-        viol = 10.0 * undershoot + over_acc
+        f_abs = np.array([carrier.acceleration_mps2(t0_s + tk) for tk in t]) + prof[2] + g_vec
+        thrust_per_mass = np.linalg.norm(f_abs, axis=1)  # collective thrust / mass (m/s^2)
+        over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
+        viol = 10.0 * undershoot + over_acc + over_thrust
         if best is None or viol < best[0] - 1e-9:
             best = (viol, float(T), (t, prof))
         if viol == 0.0:
@@ -226,7 +237,12 @@ class GuidanceService:
         self.scenario = load_scenario(cfg.scenario)
         self.params: QuadrotorParams = self.scenario.params
         self.pad_offset = np.asarray(self.scenario.pad_offset_m, dtype=float)
-        self.replanner = Replanner(cfg.scenario, cfg.limits.planning_margin_n, cfg.faults.planner_fail_after)
+        self.replanner = Replanner(
+            cfg.scenario,
+            cfg.limits.planning_margin_n,
+            cfg.limits.max_rate_radps,
+            cfg.faults.planner_fail_after,
+        )
         self.replanner.start()  # builds while we set up the rest
         self.tracker = NmpcTracker(
             self.params,
@@ -639,6 +655,7 @@ class GuidanceService:
                 now,
                 yaw_of(x[6:10]),
                 touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
+                rotor_margin_n=cfg.limits.planning_margin_n,
             )
             self.landing_carrier = pred
             self._terminal_refresh_s = now
@@ -969,6 +986,7 @@ class GuidanceService:
             touchdown_speed_mps=self.cfg.mission.terminal_touchdown_speed_mps,
             duration_s=t_rem,
             rel_a0=acc_abs - pred.acceleration_mps2(now),
+            rotor_margin_n=self.cfg.limits.planning_margin_n,
         )
         self.landing_carrier = pred
         self._terminal_refresh_s = now

@@ -61,3 +61,20 @@ def test_go_around_climbs_rest_to_rest() -> None:
     assert np.all(pl.rotor_thrust_n >= P.rotor_thrust_min_n) and np.all(
         pl.rotor_thrust_n <= P.rotor_thrust_max_n
     )
+
+
+@pytest.mark.parametrize("rel_v", [(0.0, 0.0, 0.8), (0.3, 0.0, -0.2), (0.0, 0.0, -1.5)])
+def test_terminal_descent_needs_no_thrust_beyond_the_rotor_bounds(rel_v: tuple) -> None:
+    """Rising into the cone (the paper-2 approach from below) the sink must not ask for less thrust
+    than the rotors give: the needed collective thrust m |a + g| (finite differences of the plan's
+    velocity) stays within 4 (T_min + margin) .. 4 (T_max - margin)."""
+    margin = 0.3
+    static = CarrierPrediction(0.0, (1.0, 0.0, 0.5), (0.0, 0.0, 0.0))
+    pl = terminal_descent_plan(
+        P, np.array([0.05, 0.0, 0.85]), np.array(rel_v), static, np.zeros(3), 0.0, 0.0, rotor_margin_n=margin
+    )
+    acc = np.diff(pl.state[:, 3:6], axis=0) / np.diff(pl.t_s)[:, None]
+    need = P.mass_kg * np.linalg.norm(acc + np.array([0.0, 0.0, P.gravity_mps2]), axis=1)
+    lo, hi = 4 * (P.rotor_thrust_min_n + margin), 4 * (P.rotor_thrust_max_n - margin)
+    assert need.min() >= lo - 0.1 and need.max() <= hi + 0.1, (need.min(), need.max(), pl.t_f_s)
+    np.testing.assert_allclose(pl.state[-1, 0:3], [1.0, 0.0, 0.5], atol=1e-9)
