@@ -91,6 +91,8 @@ def one_run(scenario: str, seed: int, workdir: Path) -> dict:
         "latency_ms": rep["latency_ms"],
         "setpoint_rate_hz": rep["setpoint_rate_hz"],
         "replan_rate_hz": rep["replan_rate_hz"],
+        "replan_active_s": rep["replan_active_s"],
+        "terminal_reaim_hz": rep["terminal_reaim_hz"],
         "replans": rep["replans"],
         "replan_ms": rep["replan_ms"],
         "nmpc_ms": rep["nmpc_ms"],
@@ -122,7 +124,12 @@ def main() -> int:
             ("final state", r["final_state"], "landed"),
             ("telemetry -> setpoint latency p50 / p99 ms", f"{lat['p50']:.1f} / {lat['p99']:.1f}", "-"),
             ("setpoint rate Hz (on the wire)", f"{r['setpoint_rate_hz']:.1f}", ">= 50"),
-            ("replan rate Hz (usable plans while landing)", f"{(r['replan_rate_hz'] or 0):.1f}", ">= 5 (10)"),
+            (
+                "SCP replan rate Hz (usable, while it runs)",
+                f"{(r['replan_rate_hz'] or 0):.1f} over {r['replan_active_s']:.1f} s",
+                ">= 5 (10)",
+            ),
+            ("terminal descent re-aim rate Hz", f"{(r['terminal_reaim_hz'] or 0):.1f}", "-"),
             (
                 "replan compute p50 / p99 ms",
                 f"{r['replan_ms']['p50']:.0f} / {r['replan_ms']['p99']:.0f}",

@@ -908,9 +908,15 @@ class GuidanceService:
         period = 1.0 / cfg.rates.replan_hz
         announced = False
         started = time.monotonic()
+        last = time.monotonic()
         while True:
             await asyncio.sleep(0.005)
             now = time.monotonic()
+            if self.mission.state in LANDING and not self._terminal:
+                self.rec.replan_active_s += now - last
+            elif self.mission.state in LANDING:
+                self.rec.terminal_time_s += now - last
+            last = now
             rep = self.replanner.poll()
             if self.replanner.ready and not announced:
                 announced = True
@@ -969,7 +975,7 @@ class GuidanceService:
         if tp is None:
             return
         t_rem = tp.t0_s + tp.t_f_s - now
-        if now - self._terminal_refresh_s < 0.25 or t_rem < 0.6:
+        if now - self._terminal_refresh_s < 0.25 or t_rem < 0.6:  # 2.7 ms each, in the control tick
             return
         tr = now - tp.t0_s
         s0, s1 = tp.sample(tr - 0.01).state, tp.sample(tr + 0.01).state
@@ -990,6 +996,7 @@ class GuidanceService:
         )
         self.landing_carrier = pred
         self._terminal_refresh_s = now
+        self.rec.terminal_reaims += 1
 
     def _committed(self, now: float, rel_p: FloatArray | None) -> bool:
         """In the last part of the descent (plan ends within ``commit_s`` or the feet are within

@@ -117,6 +117,9 @@ class FlightRecord:
     replans_failed: int = 0
     replans_late: int = 0
     landing_time_s: float = 0.0
+    replan_active_s: float = 0.0  # time the SCP replanner was running (landing, before the terminal descent)
+    terminal_reaims: int = 0
+    terminal_time_s: float = 0.0
     max_tilt_deg: float = 0.0
     thrust_violation_n: float = 0.0
     touchdown_error_m: float = math.nan
@@ -154,7 +157,13 @@ def report_dict(
         "replans_failed": rec.replans_failed,
         "replans_late": rec.replans_late,
         "replan_ms": {"p50": pct(rec.replan_ms, 50), "p99": pct(rec.replan_ms, 99)},
-        "replan_rate_hz": rec.replans_ok / rec.landing_time_s if rec.landing_time_s > 0 else None,
+        # SCP replans per second while the replanner runs; the terminal descent (closed-form,
+        # re-aimed at the newest carrier prediction) is counted on its own
+        "replan_rate_hz": rec.replans_ok / rec.replan_active_s if rec.replan_active_s > 0 else None,
+        "replan_active_s": rec.replan_active_s,
+        "replan_rate_landing_hz": rec.replans_ok / rec.landing_time_s if rec.landing_time_s > 0 else None,
+        "terminal_reaims": rec.terminal_reaims,
+        "terminal_reaim_hz": rec.terminal_reaims / rec.terminal_time_s if rec.terminal_time_s > 0 else None,
         "max_tilt_deg": rec.max_tilt_deg,
         "rotor_thrust_violation_n": rec.thrust_violation_n,
         "events": list(rec.events),

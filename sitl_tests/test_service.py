@@ -44,6 +44,21 @@ def test_paper1_static_carrier_lands(fly) -> None:
     _landed_well(fly("paper-1"))
 
 
+def test_paper2_start_below_the_carrier_lands(fly) -> None:
+    """Table II: the vehicle starts 2.2 m below the pad, so it must climb around the NFZ and then
+    sink onto the pad (the terminal descent's sink is limited by the rotors' minimum thrust)."""
+    f = fly("paper-2")
+    _landed_well(f)
+    assert f.report["failsafes"] == []
+
+
+def test_paper3_real_flight_vehicle_lands(fly) -> None:
+    """Table III: the real-flight vehicle, the static carrier 1.2 m above the start."""
+    f = fly("paper-3")
+    _landed_well(f)
+    assert f.report["failsafes"] == []
+
+
 def test_vehicle_telemetry_cut_half_a_second_holds(fly) -> None:
     f = fly(proxy_args=["--cut-vehicle", "0.6,0.5"], timeout_s=40)
     r = f.report
