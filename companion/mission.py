@@ -14,7 +14,8 @@ The service calls :meth:`Mission.step` once per control tick with an :class:`Obs
 measured: ages, modes, relative state, watchdog results) and executes the returned actions; what to
 stream (:attr:`Mission.stream`) follows from the state. Engagement: with ``auto_start`` the mission
 asks to arm and to switch to OFFBOARD once the setpoint stream has run long enough; without it, it
-streams a hold-here setpoint while armed and airborne and starts when PX4 reports OFFBOARD.
+streams a hold-here setpoint while armed and airborne and starts when PX4 switches to OFFBOARD
+(a switch seen by this process: PX4 already in OFFBOARD at start-up does not engage).
 """
 
 from __future__ import annotations
@@ -131,6 +132,13 @@ class Failsafe:
 
 
 @dataclass(frozen=True)
+class Notice:
+    """Something the operator should read (an event in the report), no change of state."""
+
+    text: str
+
+
+@dataclass(frozen=True)
 class Transition:
     old: State
     new: State
@@ -146,6 +154,7 @@ Action = (
     | StartGoAround
     | Failsafe
     | Transition
+    | Notice
 )
 
 
@@ -175,6 +184,10 @@ class Mission:
     _cmd_tries: dict[str, int] = field(default_factory=dict)
     _ready_stream_since: float | None = None
     _reached_target_s: float | None = None
+    # PX4 seen outside OFFBOARD since start-up: without auto_start only a switch *into* OFFBOARD
+    # engages (a service restarted while PX4 is still in OFFBOARD must not take over by itself)
+    _seen_outside_offboard: bool = False
+    _told_already_offboard: bool = False
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -244,6 +257,8 @@ class Mission:
         c = self.config
         if s in (State.LANDED, State.PILOT, State.DISARMED):
             return out
+        if obs.vehicle_fresh and not obs.offboard:
+            self._seen_outside_offboard = True
         if s == State.OFF_PAD:
             if obs.vehicle_fresh and obs.armed and obs.on_ground:
                 self._command("disarm", RequestDisarm(), t, out)
@@ -352,6 +367,16 @@ class Mission:
         if self._ready_stream_since is None:
             self._ready_stream_since = t
         engage_ok = obs.planner_ready and obs.armed and obs.in_air
+        if obs.offboard and engage_ok and not (c.auto_start or self._seen_outside_offboard):
+            if not self._told_already_offboard:
+                self._told_already_offboard = True
+                out.append(
+                    Notice(
+                        "PX4 was already in OFFBOARD when the service started: not engaging; "
+                        "switch PX4 out of OFFBOARD and back to start the landing"
+                    )
+                )
+            return
         if obs.offboard and engage_ok:
             self._go(State.APPROACH, t, "OFFBOARD: landing starts", out)
             out.append(StartLanding())

@@ -43,6 +43,7 @@ from companion.mission import (
     Failsafe,
     Mission,
     MissionSettings,
+    Notice,
     Observation,
     RequestArm,
     RequestDisarm,
@@ -722,6 +723,8 @@ class GuidanceService:
             self.replan_watch.reset()
             if x is not None:
                 self._start_go_around(now, x, pred)
+        elif isinstance(act, Notice):
+            self._event(act.text)
         elif isinstance(act, RequestArm):
             self._spawn_command("arm")
         elif isinstance(act, RequestOffboard):

@@ -8,6 +8,7 @@ from companion.mission import (
     Failsafe,
     Mission,
     MissionSettings,
+    Notice,
     Observation,
     RequestArm,
     RequestDisarm,
@@ -284,3 +285,29 @@ def test_a_reported_crash_is_never_a_landing() -> None:
     assert m.state == State.TOUCHDOWN
     m.step(replace(BASE, t_s=3.1, offboard=True, on_ground=True, on_pad=True, armed=False, crashed=True))
     assert m.state == State.DISARMED and m.final_state_name == "aborted"
+
+
+def test_already_in_offboard_at_start_up_does_not_engage_without_auto_start() -> None:
+    """A service (re)started while PX4 is still in OFFBOARD (another controller, or a restart
+    faster than PX4's offboard-loss timeout) waits for the pilot to select OFFBOARD: out, then in."""
+    m = Mission(MissionSettings(auto_start=False))
+    m.step(replace(BASE, t_s=0.0, offboard=True, carrier_ready=False))
+    acts = []
+    for t in (0.1, 0.5, 3.0, 10.0):
+        acts += m.step(replace(BASE, t_s=t, offboard=True))
+        assert m.state == State.READY
+    notices = [a for a in acts if isinstance(a, Notice)]
+    assert len(notices) == 1 and "already in OFFBOARD" in notices[0].text  # said once
+    assert StartLanding not in kinds(acts)
+    m.step(replace(BASE, t_s=11.0, offboard=False))
+    assert m.state == State.READY
+    acts = m.step(replace(BASE, t_s=12.0, offboard=True))
+    assert m.state == State.APPROACH and StartLanding in kinds(acts)
+
+
+def test_auto_start_engages_on_an_offboard_it_finds() -> None:
+    m = Mission(MissionSettings(auto_start=True))
+    m.step(replace(BASE, t_s=0.0, offboard=True, carrier_ready=False))
+    m.step(replace(BASE, t_s=0.1, offboard=True))
+    m.step(replace(BASE, t_s=0.2, offboard=True))
+    assert m.state == State.APPROACH
