@@ -463,8 +463,15 @@ def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = 
     return f"nmpc compiled ({'built' if built else 'cached'} {lib.name})"
 
 
-def planning_scenario(scenario: Any, margin_n: float) -> Any:
-    """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor.
+LANDING_SPEED_MPS = 1.5  # default bound on the plans' speed relative to the carrier in the cone
+
+
+def planning_scenario(
+    scenario: Any, margin_n: float, landing_speed_mps: float | None = LANDING_SPEED_MPS
+) -> Any:
+    """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor, and
+    the speed relative to the carrier on the cone nodes bounded by ``landing_speed_mps`` (unless the
+    scenario sets its own ``limits.max_landing_speed_mps``).
 
     Why: PX4's mixer with airmode off cannot raise the thrust to make room for attitude torques, so
     a plan that sits on ``T_min`` (the paper's objective drives rotors there) leaves the vehicle
@@ -483,6 +490,9 @@ def planning_scenario(scenario: Any, margin_n: float) -> Any:
         params=params,
         lc_thrust_min_n=max(scenario.lc_thrust_min_n, 4.0 * params.rotor_thrust_min_n),
         lc_thrust_max_n=min(scenario.lc_thrust_max_n, 4.0 * params.rotor_thrust_max_n),
+        max_landing_speed_mps=scenario.max_landing_speed_mps
+        if scenario.max_landing_speed_mps is not None
+        else landing_speed_mps,
     )
 
 

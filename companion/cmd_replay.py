@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
                     from planning.planner import Planner
 
                     planner = Planner(
-                        planning_scenario(sc, cfg.limits.planning_margin_n),
+                        planning_scenario(sc, cfg.limits.planning_margin_n, cfg.limits.landing_speed_mps),
                         start_rate_max_radps=cfg.limits.max_rate_radps,
                     )
                     planner.warm_up()

@@ -65,6 +65,7 @@ class LimitsConfig:
     max_tilt_deg: float = 35.0
     max_rate_radps: float = 3.0
     planning_margin_n: float = 0.3
+    landing_speed_mps: float = 1.5  # plans' speed relative to the carrier inside the landing cone
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,9 @@ class MissionConfig:
     replan_min_remaining_s: float = 0.6
     terminal_height_m: float = 1.3  # below this above the pad (in the cone): terminal descent relative to it
     terminal_touchdown_speed_mps: float = 0.15
+    # the terminal descent is refused (ABORT -> go-around) when its best duration still breaks the
+    # pad clearance, acceleration or rotor-thrust limits by more than this (10 x m + m/s^2)
+    terminal_violation_max: float = 0.5
     commit_s: float = 1.0  # descent this close to the planned touchdown: replan faults do not abort
     commit_height_m: float = 0.3
     hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end
@@ -155,8 +159,10 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("limits", "max_tilt_deg"): (lambda v: 5.0 <= v <= 60.0, "must be in [5, 60]"),
     ("limits", "max_rate_radps"): (lambda v: 0.1 <= v <= 10.0, "must be in [0.1, 10]"),
     ("limits", "planning_margin_n"): (lambda v: 0.0 <= v <= 2.0, "must be in [0, 2]"),
+    ("limits", "landing_speed_mps"): (lambda v: 0.2 <= v <= 10.0, "must be in [0.2, 10]"),
     ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
     ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
+    ("mission", "terminal_violation_max"): (lambda v: v >= 0.0, "must be >= 0"),
     ("faults", "planner_fail_after"): (lambda v: v >= -1, "must be >= -1 (-1 = off)"),
 }
 _POSITIVE_SECTIONS = ("timeouts", "mission")  # every float there must be > 0 (unless ruled above)

@@ -296,9 +296,10 @@ class Mission:
                 if f in obs.faults:
                     self._abort(f, t, out)
                     return out
-            if s == State.DESCEND and Fault.CARRIER_DEVIATION in obs.faults:
-                self._abort(Fault.CARRIER_DEVIATION, t, out)
-                return out
+            for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE):
+                if s == State.DESCEND and f in obs.faults:
+                    self._abort(f, t, out)
+                    return out
             if s == State.APPROACH and not obs.has_landing_plan and t - self.entered_s > c.first_plan_s:
                 self._abort(Fault.FIRST_PLAN_TIMEOUT, t, out)
                 return out

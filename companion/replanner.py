@@ -62,7 +62,13 @@ class _Fatal:
 
 
 def _worker_main(
-    req_q: Any, rep_q: Any, scenario_name: str, margin_n: float, start_rate_radps: float, fail_after: int
+    req_q: Any,
+    rep_q: Any,
+    scenario_name: str,
+    margin_n: float,
+    start_rate_radps: float,
+    landing_speed_mps: float,
+    fail_after: int,
 ) -> None:
     """Worker process entry point (module-level so that spawn can import it)."""
     with contextlib.suppress(OSError, AttributeError):
@@ -80,7 +86,8 @@ def _worker_main(
 
         t0 = time.perf_counter()
         planner = Planner(
-            planning_scenario(load_scenario(scenario_name), margin_n), start_rate_max_radps=start_rate_radps
+            planning_scenario(load_scenario(scenario_name), margin_n, landing_speed_mps),
+            start_rate_max_radps=start_rate_radps,
         )
         setup_ms = (time.perf_counter() - t0) * 1e3
         warm_ms = planner.warm_up()
@@ -144,15 +151,27 @@ class Replanner:
     """Parent-side handle of the worker. Non-blocking: :meth:`submit` and :meth:`poll` never wait."""
 
     def __init__(
-        self, scenario_name: str, planning_margin_n: float, start_rate_max_radps: float, fail_after: int = -1
+        self,
+        scenario_name: str,
+        planning_margin_n: float,
+        start_rate_max_radps: float,
+        landing_speed_mps: float,
+        fail_after: int = -1,
     ) -> None:
-        """``start_rate_max_radps``: the tracker's body-rate limit, the plans' bound at node 2."""
+        """``start_rate_max_radps``: the tracker's body-rate limit, the plans' bound at node 2;
+        ``landing_speed_mps``: the plans' speed bound relative to the carrier in the cone."""
         import multiprocessing as mp
 
         self._ctx = mp.get_context("spawn")
         self._req: Any = self._ctx.Queue()
         self._rep: Any = self._ctx.Queue()
-        self._args = (scenario_name, float(planning_margin_n), float(start_rate_max_radps), int(fail_after))
+        self._args = (
+            scenario_name,
+            float(planning_margin_n),
+            float(start_rate_max_radps),
+            float(landing_speed_mps),
+            int(fail_after),
+        )
         self._proc: Any = None
         self.ready = False
         self.fatal: str | None = None

@@ -36,6 +36,7 @@ class Fault(Enum):
     REPLAN_FAILURES = "replans_failed"
     FIRST_PLAN_TIMEOUT = "no_first_plan"
     PILOT_OVERRIDE = "left_offboard"
+    DESCENT_UNSAFE = "descent_too_fast"
 
 
 @dataclass(frozen=True)

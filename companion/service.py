@@ -134,7 +134,7 @@ def terminal_descent_plan(
     duration_s: float | None = None,
     rel_a0: FloatArray | None = None,
     rotor_margin_n: float = 0.0,
-) -> Plan:
+) -> tuple[Plan, float]:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
     arriving at ``touchdown_speed_mps`` downward with zero relative horizontal velocity. Absolute
@@ -145,7 +145,9 @@ def terminal_descent_plan(
     most at ``g - 4 T_min / m``: the paper's vehicle with the 0.3 N margin only at 0.7 m/s^2, and a
     quintic that asked for more left the vehicle behind its reference, then touching down at
     0.6-0.7 m/s, measured on paper-2); ``duration_s`` fixes it (a refresh toward the same touchdown
-    time with a newer carrier prediction)."""
+    time with a newer carrier prediction). Returns the plan and how far the best duration still
+    breaks those limits (0 when it keeps them: 10 x undershoot in m + excess acceleration and
+    thrust per mass in m/s^2): coming in too fast, no quintic can be flown."""
     from planning.model import quat_from_z_axis
 
     n = 41
@@ -196,7 +198,8 @@ def terminal_descent_plan(
         x[k, 6:10] = quat_from_z_axis(f, yaw_rad)
         thrust = params.mass_kg * float(np.linalg.norm(f))
         u[k, :] = np.clip(thrust / 4.0, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
-    return Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
+    plan = Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
+    return plan, best[0]
 
 
 class GuidanceService:
@@ -242,6 +245,7 @@ class GuidanceService:
             cfg.scenario,
             cfg.limits.planning_margin_n,
             cfg.limits.max_rate_radps,
+            cfg.limits.landing_speed_mps,
             cfg.faults.planner_fail_after,
         )
         self.replanner.start()  # builds while we set up the rest
@@ -314,6 +318,7 @@ class GuidanceService:
         self._last_thrust_n = weight_n
         self._ticks = 0
         self._terminal = False  # flying the terminal descent (no more replans)
+        self._descent_unsafe = False  # the terminal descent could not be flown: go around
         self._terminal_plan: Plan | None = None
         self._terminal_refresh_s = 0.0
         self._crashed = False
@@ -581,6 +586,8 @@ class GuidanceService:
                 faults.add(Fault.CARRIER_DEVIATION)
         if self.replan_watch.tripped:
             faults.add(Fault.REPLAN_FAILURES)
+        if self._descent_unsafe:
+            faults.add(Fault.DESCENT_UNSAFE)
         landed = v.landed_state if v is not None else LandedState.UNDEFINED
         on_ground = landed == LandedState.ON_GROUND
         armed = bool(v is not None and v.armed)
@@ -640,14 +647,14 @@ class GuidanceService:
         if (
             st == State.DESCEND
             and not self._terminal
+            and not self._descent_unsafe
             and rel_p is not None
             and rel_v is not None
             and pred is not None
             and x is not None
             and float(rel_p[2]) <= cfg.mission.terminal_height_m
         ):
-            self._terminal = True
-            self.landing_plan = self._terminal_plan = terminal_descent_plan(
+            plan, violation = terminal_descent_plan(
                 self.params,
                 rel_p,
                 rel_v,
@@ -658,12 +665,22 @@ class GuidanceService:
                 touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
                 rotor_margin_n=cfg.limits.planning_margin_n,
             )
-            self.landing_carrier = pred
-            self._terminal_refresh_s = now
-            self._event(
-                f"terminal descent from {float(rel_p[2]):.2f} m above the pad "
-                f"({self.landing_plan.t_f_s:.2f} s, relative to the predicted pad)"
-            )
+            if violation > cfg.mission.terminal_violation_max:
+                # coming in faster than the rotors can brake within the height left: go around
+                self._descent_unsafe = True
+                self._event(
+                    f"terminal descent refused at {float(rel_p[2]):.2f} m above the pad: relative velocity "
+                    f"{np.round(rel_v, 2).tolist()} m/s cannot be flown (limit violation {violation:.2f})"
+                )
+            else:
+                self._terminal = True
+                self.landing_plan = self._terminal_plan = plan
+                self.landing_carrier = pred
+                self._terminal_refresh_s = now
+                self._event(
+                    f"terminal descent from {float(rel_p[2]):.2f} m above the pad "
+                    f"({plan.t_f_s:.2f} s, relative to the predicted pad; limit violation {violation:.2f})"
+                )
         elif st == State.DESCEND and self._terminal and pred is not None and x is not None:
             self._refresh_terminal(now, pred, x)
         if st not in LANDING:
@@ -712,12 +729,14 @@ class GuidanceService:
             )
             self._event(f"FAILSAFE {act.fault.value}: {act.decision}")
         elif isinstance(act, StartLanding):
+            self._descent_unsafe = False
             self.landing_plan = None
             self.landing_carrier = None
             self._fresh_plan_needed = True
             self._next_replan_s = now
             self.replan_watch.reset()
         elif isinstance(act, StartGoAround):
+            self._descent_unsafe = False
             self.landing_plan = None
             self.landing_carrier = None
             self.replan_watch.reset()
@@ -984,7 +1003,7 @@ class GuidanceService:
         s0, s1 = tp.sample(tr - 0.01).state, tp.sample(tr + 0.01).state
         ref = tp.sample(tr).state
         acc_abs = (s1[3:6] - s0[3:6]) / 0.02
-        self.landing_plan = terminal_descent_plan(
+        self.landing_plan, _ = terminal_descent_plan(
             self.params,
             ref[0:3] - (pred.position_m(now) + self.pad_offset),
             ref[3:6] - pred.velocity_mps(now),

@@ -79,6 +79,9 @@ class Scenario:
     t_f_guess_s: float | None
     time_margin: float = 2.0
     max_speed_mps: float = 15.0
+    # speed relative to the carrier on the landing-cone nodes (from node 3), m/s; None = unbounded
+    # (the paper's problem)
+    max_landing_speed_mps: float | None = None
     scp: ScpSettings = field(default_factory=ScpSettings)
     description: str = ""
 
@@ -360,8 +363,11 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
 
     lim = root.sub("limits", required=False)
     vmax = 15.0
+    vland: float | None = None
     if lim is not None:
         vmax = lim.number("max_speed_mps", vmax, lo=0, lo_open=True, hi=100)
+        if lim.has("max_landing_speed_mps"):
+            vland = lim.number("max_landing_speed_mps", lo=0, lo_open=True, hi=100)
         lim.finish()
 
     sc = root.sub("scp", required=False)
@@ -405,6 +411,7 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         t_f_guess_s=t_f,
         time_margin=margin,
         max_speed_mps=vmax,
+        max_landing_speed_mps=vland,
         scp=scp,
         description=description,
     )

@@ -172,6 +172,15 @@ class ScpProblem:
             # 4e-3 along a plan, so pinning q_w = 1 left that drift as virtual control on q_w at
             # the last intervals, just above (55) (measured on replans dumped by the service).
             cons.append(X[n - 1, 7:10] == 0)
+        # speed relative to the carrier on the cone nodes from node 3 (node 2 may still carry the
+        # measured start's speed): the carrier velocity at the reference node times (a Parameter).
+        # Without it the paper's objective dives at T_min and brakes in the last node; flown, such
+        # a plan reached the pad plane at 2-3.5 m/s in SITL when the terminal descent took over.
+        self.v0 = max(c0, 2)
+        self.vland = sc.max_landing_speed_mps
+        self.Vcar = cp.Parameter((n - 1 - self.v0, 3), name="Vcar")
+        if self.vland is not None and self.v0 < n - 1:
+            cons.append(cp.norm(X[self.v0 : n - 1, 3:6] - self.Vcar, axis=1) <= self.vland)
         d = X[c0 : n - 1, 0:3] - self.P0 - cp.multiply(self.Va, T1) - cp.multiply(self.Vb, T2)
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
         # Virtual buffers on the linearized NFZ (as virtual control is to the dynamics): a poor
@@ -258,6 +267,9 @@ class ScpProblem:
             va[r] = v * alpha
             vb[r] = v * beta
         self.P0.value, self.Va.value, self.Vb.value = p0, va, vb
+        self.Vcar.value = np.array([carrier.velocity_mps(tn[i]) for i in range(self.v0, n - 1)]).reshape(
+            -1, 3
+        )
 
         share1 = np.arange(1, l) / (l - 1)  # t_i = share1_i * T1 for nodes 2..l
         for j, z in enumerate(sc.nfz[: self.nz]):

@@ -311,3 +311,22 @@ def test_auto_start_engages_on_an_offboard_it_finds() -> None:
     m.step(replace(BASE, t_s=0.1, offboard=True))
     m.step(replace(BASE, t_s=0.2, offboard=True))
     assert m.state == State.APPROACH
+
+
+def test_a_descent_too_fast_to_fly_goes_around() -> None:
+    m = Mission(MissionSettings(go_around_attempts=1))
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, has_landing_plan=True, inside_cone=True))
+    assert m.state == State.DESCEND
+    acts = m.step(
+        replace(
+            BASE,
+            t_s=2.6,
+            offboard=True,
+            has_landing_plan=True,
+            inside_cone=True,
+            faults=frozenset({Fault.DESCENT_UNSAFE}),
+        )
+    )
+    assert m.state == State.GO_AROUND and StartGoAround in kinds(acts)
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.DESCENT_UNSAFE for a in acts)

@@ -24,7 +24,8 @@ CIRCLE = CarrierPrediction(2.0, (1.0, 0.0, 0.5), (0.0, 1.0, 0.0), omega_radps=1.
 )
 def test_terminal_descent_lands_on_the_moving_pad(rel_p: tuple, rel_v: tuple) -> None:
     t0 = 2.0
-    pl = terminal_descent_plan(P, np.array(rel_p), np.array(rel_v), CIRCLE, np.zeros(3), t0, 0.3)
+    pl, violation = terminal_descent_plan(P, np.array(rel_p), np.array(rel_v), CIRCLE, np.zeros(3), t0, 0.3)
+    assert violation == 0.0
     t_abs = t0 + pl.t_s
     pad = np.array([CIRCLE.position_m(t) for t in t_abs])
     pad_v = np.array([CIRCLE.velocity_mps(t) for t in t_abs])
@@ -70,11 +71,40 @@ def test_terminal_descent_needs_no_thrust_beyond_the_rotor_bounds(rel_v: tuple) 
     velocity) stays within 4 (T_min + margin) .. 4 (T_max - margin)."""
     margin = 0.3
     static = CarrierPrediction(0.0, (1.0, 0.0, 0.5), (0.0, 0.0, 0.0))
-    pl = terminal_descent_plan(
+    pl, violation = terminal_descent_plan(
         P, np.array([0.05, 0.0, 0.85]), np.array(rel_v), static, np.zeros(3), 0.0, 0.0, rotor_margin_n=margin
     )
+    assert violation == 0.0
     acc = np.diff(pl.state[:, 3:6], axis=0) / np.diff(pl.t_s)[:, None]
     need = P.mass_kg * np.linalg.norm(acc + np.array([0.0, 0.0, P.gravity_mps2]), axis=1)
     lo, hi = 4 * (P.rotor_thrust_min_n + margin), 4 * (P.rotor_thrust_max_n - margin)
     assert need.min() >= lo - 0.1 and need.max() <= hi + 0.1, (need.min(), need.max(), pl.t_f_s)
     np.testing.assert_allclose(pl.state[-1, 0:3], [1.0, 0.0, 0.5], atol=1e-9)
+
+
+def test_terminal_descent_coming_in_too_fast_reports_the_violation() -> None:
+    """The relative state of a crash seen in SITL (1.16 m above the pad, 3.4 m/s sideways, 2.35 m/s
+    down): no quintic within the limits exists, and the violation says so (the service refuses it
+    and goes around). A gentle entry has none."""
+    static = CarrierPrediction(0.0, (1.0, 0.0, 0.5), (0.0, 0.0, 0.0))
+    _, bad = terminal_descent_plan(
+        P,
+        np.array([0.86, 0.59, 1.16]),
+        np.array([-2.25, -2.52, -2.35]),
+        static,
+        np.zeros(3),
+        0.0,
+        0.0,
+        rotor_margin_n=0.3,
+    )
+    _, good = terminal_descent_plan(
+        P,
+        np.array([0.1, 0.0, 1.2]),
+        np.array([0.2, 0.0, -0.4]),
+        static,
+        np.zeros(3),
+        0.0,
+        0.0,
+        rotor_margin_n=0.3,
+    )
+    assert bad > 0.5 and good == 0.0
