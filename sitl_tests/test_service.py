@@ -104,9 +104,9 @@ def test_carrier_swerving_during_descent_aborts(fly) -> None:
         r["events"][-12:],
     )
     assert r["final_state"] == "holding", f.output[-3000:]
-    assert "carrier_left_predicted_path" in f.failsafe_faults
-    assert [m["to"] for m in r["mission"]][-2:] == ["ABORT", "HOLD"]
-    assert not any("crash" in e for e in r["events"])
+    assert "carrier_left_predicted_path" in f.failsafe_faults, (r["failsafes"], r["events"][-15:])
+    assert transitions[-2:] == ["ABORT", "HOLD"], (transitions, r["events"][-15:])
+    assert not any("crash" in e for e in r["events"]), r["events"][-15:]
 
 
 def test_planner_failures_abort_to_hold(fly) -> None:
