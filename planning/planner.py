@@ -160,7 +160,9 @@ class Planner:
         # The searched time comes from the point-mass model, which knows neither the attitude
         # dynamics nor the body-rate bound: when the 6-DoF problem fails there, longer times are
         # tried (paper-2 from a live state needed ~2x the 3-DoF minimum; measured).
-        stretches = (1.0, 1.5, 2.25) if ft is not None else (1.0,)
+        # A cold fallback after a failed warm start tries the searched time only: a replan is due
+        # within ~0.5 s, and the longer times cost up to 1.4 s more (measured in SITL).
+        stretches = (1.0, 1.5, 2.25) if ft is not None and not warm_failed else (1.0,)
         for k, stretch in enumerate(stretches):
             lc_plan: PointMassPlan | None = None
             tl_k, tf_k = t_l * stretch, t_f * stretch
