@@ -181,6 +181,33 @@ def dynamics_function(params: QuadrotorParams) -> ca.Function:
     return ca.Function("quad_f", [x, u], [_dynamics_expr(x, u, params)], ["x", "u"], ["xdot"])
 
 
+@lru_cache(maxsize=16)
+def foh_rk4_chain_function(params: QuadrotorParams, substeps: int) -> ca.Function:
+    """CasADi ``(x0[13], u0[4], u1[4], dt) -> X[13, substeps]``: the states at the start of each of
+    ``substeps`` RK4 steps of length ``dt`` over one interval, thrust ramping from ``u0`` to ``u1``
+    (FOH), the same arithmetic as :func:`rk4_step` on :func:`dynamics_function`. Map it over the
+    intervals of a plan (``.map(n)``) to integrate all of them in one call (~1 ms instead of ~25 ms
+    of Python loops: plans arrive in the control loop)."""
+    f = dynamics_function(params)
+    x0 = ca.SX.sym("x0", NX)
+    u0 = ca.SX.sym("u0", NU)
+    u1 = ca.SX.sym("u1", NU)
+    dt = ca.SX.sym("dt")
+    x = x0
+    cols = []
+    for j in range(substeps):
+        cols.append(x)
+        a0 = u0 + (u1 - u0) * (j / substeps)
+        a1 = u0 + (u1 - u0) * ((j + 1) / substeps)
+        am = 0.5 * (a0 + a1)
+        k1 = f(x, a0)
+        k2 = f(x + 0.5 * dt * k1, am)
+        k3 = f(x + 0.5 * dt * k2, am)
+        k4 = f(x + dt * k3, a1)
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("foh_rk4_chain", [x0, u0, u1, dt], [ca.horzcat(*cols)])
+
+
 def dynamics_numpy(x: npt.ArrayLike, u: npt.ArrayLike, params: QuadrotorParams) -> FloatArray:
     """Same dynamics as :func:`dynamics_function`, transcribed independently in numpy (for tests)."""
     xa = np.asarray(x, dtype=float)

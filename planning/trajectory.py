@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from planning.model import NU, NX, FloatArray, QuadrotorParams, rk4_step
+from planning.model import NU, NX, FloatArray, QuadrotorParams, foh_rk4_chain_function
 
 PlanStatus = Literal["converged", "max_iterations", "infeasible", "failed"]
 PLAN_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "infeasible", "failed")
@@ -73,40 +73,46 @@ class Plan:
         """Integrate the true dynamics from each node with the FOH thrusts (dense lookup table).
 
         Each interval restarts at its node state, so the table matches the plan at every node and
-        follows the physics between nodes.
+        follows the physics between nodes. All intervals are integrated in one mapped CasADi call.
         """
-        ts: list[float] = []
-        xs: list[FloatArray] = []
-        for k in range(len(self.t_s) - 1):
-            dt = (self.t_s[k + 1] - self.t_s[k]) / _SUBSTEPS
-            x = self.state[k].copy()
-            u0, u1 = self.rotor_thrust_n[k], self.rotor_thrust_n[k + 1]
-            for j in range(_SUBSTEPS):
-                ts.append(self.t_s[k] + j * dt)
-                xs.append(x)
-                a0 = u0 + (u1 - u0) * (j / _SUBSTEPS)
-                a1 = u0 + (u1 - u0) * ((j + 1) / _SUBSTEPS)
-                x = rk4_step(x, a0, a1, dt, self.params)
-        ts.append(float(self.t_s[-1]))
-        xs.append(self.state[-1].copy())
-        self._dense_t = np.asarray(ts)
-        self._dense_x = np.asarray(xs)
+        n = len(self.t_s)
+        if n < 2:
+            self._dense_t = np.asarray(self.t_s, dtype=float).copy()
+            self._dense_x = self.state.copy()
+            return
+        chain = foh_rk4_chain_function(self.params, _SUBSTEPS).map(n - 1)
+        dt = np.diff(self.t_s) / _SUBSTEPS
+        xs = np.asarray(
+            chain(self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :])
+        )  # (13, (n-1) * substeps), interval-major
+        ts = (self.t_s[:-1, None] + dt[:, None] * np.arange(_SUBSTEPS)[None, :]).reshape(-1)
+        self._dense_t = np.append(ts, self.t_s[-1])
+        self._dense_x = np.vstack([xs.T, self.state[-1]])
 
     def sample(self, t_s: float) -> PlanSample:
         """State and FOH rotor thrusts at plan-relative time ``t_s`` (clamped to [0, t_f])."""
+        x, u = self.sample_many(np.array([t_s], dtype=float))
+        t = float(np.clip(t_s, self.t_s[0], self.t_s[-1])) if math.isfinite(t_s) else 0.0
+        return PlanSample(t_s=t, state=x[0], rotor_thrust_n=u[0])
+
+    def sample_many(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """States (K, 13) and FOH rotor thrusts (K, 4) at plan-relative times ``t_s`` (K,), each
+        clamped to [0, t_f] (a non-finite time reads as 0): :meth:`sample`, vectorized."""
         if self._dense_t is None:
             self._build_dense()
         assert self._dense_t is not None and self._dense_x is not None
-        t = float(np.clip(t_s, self.t_s[0], self.t_s[-1])) if math.isfinite(t_s) else 0.0
-        u = np.array([np.interp(t, self.t_s, self.rotor_thrust_n[:, i]) for i in range(NU)])
-        j = int(np.clip(np.searchsorted(self._dense_t, t, side="right") - 1, 0, len(self._dense_t) - 2))
+        tq = np.asarray(t_s, dtype=float).reshape(-1)
+        t = np.where(np.isfinite(tq), np.clip(np.nan_to_num(tq), self.t_s[0], self.t_s[-1]), 0.0)
+        u = np.column_stack([np.interp(t, self.t_s, self.rotor_thrust_n[:, i]) for i in range(NU)])
+        if len(self._dense_t) < 2:
+            return np.repeat(self._dense_x[:1], len(t), axis=0), u
+        j = np.clip(np.searchsorted(self._dense_t, t, side="right") - 1, 0, len(self._dense_t) - 2)
         t0, t1 = self._dense_t[j], self._dense_t[j + 1]
-        a = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
+        a = np.where(t1 <= t0, 0.0, (t - t0) / np.where(t1 <= t0, 1.0, t1 - t0))[:, None]
         x = (1 - a) * self._dense_x[j] + a * self._dense_x[j + 1]
-        qn = np.linalg.norm(x[6:10])
-        if qn > 0:
-            x[6:10] /= qn
-        return PlanSample(t_s=t, state=x, rotor_thrust_n=u)
+        qn = np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
+        x[:, 6:10] /= np.where(qn > 0, qn, 1.0)
+        return x, u
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (lists of floats)."""

@@ -214,11 +214,8 @@ class _RefTable:
         t_rel = np.arange(0.0, plan.t_f_s + 1e-9, dt_s)
         if t_rel[-1] < plan.t_s[-1]:
             t_rel = np.append(t_rel, plan.t_s[-1])
-        rows = np.empty((t_rel.shape[0], 17))
-        for i, t in enumerate(t_rel):
-            s = plan.sample(float(t))
-            rows[i, :13] = s.state
-            rows[i, 13:] = s.rotor_thrust_n
+        states, thrusts = plan.sample_many(t_rel)
+        rows = np.hstack([states, thrusts])
         return _RefTable(
             t_abs=t_rel + plan.t0_s,
             rows=rows,

@@ -40,6 +40,33 @@ def test_sample_hits_nodes_and_interpolates_controls(
     assert np.all(np.isfinite(p.sample(float("nan")).state))
 
 
+def test_sample_many_is_sample_vectorized_and_the_table_is_the_numpy_rk4_chain(
+    paper_case: tuple[Scenario, Planner, PlanResult],
+) -> None:
+    """The dense table comes from one mapped CasADi call; it must equal the same RK4 chain done
+    step by step with the independent numpy transcription (rk4_step), and the vectorized sampler
+    must return exactly what the scalar one does, also outside [0, t_f] and for NaN."""
+    p = paper_case[2].plan
+    fresh = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
+    n_sub = 8
+    k = 7
+    h = (p.t_s[k + 1] - p.t_s[k]) / n_sub
+    u0, u1 = p.rotor_thrust_n[k], p.rotor_thrust_n[k + 1]
+    # the table row at the last substep of interval k: 7 RK4 steps from node k
+    x_tab = fresh.sample_many(np.array([p.t_s[k] + (n_sub - 1) * h]))[0][0]
+    x_ref = p.state[k].copy()
+    for j in range(n_sub - 1):
+        x_ref = rk4_step(x_ref, u0 + (u1 - u0) * j / n_sub, u0 + (u1 - u0) * (j + 1) / n_sub, h, p.params)
+    x_ref[6:10] /= np.linalg.norm(x_ref[6:10])
+    assert np.allclose(x_tab, x_ref, atol=1e-12)
+    ts = np.concatenate([np.linspace(-1.0, p.t_f_s + 1.0, 301), [float("nan"), float("inf")]])
+    xs, us = fresh.sample_many(ts)
+    assert xs.shape == (len(ts), 13) and us.shape == (len(ts), 4)
+    for i, t in enumerate(ts):
+        s = fresh.sample(float(t))
+        assert np.array_equal(s.state, xs[i]) and np.array_equal(s.rotor_thrust_n, us[i])
+
+
 def test_json_round_trip(tmp_path: Path) -> None:
     p = solved("paper-4")[2].plan
     f = tmp_path / "plan.json"
