@@ -21,7 +21,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from planning.model import NU, NX, FloatArray, QuadrotorParams, dynamics_function
+from planning.model import NU, NX, FloatArray, QuadrotorParams, dynamics_function, rk4_foh_substeps
 
 SUBSTEPS = 6  # RK4 steps per node interval
 
@@ -48,18 +48,7 @@ def _interval_map(params: QuadrotorParams, substeps: int) -> ca.Function:
     tp = ca.SX.sym("T")  # phase duration (s)
     h = ca.SX.sym("h")  # interval's share of the phase (1/n_p)
     dt = tp * h / substeps
-    xk = x
-    for j in range(substeps):
-        a0 = j / substeps
-        a1 = (j + 1) / substeps
-        ua = u0 + (u1 - u0) * a0
-        ub = u0 + (u1 - u0) * a1
-        um = 0.5 * (ua + ub)
-        k1 = f(xk, ua)
-        k2 = f(xk + 0.5 * dt * k1, um)
-        k3 = f(xk + 0.5 * dt * k2, um)
-        k4 = f(xk + dt * k3, ub)
-        xk = xk + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = rk4_foh_substeps(f, x, u0, u1, dt, substeps)[-1]
     jac_x = ca.jacobian(xk, x)
     jac_u0 = ca.jacobian(xk, u0)
     jac_u1 = ca.jacobian(xk, u1)

@@ -12,6 +12,7 @@ The dynamics are written once as a CasADi function (:func:`dynamics_function`) s
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -181,31 +182,40 @@ def dynamics_function(params: QuadrotorParams) -> ca.Function:
     return ca.Function("quad_f", [x, u], [_dynamics_expr(x, u, params)], ["x", "u"], ["xdot"])
 
 
+def rk4_foh_substeps(
+    rhs: Callable[[ca.SX, ca.SX], ca.SX], x: ca.SX, u0: ca.SX, u1: ca.SX, dt: ca.SX, substeps: int
+) -> list[ca.SX]:
+    """Symbolic RK4 over ``substeps`` steps of length ``dt`` with the control ramping linearly
+    from ``u0`` to ``u1`` (FOH): the ``substeps + 1`` states at the step boundaries, the first being
+    ``x``. The one RK4 used symbolically (planner discretization, dense plan tables, the mock)."""
+    states = [x]
+    for j in range(substeps):
+        ua = u0 if j == 0 else u0 + (u1 - u0) * (j / substeps)
+        ub = u1 if j + 1 == substeps else u0 + (u1 - u0) * ((j + 1) / substeps)
+        um = 0.5 * (ua + ub)
+        k1 = rhs(x, ua)
+        k2 = rhs(x + 0.5 * dt * k1, um)
+        k3 = rhs(x + 0.5 * dt * k2, um)
+        k4 = rhs(x + dt * k3, ub)
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        states.append(x)
+    return states
+
+
 @lru_cache(maxsize=16)
 def foh_rk4_chain_function(params: QuadrotorParams, substeps: int) -> ca.Function:
     """CasADi ``(x0[13], u0[4], u1[4], dt) -> X[13, substeps]``: the states at the start of each of
-    ``substeps`` RK4 steps of length ``dt`` over one interval, thrust ramping from ``u0`` to ``u1``
-    (FOH), the same arithmetic as :func:`rk4_step` on :func:`dynamics_function`. Map it over the
-    intervals of a plan (``.map(n)``) to integrate all of them in one call (~1 ms instead of ~25 ms
-    of Python loops: plans arrive in the control loop)."""
+    ``substeps`` RK4 steps of length ``dt`` over one interval (FOH thrust), the arithmetic of
+    :func:`rk4_step` on :func:`dynamics_function`. Mapped over a plan's intervals (``.map(n)``) it
+    integrates all of them in one call (~1 ms instead of ~25 ms of Python loops: plans arrive in
+    the control loop)."""
     f = dynamics_function(params)
     x0 = ca.SX.sym("x0", NX)
     u0 = ca.SX.sym("u0", NU)
     u1 = ca.SX.sym("u1", NU)
     dt = ca.SX.sym("dt")
-    x = x0
-    cols = []
-    for j in range(substeps):
-        cols.append(x)
-        a0 = u0 + (u1 - u0) * (j / substeps)
-        a1 = u0 + (u1 - u0) * ((j + 1) / substeps)
-        am = 0.5 * (a0 + a1)
-        k1 = f(x, a0)
-        k2 = f(x + 0.5 * dt * k1, am)
-        k3 = f(x + 0.5 * dt * k2, am)
-        k4 = f(x + dt * k3, a1)
-        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("foh_rk4_chain", [x0, u0, u1, dt], [ca.horzcat(*cols)])
+    states = rk4_foh_substeps(f, x0, u0, u1, dt, substeps)
+    return ca.Function("foh_rk4_chain", [x0, u0, u1, dt], [ca.horzcat(*states[:-1])])
 
 
 def dynamics_numpy(x: npt.ArrayLike, u: npt.ArrayLike, params: QuadrotorParams) -> FloatArray:

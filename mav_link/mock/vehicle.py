@@ -36,6 +36,7 @@ from planning.model import (
     QuadrotorParams,
     dynamics_function,
     quat_multiply,
+    rk4_foh_substeps,
 )
 
 
@@ -369,12 +370,7 @@ def _rk4_function(true_params: QuadrotorParams, drag_coeff: float) -> ca.Functio
         drag = ca.vertcat(ca.SX.zeros(3), -k_drag * (xx[3:6] - wind), ca.SX.zeros(7))
         return xd + drag
 
-    um = 0.5 * (u0 + u1)
-    k1 = rhs(x, u0)
-    k2 = rhs(x + 0.5 * dt * k1, um)
-    k3 = rhs(x + 0.5 * dt * k2, um)
-    k4 = rhs(x + dt * k3, u1)
-    xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn = rk4_foh_substeps(rhs, x, u0, u1, dt, 1)[-1]
     return ca.Function("mock_rk4", [z], [xn])
 
 
