@@ -123,7 +123,11 @@ class LoopResult:
     replans_failed: int
     replan_ms_p50: float
     replan_ms_p99: float
-    replan_rate_hz: float
+    replan_rate_hz: float  # replans over the whole run
+    # seconds in which the replanner runs (a plan is tracked with more than replan_min_remaining_s
+    # left) and the replan rate over them: the "while tracking" figure, as the service reports it
+    replan_active_s: float
+    replan_rate_active_hz: float
     max_tilt_deg: float
     # max over the run of the vehicle's actual rotor thrusts beyond [T_min, T_max] (N); the mixer
     # clips, so this is 0 unless the vehicle model changes: rotor_saturation_fraction says how
@@ -151,6 +155,8 @@ class LoopResult:
             "replans_failed": self.replans_failed,
             "replan_ms": {"p50": f(self.replan_ms_p50), "p99": f(self.replan_ms_p99)},
             "replan_rate_hz": f(self.replan_rate_hz),
+            "replan_active_s": f(self.replan_active_s),
+            "replan_rate_active_hz": f(self.replan_rate_active_hz),
             "max_tilt_deg": f(self.max_tilt_deg),
             "rotor_thrust_violation_n": f(self.rotor_thrust_violation_n),
             "rotor_saturation_fraction": f(self.rotor_saturation_fraction),
@@ -218,6 +224,7 @@ def run_closed_loop(
     replan_ms: list[float] = []
     replans = 0
     replans_failed = 0
+    replan_active_s = 0.0
     replan_period = 1.0 / cfg.replan_hz if cfg.replan_hz > 0 else math.inf
     next_replan = replan_period
     cmd_queue: deque[tuple[float, Any, float, float]] = deque()  # (apply t, cmd, thr, thrust N)
@@ -249,6 +256,8 @@ def run_closed_loop(
         x_filt = filt.update(t, x_meas, active_thrust_n) if cfg.filter_state else x_meas
         # ---- replan (synchronously; its result takes effect after its measured compute time)
         remaining = current_plan.t0_s + current_plan.t_f_s - t
+        if planner is not None and remaining > cfg.replan_min_remaining_s:
+            replan_active_s += dt
         if (
             planner is not None
             and pending is None
@@ -402,6 +411,8 @@ def run_closed_loop(
         replan_ms_p50=_pct(replan_ms, 50),
         replan_ms_p99=_pct(replan_ms, 99),
         replan_rate_hz=replans / t_span,
+        replan_active_s=replan_active_s,
+        replan_rate_active_hz=replans / replan_active_s if replan_active_s > 0 else math.nan,
         max_tilt_deg=max_tilt,
         rotor_thrust_violation_n=max(thrust_violation, 0.0),
         rotor_saturation_fraction=sat_hits / sat_steps if sat_steps else 0.0,

@@ -112,7 +112,9 @@ def summary_text(d: dict[str, Any]) -> str:
         f"  NMPC per tick       p50 {_fmt(nm['p50'], 1, ' ms', 2)}  p99 {_fmt(nm['p99'], 1, ' ms', 2)}"
         f"   fallbacks {d['nmpc_fallbacks']}",
         f"  replans             {d['replans']} ({d['replans_failed']} rejected/failed)"
-        f"   {_fmt(d['replan_rate_hz'], 1, ' Hz')}"
+        f"   {_fmt(d['replan_rate_hz'], 1, ' Hz')} over the landing,"
+        f" {_fmt(d['replan_rate_active_hz'], 1, ' Hz')} over the {_fmt(d['replan_active_s'], 1, ' s', 1)}"
+        " it replans"
         f"   p50 {_fmt(rp['p50'], 1, ' ms', 0)}  p99 {_fmt(rp['p99'], 1, ' ms', 0)}",
     ]
     return "\n".join(lines)

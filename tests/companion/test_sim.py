@@ -114,6 +114,10 @@ def test_replans_take_effect_after_their_measured_compute_time() -> None:
         assert t_active - t_start >= 0.03
     assert r.replan_ms_p50 >= 30.0
     assert 5.0 <= r.replan_rate_hz <= 11.0
+    # while the replanner runs, a 30 ms planner keeps the 10 Hz schedule; it stops before the end
+    assert 0.0 < r.replan_active_s < r.t_end_s
+    assert 9.0 <= r.replan_rate_active_hz <= 10.5
+    assert r.replan_rate_active_hz > r.replan_rate_hz
 
 
 def test_a_failing_planner_is_an_event_and_the_first_plan_is_flown() -> None:
