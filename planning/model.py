@@ -6,7 +6,8 @@ thrust axis. State ``x`` (13,) = ``[p (m), v (m/s), q (w, x, y, z), omega (rad/s
 
 The dynamics are written once as a CasADi function (:func:`dynamics_function`) so that the planner
 (SCP discretization), the tracker (NMPC) and the simulator share exactly the same equations.
-:func:`dynamics_numpy` is an independent numpy transcription used by tests and cheap samplers.
+:func:`dynamics_numpy` is an independent numpy transcription used by tests and benchmarks (with
+:func:`rk4_step`, their integrator), so the CasADi model is checked against equations written twice.
 """
 
 from __future__ import annotations
