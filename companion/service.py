@@ -866,7 +866,9 @@ class GuidanceService:
             if stream == Stream.PLAN and self.landing_plan is not None:
                 t_rel = now - plan.t0_s
                 if t_rel <= plan.t_f_s:
-                    ref = plan.sample(t_rel).state[0:3]
+                    # against the reference actually tracked (blended across a plan switch), as
+                    # the sim measures it; x is the measured position (the service has no truth)
+                    ref = self.tracker.reference_at(now)[0:3]
                     self.rec.sq_track_err.append(float(np.sum((x[0:3] - ref) ** 2)))
         lo, hi = 4.0 * self.params.rotor_thrust_min_n, 4.0 * self.params.rotor_thrust_max_n
         self.rec.thrust_violation_n = max(self.rec.thrust_violation_n, thrust_n - hi, lo - thrust_n)
