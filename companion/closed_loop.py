@@ -256,14 +256,10 @@ def run_closed_loop(
         x_filt = filt.update(t, x_meas, active_thrust_n) if cfg.filter_state else x_meas
         # ---- replan (synchronously; its result takes effect after its measured compute time)
         remaining = current_plan.t0_s + current_plan.t_f_s - t
-        if planner is not None and remaining > cfg.replan_min_remaining_s:
+        replanning = planner is not None and remaining > cfg.replan_min_remaining_s
+        if replanning:
             replan_active_s += dt
-        if (
-            planner is not None
-            and pending is None
-            and t >= next_replan - 1e-9
-            and remaining > cfg.replan_min_remaining_s
-        ):
+        if replanning and planner is not None and pending is None and t >= next_replan - 1e-9:
             next_replan = t + replan_period
             w0 = time.perf_counter()
             try:

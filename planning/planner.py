@@ -230,9 +230,7 @@ class Planner:
             phase = "descent"
             t_l = remaining * (l - 1) / (n - 1)
         tn = node_times(n, l, t_l, remaining)
-        samples = [prev.sample(dt + tk) for tk in tn]
-        x = np.array([s.state for s in samples])
-        u = np.array([s.rotor_thrust_n for s in samples])
+        x, u = prev.sample_many(dt + np.asarray(tn, dtype=float))
         x[0] = x0
         return Reference(x, u, t_l, remaining), phase
 

@@ -11,7 +11,7 @@ import pytest
 from planning.model import rk4_step
 from planning.planner import Planner, PlanResult
 from planning.scenario import Scenario
-from planning.trajectory import Plan, hover_plan
+from planning.trajectory import _SUBSTEPS, Plan, hover_plan
 from tests.planning.conftest import solved
 
 
@@ -48,11 +48,11 @@ def test_sample_many_is_sample_vectorized_and_the_table_is_the_numpy_rk4_chain(
     must return exactly what the scalar one does, also outside [0, t_f] and for NaN."""
     p = paper_case[2].plan
     fresh = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
-    n_sub = 8
+    n_sub = _SUBSTEPS
     k = 7
     h = (p.t_s[k + 1] - p.t_s[k]) / n_sub
     u0, u1 = p.rotor_thrust_n[k], p.rotor_thrust_n[k + 1]
-    # the table row at the last substep of interval k: 7 RK4 steps from node k
+    # the table row at the last substep of interval k: n_sub - 1 RK4 steps from node k
     x_tab = fresh.sample_many(np.array([p.t_s[k] + (n_sub - 1) * h]))[0][0]
     x_ref = p.state[k].copy()
     for j in range(n_sub - 1):
