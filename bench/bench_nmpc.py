@@ -35,6 +35,29 @@ TARGETS = {
 from tracking.benchmark import nmpc_timing  # noqa: E402  (re-exported for callers of this script)
 
 
+def plan_switch_timing(repeat: int = 50) -> dict[str, float]:
+    """Wall time (ms) of ``NmpcTracker.set_plan`` on a fresh paper-4 plan (its dense table built
+    anew each time, as for a plan arriving from the replanner): it runs inside the control loop."""
+    import time
+
+    from planning.planner import Planner
+    from planning.scenario import load_scenario
+    from planning.trajectory import Plan
+    from tracking.nmpc import NmpcConfig, NmpcTracker
+
+    sc = load_scenario("paper-4")
+    p = Planner(sc).plan(sc.start_state).plan
+    tracker = NmpcTracker(sc.params, NmpcConfig())
+    tracker.set_plan(p)  # one-off costs (CasADi function builds) are paid at start-up, not here
+    ms = []
+    for i in range(repeat):
+        fresh = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
+        t0 = time.perf_counter()
+        tracker.set_plan(fresh, float(i))
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
+
+
 def closed_loop_figures(
     names: list[str], seeds: list[int], replan: bool, wind_mps: float | None = None
 ) -> list[dict[str, Any]]:
@@ -136,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
         f"   <- {status[0] if status else ''}"
     )
     report["nmpc_ms"] = timing
+    sw = plan_switch_timing()
+    report["plan_switch_ms"] = sw
+    print(f"plan switch (set_plan, in the control loop): p50 {sw['p50']:.2f} ms, p99 {sw['p99']:.2f} ms")
     print(
         f"target: p50 <= {TARGETS['nmpc_p50_ms']} ms, p99 <= {TARGETS['nmpc_p99_ms']} ms; "
         "paper: 1.0-2.2 ms mean (acados, NUC i5-1250P)"
