@@ -8,7 +8,7 @@ Two measurements, both pinned to one CPU (``os.sched_setaffinity``):
 2. **udp** -- the real server on loopback at ``--speed`` x real time with a receiver counting what
    arrives: achieved sim/wall ratio, the world's CPU share and the worst lag behind the clock.
 
-Usage: ``.venv/bin/python bench/bench_mock.py [--seconds 20] [--speed 2]``
+Usage: ``.venv/bin/python bench/bench_mock.py [--seconds 20] [--speed 2] [--profile ideal|px4-sih|PATH]``
 """
 
 from __future__ import annotations
@@ -51,9 +51,15 @@ def _config(scenario: str, **kw: Any) -> MockConfig:
     )
 
 
-def bench_world(scenario: str, seconds: float, mode: str) -> dict[str, float]:
+def _profile(name: str) -> Any:
+    from mav_link.mock.profile import load_profile
+
+    return None if name == "ideal" else load_profile(name)
+
+
+def bench_world(scenario: str, seconds: float, mode: str, profile: str = "ideal") -> dict[str, float]:
     """CPU cost of the sans-I/O world per simulated second in one flight mode."""
-    w = MockWorld(_config(scenario, start_on_ground=(mode == "ground idle")))
+    w = MockWorld(_config(scenario, start_on_ground=(mode == "ground idle"), profile=_profile(profile)))
     tx = m.MAVLink(None, srcSystem=1, srcComponent=191)
     encs = {s: Encoder(s, 1) for s in (1, 2)}  # as the server packs
     sp = m.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
@@ -91,10 +97,10 @@ class _Count(asyncio.DatagramProtocol):
         self.n += 1
 
 
-async def _bench_udp(scenario: str, seconds: float, speed: float) -> dict[str, float]:
+async def _bench_udp(scenario: str, seconds: float, speed: float, profile: str = "ideal") -> dict[str, float]:
     loop = asyncio.get_running_loop()
     rx_t, rx = await loop.create_datagram_endpoint(_Count, local_addr=("127.0.0.1", 0))
-    world = MockWorld(_config(scenario))
+    world = MockWorld(_config(scenario, profile=_profile(profile)))
     server = MockServer(
         world,
         ("127.0.0.1", 0),
@@ -126,6 +132,7 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=2.0, help="UDP run speed (x real time)")
     ap.add_argument("--scenario", default="paper-4")
     ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the first)")
+    ap.add_argument("--profile", default="ideal", help="mock profile (ideal, px4-sih or a TOML file)")
     a = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
         core = a.cpu if a.cpu is not None else min(os.sched_getaffinity(0))
@@ -134,7 +141,7 @@ def main() -> None:
     else:
         pinned = "not pinned"
     print(
-        f"# mock real-time factor, scenario {a.scenario}, {pinned}, "
+        f"# mock real-time factor, scenario {a.scenario}, profile {a.profile}, {pinned}, "
         f"{platform.processor() or platform.machine()}, "
         f"python {platform.python_version()}, load avg {os.getloadavg()[0]:.2f}"
     )
@@ -142,12 +149,12 @@ def main() -> None:
     print("| run | sim s | CPU s | real-time factor | messages / sim s |")
     print("|---|---:|---:|---:|---:|")
     for mode in ("loiter (airborne hold)", "offboard 50 Hz", "ground idle"):
-        r = bench_world(a.scenario, a.seconds, mode)
+        r = bench_world(a.scenario, a.seconds, mode, a.profile)
         print(
             f"| world: {mode} | {r['sim_s']:.1f} | {r['cpu_s']:.2f} | {r['rtf']:.1f}x | "
             f"{r['msgs_per_sim_s']:.0f} |"
         )
-    u = asyncio.run(_bench_udp(a.scenario, a.seconds, a.speed))
+    u = asyncio.run(_bench_udp(a.scenario, a.seconds, a.speed, a.profile))
     print()
     print(
         f"| udp server at {a.speed}x | sim s | wall s | achieved speed | process CPU s | "

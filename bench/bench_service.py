@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from companion.cmd_demo import free_udp_port, stop_process
+from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
 
 
 def _cpu_children() -> float:
@@ -34,23 +34,8 @@ def one_run(scenario: str, seed: int, workdir: Path) -> dict:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     svc_port, mock_port = free_udp_port(), free_udp_port()
     report = workdir / f"REPORT-{seed}.json"
-    cli = [sys.executable, "-m", "companion.cli"]
     mock = subprocess.Popen(
-        [
-            *cli,
-            "mock",
-            "--scenario",
-            scenario,
-            "--target",
-            f"127.0.0.1:{svc_port}",
-            "--bind",
-            str(mock_port),
-            "--bind-host",
-            "127.0.0.1",
-            "--seed",
-            str(seed),
-            "--quiet",
-        ],
+        mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -58,20 +43,7 @@ def one_run(scenario: str, seed: int, workdir: Path) -> dict:
     cpu0 = _cpu_children()
     t0 = time.monotonic()
     svc = subprocess.run(
-        [
-            *cli,
-            "run",
-            "--connect",
-            f"udpin://127.0.0.1:{svc_port}",
-            "--scenario",
-            scenario,
-            "--auto-start",
-            "--report",
-            str(report),
-            "--timeout",
-            "90",
-            "--quiet",
-        ],
+        service_argv(scenario, svc_port, str(report), 90, "--quiet"),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("companion.cmd_demo", "mock + service over loopback UDP: a full landing"),
     "replay": ("companion.cmd_replay", "run the service pipeline on a recorded .tlog"),
     "check": ("companion.cmd_check", "preflight check against a live PX4 (or the mock)"),
+    "campaign": ("companion.cmd_campaign", "Monte-Carlo landings over a sampling space, on Dask"),
 }
 
 

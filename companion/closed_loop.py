@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from companion.config import MAX_TILT_DEG
 from planning.carrier import CarrierMotion
 from planning.model import FloatArray, QuadrotorParams, tilt_rad
 from planning.trajectory import Plan
@@ -83,7 +84,7 @@ class LoopConfig:
     # tilt within plan_max_tilt_deg at every node (measured: replans that break these were the
     # ones that threw the tracker off)
     plan_max_rate_factor: float = 1.5
-    plan_max_tilt_deg: float = 35.0
+    plan_max_tilt_deg: float = MAX_TILT_DEG
     filter_state: bool = True  # Kalman filter on p, v, bias (tracking.estimator.StateFilter)
     compensate_latency: bool = True  # NMPC plans from the state predicted over the latency
     use_accel_bias: bool = True  # NMPC model includes the filter's external-acceleration estimate
@@ -427,43 +428,23 @@ def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = 
     build of a configuration takes seconds, later runs load it. Returns a one-line status; on any
     failure the tracker keeps the (equivalent) interpreted function.
     """
-    import hashlib
-    import os
     import shutil
     import subprocess
-    import tempfile
-    from pathlib import Path
 
     import casadi as ca
+
+    from planning.codegen import c_source, cache_root, cached_library
 
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         return "nmpc interpreted (no C compiler)"
-    root = Path(cache_dir or os.environ.get("AVC_LANDER_CACHE", "") or Path.home() / ".cache" / "avc-lander")
     try:
-        cache = root / "nmpc"
+        cache = cache_root(cache_dir) / "nmpc"
         cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            gen = ca.CodeGenerator("qp_data.c", {"with_header": False})
-            gen.add(tracker.qp_data_function)
-            gen.generate(tmp + os.sep)
-            text = (Path(tmp) / "qp_data.c").read_text()
-        version = str(getattr(ca, "__version__", ""))
-        key = hashlib.sha256((text + opt_flag + version).encode()).hexdigest()[:16]
-        lib = cache / f"qp_data_{key}.so"
-        built = False
-        if not lib.exists():
-            src = cache / f"qp_data_{key}.c"
-            src.write_text(text)
-            part = cache / f"qp_data_{key}.{os.getpid()}.so"
-            subprocess.run(
-                [cc, opt_flag, "-fPIC", "-shared", str(src), "-o", str(part)],
-                check=True,
-                capture_output=True,
-                timeout=300,
-            )
-            part.replace(lib)  # atomic: concurrent runs never load a half-written library
-            built = True
+        text = c_source("qp_data", [tracker.qp_data_function])
+        found = cached_library(cache, "qp_data", text, cc, opt_flag, 300)
+        assert found is not None  # build=True
+        lib, built = found
         tracker.use_qp_data(ca.external("qp_data", str(lib)))
     except (OSError, subprocess.SubprocessError, RuntimeError, ValueError) as exc:
         return f"nmpc interpreted (compile failed: {type(exc).__name__})"
@@ -471,21 +452,31 @@ def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = 
 
 
 LANDING_SPEED_MPS = 1.5  # default bound on the plans' speed relative to the carrier in the cone
+PLAN_TILT_MARGIN_DEG = 5.0  # plans tilt at most this much less than a setpoint may (deg)
 
 
 def planning_scenario(
-    scenario: Any, margin_n: float, landing_speed_mps: float | None = LANDING_SPEED_MPS
+    scenario: Any,
+    margin_n: float,
+    landing_speed_mps: float | None = LANDING_SPEED_MPS,
+    max_tilt_deg: float = MAX_TILT_DEG,
 ) -> Any:
-    """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor, and
-    the speed relative to the carrier on the cone nodes bounded by ``landing_speed_mps`` (unless the
-    scenario sets its own ``limits.max_landing_speed_mps``).
+    """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor, the
+    speed relative to the carrier on the cone nodes bounded by ``landing_speed_mps`` (unless the
+    scenario sets its own ``limits.max_landing_speed_mps``), and the tilt (3-DoF thrust and 6-DoF
+    attitude) bounded by ``max_tilt_deg - PLAN_TILT_MARGIN_DEG`` (or the scenario's own, if lower).
 
     Why: PX4's mixer with airmode off cannot raise the thrust to make room for attitude torques, so
     a plan that sits on ``T_min`` (the paper's objective drives rotors there) leaves the vehicle
     unable to steer; the tracker also keeps its own margin. The vehicle keeps the true bounds.
+    The paper bounds the thrust tilt of the 3-DoF plan only (80 deg in its cases); its 6-DoF plans
+    from live states tilted 35-39 deg, which the setpoint limit (``max_tilt_deg``) cannot fly and
+    the acceptance refused, several in a row, until the replan watchdog aborted the approach
+    (measured: 2 of 4 demo landings went around). The margin leaves the tracker room to correct.
     """
     import dataclasses
 
+    tilt = max_tilt_deg - PLAN_TILT_MARGIN_DEG
     p = scenario.params
     params = dataclasses.replace(
         p,
@@ -500,6 +491,8 @@ def planning_scenario(
         max_landing_speed_mps=scenario.max_landing_speed_mps
         if scenario.max_landing_speed_mps is not None
         else landing_speed_mps,
+        lc_tilt_max_deg=min(scenario.lc_tilt_max_deg, tilt),
+        max_attitude_tilt_deg=min(scenario.max_attitude_tilt_deg or tilt, tilt),
     )
 
 

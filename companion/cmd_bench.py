@@ -15,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=int, default=20, help="solves per case (default 20)")
     p.add_argument("--cases", nargs="*", default=None, help="subset of scenarios (default paper-1..4)")
     p.add_argument("--no-nmpc", action="store_true", help="skip the NMPC timing")
+    p.add_argument("--no-replans", action="store_true", help="skip the warm-replan sequence")
+    p.add_argument("--no-compile", action="store_true", help="keep the SCP discretization interpreted")
 
 
 def _fmt(v: int | None) -> str:
@@ -23,8 +25,15 @@ def _fmt(v: int | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from planning.benchmark import PAPER, bench_case
+    from planning.codegen import compile_discretization
+    from planning.errors import InputError
+    from planning.scenario import load_scenario
 
     cases = args.cases or list(PAPER)
+    if args.repeat < 1:
+        raise InputError(f"--repeat = {args.repeat}: must be >= 1")
+    for name in args.cases or []:
+        load_scenario(name)  # an unknown case is an InputError before anything is measured
     out: dict[str, Any] = {
         "machine": {
             "cpus": os.cpu_count(),
@@ -35,31 +44,42 @@ def run(args: argparse.Namespace) -> int:
         "cases": {},
     }
     print(
-        f"avc-lander bench: {args.repeat} solves per case on {os.cpu_count()} CPUs (paper: i5-1250P, MOSEK)"
+        f"avc-lander bench: {args.repeat} solves per case on {os.cpu_count()} CPUs (paper: i5-1250P, MOSEK);"
+        " ours = direct Clarabel path, base = plain CVXPY + Clarabel of the same problem\n"
+        "(same run, interleaved, same discretization)"
     )
     hdr = (
-        f"{'case':8} {'LC p50':>8} {'paper':>7} {'SCP p50':>8} {'p99':>7} {'paper':>7} {'it/iter ms':>11}"
-        f" {'setup':>7}  iterations lc/straight/zero (paper)"
+        f"{'case':8} {'LC p50':>7} {'base':>6} {'paper':>6}"
+        f" {'SCP p50':>8} {'p99':>6} {'base':>6} {'paper':>6}"
+        f" {'it':>2}/{'base':<4} {'ms/it':>6} {'base':>6} {'ratio':>5} {'setup':>6}"
+        "  iterations lc/straight/zero (paper)"
     )
     print(hdr)
     for name in cases:
+        if not args.no_compile:
+            out.setdefault("compile", {})[name] = compile_discretization(load_scenario(name).params)
         f = bench_case(name, args.repeat)
         d = f.to_dict()
         out["cases"][name] = d
+        base = d["baseline"]
         paper = PAPER.get(name, {})
         pi = paper.get("iterations", {})
         ours = "/".join(_fmt(f.iterations_by_init.get(k)) for k in ("lc", "straight", "zero"))
         theirs = "/".join(_fmt(pi.get(k)) for k in ("lc", "straight", "zero")) if pi else "-"
         print(
-            f"{name:8} {d['lc_ms']['p50']:7.2f}  {paper.get('lc_ms', float('nan')):6.2f} "
-            f"{d['scp_ms']['p50']:7.1f}  {d['scp_ms']['p99']:6.1f} {paper.get('scp_ms', float('nan')):7.1f}"
-            f" {f.scp_iterations:>3}/{d['scp_iteration_ms']['p50']:6.1f} {f.setup_ms / 1e3:6.2f}s"
-            f"  {ours} ({theirs})"
+            f"{name:8} {d['lc_ms']['p50']:7.2f} {base['lc_ms']['p50']:6.2f}"
+            f" {paper.get('lc_ms', float('nan')):6.2f}"
+            f" {d['scp_ms']['p50']:8.1f} {d['scp_ms']['p99']:6.1f} {base['scp_ms']['p50']:6.1f}"
+            f" {paper.get('scp_ms', float('nan')):6.1f} {f.scp_iterations:>2}/{f.baseline_iterations:<4}"
+            f" {d['scp_iteration_ms']['p50']:6.1f} {base['scp_iteration_ms']['p50']:6.1f}"
+            f" {d['iteration_ratio_p50']:5.2f} {f.setup_ms / 1e3:5.2f}s  {ours} ({theirs})"
         )
         print(
-            f"{'':8} where an SCP iteration goes (p50 ms): discretization {d['discretize_ms']['p50']:.1f},"
-            f" CVXPY+Clarabel {d['solver_ms']['p50']:.1f}"
+            f"{'':8} an iteration (p50 ms): discretization {d['discretize_ms']['p50']:.1f}, Clarabel data +"
+            f" solve {d['solver_ms']['p50']:.1f} (base: CVXPY + Clarabel {base['solver_ms']['p50']:.1f})"
         )
+    if not args.no_replans:
+        out["replans"] = _replans(args, compile_discretization)
     if not args.no_nmpc:
         try:
             from tracking.benchmark import nmpc_timing
@@ -76,3 +96,32 @@ def run(args: argparse.Namespace) -> int:
         args.out.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.out}")
     return 0
+
+
+def _replans(args: argparse.Namespace, compile_discretization: Any) -> dict[str, Any]:
+    """Warm replans along a paper-4 landing as the service makes them (its planning scenario:
+    0.3 N thrust margin, 1.5 m/s landing speed; node-2 rate bound 3 rad/s), planner only."""
+    from companion.closed_loop import planning_scenario
+    from planning.benchmark import bench_replans
+    from planning.planner import WARM_MAX_ITERATIONS
+    from planning.scenario import load_scenario
+
+    sc = planning_scenario(load_scenario("paper-4"), 0.3)
+    if not args.no_compile:
+        compile_discretization(sc.params)
+    res: dict[str, Any] = {}
+    print("warm replans along a paper-4 landing every 0.1 s (planner only; tracking error 2 cm, 5 cm/s):")
+    for label, mi, budget in (
+        (f"default (<= {WARM_MAX_ITERATIONS} it)", None, None),
+        ("real-time: <= 2 it, 25 ms budget", 2, 0.025),
+    ):
+        f = bench_replans(sc, max_iterations=mi, budget_s=budget, landings=max(1, args.repeat // 10))
+        d = f.to_dict()
+        res[label] = d
+        print(
+            f"  {label:34} p50 {d['total_ms']['p50']:6.1f} ms  p99 {d['total_ms']['p99']:6.1f} ms"
+            f"  iterations p50 {d['iterations']['p50']:.0f}  usable {d['usable']}/{d['replans']}"
+            f"  converged {d['converged']}  deadline {d['deadline_hits']}"
+            f"  max vc {d['virtual_control_l1_max']:.1e} (eps 1e-4)"
+        )
+    return res

@@ -266,11 +266,10 @@ def run(args: argparse.Namespace) -> int:
     import math
 
     from companion import preflight as pf
-    from companion.config import load_config
+    from companion.config import flight_scenario, load_config
     from mav_link.connection import parse_connection
     from mav_link.signing import load_key
     from planning.errors import InputError
-    from planning.scenario import load_scenario
 
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise InputError(f"--timeout {args.timeout}: must be > 0 s")
@@ -278,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--listen {args.listen}: must be > 0 s")
     parse_connection(args.connect)  # bad URL -> InputError before anything opens
     cfg = load_config(args.config)
-    scenario = load_scenario(cfg.scenario)
+    scenario = flight_scenario(cfg)
     exp = pf.expectations_from_config(cfg, scenario.params)
     if args.carrier_sysid is not None:
         if not 0 <= args.carrier_sysid <= 255:

@@ -8,17 +8,18 @@ report, and cleans up every process it started (also on Ctrl-C). Light at import
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+
+__all__ = ["add_arguments", "free_udp_port", "plot_flight", "run", "stop_process"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +33,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--plot", default="FLIGHT.png", metavar="FLIGHT.png", help="flight plot (default FLIGHT.png)"
     )
     parser.add_argument("--seed", type=int, default=0, help="mock seed (gusts, sensor noise)")
+    parser.add_argument(
+        "--profile",
+        default="ideal",
+        metavar="NAME|PATH",
+        help="mock profile (default ideal; px4-sih: PX4 SIH's physics, EKF errors, land detector)",
+    )
+    parser.add_argument(
+        "--estimator",
+        default="profile",
+        choices=("profile", "truth", "gps", "vision"),
+        help="the mock's state estimate (default: the profile's; gps: independent EKFs per vehicle, "
+        "vision: mocap-grade, one shared frame)",
+    )
+    parser.add_argument(
+        "--airframe",
+        default=None,
+        metavar="NAME|PATH",
+        help="the vehicle the service models (default: the profile's service_airframe, e.g. "
+        "px4-sih-quadx for px4-sih; the scenario's vehicle for ideal)",
+    )
     parser.add_argument("--wind", type=float, default=0.0, metavar="M/S", help="mock mean wind (m/s)")
     parser.add_argument("--tlog", default=None, metavar="FILE", help="record the service's MAVLink traffic")
     parser.add_argument(
@@ -39,34 +60,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def free_udp_port() -> int:
-    """A currently free loopback UDP port (bound and released; the OS does not reuse it at once)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "companion.cli", *args]
-
-
-def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:
-    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        if p.poll() is not None:
-            break
-        with contextlib.suppress(ProcessLookupError):
-            p.send_signal(sig)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(timeout_s)
-    return p.poll()
-
-
 def run(args: argparse.Namespace) -> int:
     from planning.errors import InputError
     from planning.scenario import load_scenario
 
     sc = load_scenario(args.scenario)  # fail early (InputError) on a bad name
+    from mav_link.mock.profile import load_profile
+
+    prof = load_profile(args.profile)  # likewise for the mock's profile
+    airframe = prof.service_airframe if args.airframe is None else args.airframe
+    if airframe:
+        from planning.scenario import load_airframe
+
+        load_airframe(airframe)
     svc_port = free_udp_port()
     mock_port = free_udp_port()
     workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
@@ -84,44 +90,28 @@ def run(args: argparse.Namespace) -> int:
     try:
         with open(mock_log, "w") as mlog:
             mock = subprocess.Popen(
-                _cli(
-                    "mock",
-                    "--scenario",
+                mock_argv(
                     args.scenario,
-                    "--target",
-                    f"127.0.0.1:{svc_port}",
-                    "--bind",
-                    str(mock_port),
-                    "--bind-host",
-                    "127.0.0.1",
+                    svc_port,
+                    mock_port,
                     "--seed",
                     str(args.seed),
                     "--wind",
                     str(args.wind),
-                    "--quiet",
+                    "--profile",
+                    args.profile,
+                    "--estimator",
+                    args.estimator,
                 ),
                 stdout=mlog,
                 stderr=subprocess.STDOUT,
                 env=env,
             )
             procs.append(mock)
-            svc_cmd = [
-                "run",
-                "--connect",
-                f"udpin://127.0.0.1:{svc_port}",
-                "--scenario",
-                args.scenario,
-                "--auto-start",
-                "--report",
-                str(report),
-                "--trace",
-                str(trace),
-                "--timeout",
-                str(args.timeout),
-            ]
-            if args.tlog:
-                svc_cmd += ["--tlog", args.tlog]
-            service = subprocess.Popen(_cli(*svc_cmd), env=env)  # inherits the terminal: live status
+            extra = ["--trace", str(trace)] + (["--tlog", args.tlog] if args.tlog else [])
+            extra += ["--airframe", airframe] if airframe else []
+            svc_cmd = service_argv(args.scenario, svc_port, str(report), args.timeout, *extra)
+            service = subprocess.Popen(svc_cmd, env=env)  # inherits the terminal: live status
             procs.append(service)
             rc = service.wait()
     except KeyboardInterrupt:
@@ -135,17 +125,25 @@ def run(args: argparse.Namespace) -> int:
         tail = mock_log.read_text(errors="replace")[-2000:] if mock_log.is_file() else ""
         raise InputError(f"the service wrote no report (exit {rc}); mock log tail:\n{tail}")
     rep = json.loads(report.read_text())
-    if trace.is_file():
+    from companion.plots import PLOT_EXTRA_HINT, matplotlib_available
+
+    if not matplotlib_available():
+        print(f"avc-lander demo: {args.plot} not written: {PLOT_EXTRA_HINT}", file=sys.stderr)
+    elif trace.is_file():
         try:
             plot_flight(json.loads(trace.read_text()), rep, Path(args.plot), sc.name)
             print(f"plot: {args.plot}")
         except Exception as exc:  # a plot must not hide the flight's result
             print(f"avc-lander demo: plot failed: {type(exc).__name__}: {exc}", file=sys.stderr)
     print(f"report: {report}  (demo wall time {wall:.1f} s)")
-    import shutil
+    landed = rep.get("final_state") == "landed"
+    if landed:
+        import shutil
 
-    shutil.rmtree(workdir, ignore_errors=True)
-    return 0 if rep.get("final_state") == "landed" else 1
+        shutil.rmtree(workdir, ignore_errors=True)
+    else:  # what the mock saw is kept for whoever looks into it
+        print(f"avc-lander demo: not landed; the mock's log and the trace are kept in {workdir}")
+    return 0 if landed else 1
 
 
 def plot_flight(trace: dict[str, Any], report: dict[str, Any], path: Path, title: str) -> None:

@@ -89,6 +89,10 @@ def run(args: argparse.Namespace) -> int:
     from planning.planner import Planner
     from planning.scenario import load_scenario
 
+    if args.plot:
+        from companion.plots import require_matplotlib
+
+        require_matplotlib(f"--plot {args.plot}")
     sc = load_scenario(args.scenario)
     planner = Planner(sc)
     planner.warm_up()  # pay first-call costs so the printed times are the steady-state ones

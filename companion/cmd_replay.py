@@ -1,6 +1,9 @@
 """``avc-lander replay LOG.tlog``: the service's pipeline on a recorded log, nothing sent anywhere.
 
-Decoding (mav_link codec, every packet counted), vehicle estimation (the tracker's state filter),
+The guidance core (:class:`companion.virtual.CoreReplay`: the same core ``run`` drives) is fed every
+decoded state and ticks on the log's clock; its decisions are in the report's ``guidance`` (REPORT.json's
+keys; setpoints and commands counted, never sent). Beside it, as before: decoding (mav_link codec,
+every packet counted), vehicle estimation (the tracker's state filter),
 carrier estimation (the service's Kalman filter, carrier positions related to the vehicle's frame
 through the global positions when the origins differ) and, when a carrier is present, a plan
 (LC + SCP, the service's planner set-up) at each replan tick of the log's clock. Reports message
@@ -40,6 +43,7 @@ def _pct(a: list[float], q: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
     import time
     from pathlib import Path
 
@@ -76,10 +80,13 @@ def run(args: argparse.Namespace) -> int:
     counter_parser = mavlink2.MAVLink(None)
     counter_parser.robust_parsing = True
     est = CarrierEstimator(CarrierFilterConfig(model=cfg.carrier.model))
-    from planning.scenario import load_scenario
+    from companion.config import flight_scenario
 
-    sc = load_scenario(cfg.scenario)
-    vfilt = StateFilter(sc.params.mass_kg, sc.params.gravity_mps2)
+    sc = flight_scenario(cfg)
+    vfilt = StateFilter(sc.params.mass_kg, sc.params.gravity_mps2, drag_n_per_mps=sc.params.drag_n_per_mps)
+    from companion.virtual import CoreReplay
+
+    core_replay: CoreReplay | None = None
     types: Counter[str] = Counter()
     frame_sources: Counter[str] = Counter()
     veh_resid: list[float] = []
@@ -103,7 +110,20 @@ def run(args: argparse.Namespace) -> int:
         t_last = t
         for m in counter_parser.parse_buffer(rec.data) or []:  # message census (own parser)
             types[f"{m.get_srcSystem()}:{m.get_type()}"] += 1
-        for ev in dec.feed_datagram(rec.data, t):
+        if core_replay is None:
+            core_replay = CoreReplay(
+                dataclasses.replace(
+                    cfg,
+                    vehicle=dataclasses.replace(cfg.vehicle, system_id=vsys),
+                    carrier=dataclasses.replace(cfg.carrier, system_id=csys),
+                ),
+                t,
+            )
+        events = dec.feed_datagram(rec.data, t)
+        for ev in events:
+            core_replay.on_event(ev)
+        core_replay.advance(t)
+        for ev in events:
             if isinstance(ev, CarrierState):
                 frame_sources[ev.frame_source.value] += 1
                 est.update(ev.time_s, ev.pos_enu_m, ev.vel_enu_mps, ev.time_boot_ms)
@@ -135,13 +155,9 @@ def run(args: argparse.Namespace) -> int:
             if car_ok and airborne and v is not None and v.has_kinematics and len(plan_ms) < args.max_plans:
                 if planner is None:
                     print("carrier present: building the planner", flush=True)
-                    from companion.closed_loop import planning_scenario
-                    from planning.planner import Planner
+                    from companion.replanner import flight_planner
 
-                    planner = Planner(
-                        planning_scenario(sc, cfg.limits.planning_margin_n, cfg.limits.landing_speed_mps),
-                        start_rate_max_radps=cfg.limits.max_rate_radps,
-                    )
+                    planner = flight_planner(sc, cfg.limits)
                     planner.warm_up()
                 assert v.pos_enu_m is not None and v.vel_enu_mps is not None
                 assert v.q_enu_flu_wxyz is not None and v.rates_flu_radps is not None
@@ -215,6 +231,8 @@ def run(args: argparse.Namespace) -> int:
         "plan_ms": {"p50": _pct(plan_ms, 50), "p99": _pct(plan_ms, 99)},
         "plan_status": dict(plan_status),
         "plan_ticks": plan_rows,
+        # the guidance core (the service's) fed from the log: what it decided, nothing sent
+        "guidance": core_replay.summary() if core_replay is not None else None,
     }
     if args.report:
         write_json(args.report, report)
@@ -223,6 +241,13 @@ def run(args: argparse.Namespace) -> int:
         f"{c.bad_data} bad data, {c.truncated} truncated, {c.rejected_values} rejected values, "
         f"{c.foreign_system} from other systems"
     )
+    g = report["guidance"]
+    if g is not None:
+        print(
+            f"guidance core: {g['ticks']} ticks, final mission state {g['final_state']}, "
+            f"{g['setpoints_computed_not_sent']} setpoints computed (none sent), "
+            f"{g['plan_requests']} plan requests, transitions " + " -> ".join(m["to"] for m in g["mission"])
+        )
     if not carrier_seen:
         print(f"no carrier (system {csys}) in this log: vehicle decoding and estimation only, no plans")
         return 0

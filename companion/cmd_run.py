@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scenario", default=None, help="scenario for vehicle/landing parameters (overrides the config's)"
     )
     parser.add_argument(
+        "--airframe",
+        default=None,
+        metavar="NAME|PATH",
+        help="the vehicle the service models (overrides the config's vehicle.airframe; e.g. px4-sih-quadx)",
+    )
+    parser.add_argument(
         "--auto-start",
         action="store_true",
         help="arm and switch to OFFBOARD ourselves (demo, tests); without it the landing starts "
@@ -90,6 +96,11 @@ def run(args: argparse.Namespace) -> int:
 
         load_scenario(args.scenario)  # InputError now rather than in the worker
         cfg = dataclasses.replace(cfg, scenario=args.scenario)
+    if args.airframe is not None:
+        from planning.scenario import load_airframe
+
+        load_airframe(args.airframe)  # InputError now rather than in the worker
+        cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, airframe=args.airframe))
     if args.carrier_sysid is not None:
         if not 1 <= args.carrier_sysid <= 255:
             raise InputError(f"--carrier-sysid {args.carrier_sysid}: must be in 1..255")

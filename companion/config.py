@@ -27,6 +27,10 @@ from typing import Any
 
 from planning.errors import InputError
 
+# the largest tilt a setpoint (and a plan) may ask for, deg: written once for the companion
+# (config, safety gate, plan acceptance, preflight); tracking.nmpc.NmpcConfig keeps its own default
+MAX_TILT_DEG = 35.0
+
 
 @dataclass(frozen=True)
 class VehicleConfig:
@@ -37,6 +41,13 @@ class VehicleConfig:
     hover_thrust: float = 0.5
     motor_curve_k: float = 0.0
     estimate_hover_thrust: bool = True
+    hover_thrust_band: float = 0.1  # the in-flight estimate stays within hover_thrust +- this
+    # the state is predicted over its age plus this before the NMPC plans from it: the time from
+    # a setpoint's send to PX4 acting on it beyond the telemetry's age (0 measured best on the mock)
+    command_latency_s: float = 0.0
+    # the vehicle the service models (planner, NMPC, filter): a shipped airframe name or a TOML
+    # path (planning.scenario.load_airframe); "" = the scenario's own [vehicle]
+    airframe: str = ""
 
 
 @dataclass(frozen=True)
@@ -62,7 +73,7 @@ class RatesConfig:
 class LimitsConfig:
     """Setpoint limits (tilt, deg) and the planner's rotor-thrust margin (N per rotor)."""
 
-    max_tilt_deg: float = 35.0
+    max_tilt_deg: float = MAX_TILT_DEG
     max_rate_radps: float = 3.0
     planning_margin_n: float = 0.3
     landing_speed_mps: float = 1.5  # plans' speed relative to the carrier inside the landing cone
@@ -102,7 +113,6 @@ class MissionConfig:
     carrier_reacquire_s: float = 3.0  # after a go-around, wait this long for the carrier, then HOLD
     touchdown_max_offset_m: float = 0.25
     touchdown_max_rel_speed_mps: float = 0.3
-    touchdown_height_m: float = 0.08  # feet this close above the pad count as contact
     touchdown_confirm_s: float = 0.3
     replan_min_remaining_s: float = 0.6
     terminal_height_m: float = 1.3  # below this above the pad (in the cone): terminal descent relative to it
@@ -114,6 +124,9 @@ class MissionConfig:
     commit_height_m: float = 0.3
     hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end
     final_linger_s: float = 1.0  # keep running this long after a final state (report the aftermath)
+    # in DISARM this long with PX4 refusing ("not landed") while the pad is shown to carry the
+    # vehicle (companion.touchdown.SupportWitness) -> disarm with force (21196); 0 = never force
+    force_disarm_after_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -149,6 +162,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("vehicle", "component_id"): (lambda v: 0 <= v <= 255, "must be in 0..255"),
     ("vehicle", "hover_thrust"): (lambda v: 0.05 <= v <= 0.95, "must be in [0.05, 0.95]"),
     ("vehicle", "motor_curve_k"): (lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]"),
+    ("vehicle", "hover_thrust_band"): (lambda v: 0.01 <= v <= 0.5, "must be in [0.01, 0.5]"),
+    ("vehicle", "command_latency_s"): (lambda v: 0.0 <= v <= 0.2, "must be in [0, 0.2]"),
     ("carrier", "system_id"): (lambda v: 1 <= v <= 255, "must be in 1..255"),
     ("carrier", "frame"): (lambda v: v in ("auto", "local", "global"), 'must be "auto", "local" or "global"'),
     ("carrier", "model"): (lambda v: v in ("auto", "cv", "ct"), 'must be "auto", "cv" or "ct"'),
@@ -163,6 +178,10 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
     ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
     ("mission", "terminal_violation_max"): (lambda v: v >= 0.0, "must be >= 0"),
+    ("mission", "force_disarm_after_s"): (
+        lambda v: v == 0.0 or 1.0 <= v <= 60.0,
+        "must be 0 (never) or in [1, 60]",
+    ),
     ("faults", "planner_fail_after"): (lambda v: v >= -1, "must be >= -1 (-1 = off)"),
 }
 _POSITIVE_SECTIONS = ("timeouts", "mission")  # every float there must be > 0 (unless ruled above)
@@ -235,7 +254,23 @@ def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
     cfg = ServiceConfig(**kw)
     if cfg.vehicle.system_id == cfg.carrier.system_id:
         raise InputError(f"carrier.system_id = {cfg.carrier.system_id}: must differ from vehicle.system_id")
+    if cfg.vehicle.airframe:
+        from planning.scenario import load_airframe
+
+        try:
+            load_airframe(cfg.vehicle.airframe)
+        except InputError as exc:
+            raise InputError(f"vehicle.airframe = {cfg.vehicle.airframe!r}: {exc}") from None
     return cfg
+
+
+def flight_scenario(cfg: ServiceConfig) -> Any:
+    """The scenario as this service flies it (a :class:`planning.scenario.Scenario`): the
+    configured scenario, flown by ``vehicle.airframe`` when one is set."""
+    from planning.scenario import load_airframe, load_scenario, with_airframe
+
+    sc = load_scenario(cfg.scenario)
+    return with_airframe(sc, load_airframe(cfg.vehicle.airframe)) if cfg.vehicle.airframe else sc
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:

@@ -88,6 +88,7 @@ class Observation:
     crashed: bool = False  # the vehicle reported a crash
     faults: frozenset[Fault] = frozenset()
     rel_pos_m: FloatArray | None = None
+    supported: bool = False  # the pad carries the vehicle (companion.touchdown.SupportWitness)
 
 
 # ----------------------------------------------------------------------------- actions
@@ -108,7 +109,9 @@ class RequestHold:
 
 @dataclass(frozen=True)
 class RequestDisarm:
-    pass
+    """``force``: param2 21196, past PX4's "not landed" check (only with the pad's support shown)."""
+
+    force: bool = False
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ class MissionSettings:
     command_retry_s: float = 1.0
     max_command_tries: int = 5
     touchdown_unsafe_s: float = 5.0  # on the pad but unsafe to disarm this long -> HOLD
+    force_disarm_after_s: float = 2.0  # see companion.config.MissionConfig (0 = never)
 
 
 @dataclass
@@ -270,6 +274,13 @@ class Mission:
         if s == State.DISARM:
             if obs.vehicle_fresh and not obs.armed:
                 self._go(State.LANDED, t, "disarmed on the pad", out)
+            elif (
+                0.0 < c.force_disarm_after_s <= t - self.entered_s
+                and obs.supported
+                and obs.on_pad
+                and obs.vehicle_fresh
+            ):
+                self._command("force_disarm", RequestDisarm(force=True), t, out)
             else:
                 self._command("disarm", RequestDisarm(), t, out)
             return out
@@ -278,6 +289,11 @@ class Mission:
         if s in ENGAGED:
             if Fault.VEHICLE_STALE in obs.faults:
                 self._hold_now(Fault.VEHICLE_STALE, t, out)
+                return out
+            if Fault.TRACKER_FAILURES in obs.faults and s != State.TOUCHDOWN:
+                # the last rung: the companion cannot compute a setpoint; PX4's own position
+                # controller (HOLD) needs no companion CPU
+                self._hold_now(Fault.TRACKER_FAILURES, t, out)
                 return out
             if obs.crashed:
                 self._go(State.DISARMED, t, "the vehicle reported a crash", out)
@@ -296,7 +312,7 @@ class Mission:
                 if f in obs.faults:
                     self._abort(f, t, out)
                     return out
-            for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE):
+            for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE, Fault.PAD_UNCERTAIN):
                 if s == State.DESCEND and f in obs.faults:
                     self._abort(f, t, out)
                     return out

@@ -1,4 +1,8 @@
-"""Plots (matplotlib, Agg): what the paper's Figs. 4, 6 and 7 show for a plan."""
+"""Plots (matplotlib, Agg): what the paper's Figs. 4, 6 and 7 show for a plan.
+
+matplotlib is the optional extra ``avc-lander[plot]``: the flight service never imports it, and the
+commands that plot check for it first (:func:`require_matplotlib`) and say how to get it.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +12,32 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planning.errors import InputError
+
 if TYPE_CHECKING:
     from planning.planner import PlanResult
     from planning.scenario import Scenario
+
+PLOT_EXTRA_HINT = (
+    "plots need matplotlib, which is not installed: pip install 'avc-lander[plot]' "
+    "(in a checkout: .venv/bin/pip install -e '.[plot]')"
+)
+
+
+def matplotlib_available() -> bool:
+    """True when matplotlib can be imported (the ``plot`` extra is installed)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def require_matplotlib(option: str) -> None:
+    """Raise :class:`InputError` naming ``option`` (e.g. ``--plot PLAN.png``) when matplotlib is
+    missing, before any work is done."""
+    if not matplotlib_available():
+        raise InputError(f"{option}: {PLOT_EXTRA_HINT}")
 
 
 def plot_plan(sc: Scenario, r: PlanResult, path: Path) -> None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
+from companion.config import MAX_TILT_DEG
 from planning.model import QuadrotorParams
 from tracking.thrust import ThrustMap
 
@@ -122,7 +123,7 @@ class Expectations:
     carrier_system_id: int | None = 2
     hover_thrust_normalized: float = 0.5
     motor_curve_k: float = 0.0
-    max_tilt_deg: float = 35.0
+    max_tilt_deg: float = MAX_TILT_DEG
     vehicle: QuadrotorParams = field(default_factory=QuadrotorParams)
     replan_period_s: float = 0.1
     first_plan_s: float = 3.0
@@ -683,6 +684,9 @@ OPTIONAL_PARAMS = (
     "MAV_1_MODE",
     "MAV_2_CONFIG",
     "MAV_2_MODE",
+    "MAV_0_FORWARD",
+    "MAV_1_FORWARD",
+    "MAV_2_FORWARD",
     "MAV_FWDEXTSP",
     "MC_ROLLRATE_MAX",
     "MC_PITCHRATE_MAX",
@@ -806,6 +810,7 @@ def check_params(params: Mapping[str, float], exp: Expectations) -> list[CheckRo
         )
 
     rows += _onboard_link_rows(params)
+    rows += forwarding_rows(params)
 
     v = params.get("MAV_FWDEXTSP")
     if v is not None:
@@ -944,6 +949,86 @@ def _onboard_link_rows(params: Mapping[str, float]) -> list[CheckRow]:
             "(over USB the rates decide: see the rate rows)",
         )
     ]
+
+
+FORWARD_ROW = "companion messages to the GCS (MAV_x_FORWARD)"
+
+
+def forwarding_rows(params: Mapping[str, float]) -> list[CheckRow]:
+    """Does PX4 pass the service's STATUSTEXT / NAMED_VALUE_FLOAT on to the ground station? PX4
+    forwards a message received on an instance with MAV_x_FORWARD = 1 to every other instance with
+    MAV_x_FORWARD = 1 (Mavlink::forward_message); the defaults are MAV_0 on, MAV_1 and MAV_2 off,
+    so a companion on TELEM2 (MAV_1) is not heard by the ground station until it is switched on.
+    The companion's instance is the one in Onboard mode. Not blocking (WARN): the pilot just sees
+    nothing of what the service does."""
+    g = "px4"
+    inst = []
+    for i in range(3):
+        mode, cfg, fwd = (params.get(f"MAV_{i}_{k}") for k in ("MODE", "CONFIG", "FORWARD"))
+        if mode is not None and cfg is not None and int(cfg) != 0:
+            inst.append((i, int(mode), int(cfg), None if fwd is None else int(fwd)))
+    onboard = [x for x in inst if x[1] == MAV_MODE_ONBOARD]
+    expected = "1 on the companion's link and on the GCS link"
+    if not any(params.get(f"MAV_{i}_MODE") is not None for i in range(3)):
+        # PX4 SITL: its UDP links come from the start-up script (all with -f: forwarding on)
+        return [
+            CheckRow(
+                g,
+                FORWARD_ROW,
+                Status.INFO,
+                "MAV_0..2_* not readable (PX4 SITL starts its links with forwarding on)",
+                expected,
+                "",
+            )
+        ]
+    if not onboard:
+        return [
+            CheckRow(
+                g,
+                FORWARD_ROW,
+                Status.WARN,
+                "companion link not identified (no MAV_x in Onboard mode)",
+                expected,
+                "on the companion's MAVLink instance x: param set MAV_x_FORWARD 1, reboot PX4 (else "
+                "the ground station never shows the service's messages)",
+            )
+        ]
+    i, _m, c, fwd = onboard[0]
+    link = f"MAV_{i} ({MAV_CONFIGS.get(c, str(c))})"
+    if fwd is None:
+        return [CheckRow(g, FORWARD_ROW, Status.INFO, f"MAV_{i}_FORWARD not readable", expected, "")]
+    others = [x for x in inst if x[0] != i and x[3] is not None]
+    gcs_fwd = [x for x in others if x[3] == 1]
+    found = f"{link}: {fwd}" + "".join(
+        f", MAV_{j} ({MAV_CONFIGS.get(cj, str(cj))}): {fj}" for j, _, cj, fj in others
+    )
+    if fwd != 1:
+        return [
+            CheckRow(
+                g,
+                FORWARD_ROW,
+                Status.WARN,
+                found,
+                expected,
+                f"param set MAV_{i}_FORWARD 1, reboot PX4: PX4 then passes the service's STATUSTEXT to "
+                "the ground station (QGroundControl shows engaged, failsafes and why, landed); not "
+                "needed for a GCS behind mavlink-router on the companion",
+            )
+        ]
+    if others and not gcs_fwd:
+        j = others[0][0]
+        return [
+            CheckRow(
+                g,
+                FORWARD_ROW,
+                Status.WARN,
+                found,
+                expected,
+                f"param set MAV_{j}_FORWARD 1 on the ground station's link (e.g. the radio), reboot PX4 "
+                "(PX4 forwards only between links that both have it on; its USB link never forwards)",
+            )
+        ]
+    return [CheckRow(g, FORWARD_ROW, Status.OK, found, expected, "")]
 
 
 # --------------------------------------------------------------------------- config sanity

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.config import LimitsConfig, ServiceConfig, flight_scenario
 from planning.carrier import CarrierMotion
 from planning.model import FloatArray
 from planning.trajectory import Plan
@@ -54,6 +55,31 @@ class PlanReply:
 class _Ready:
     setup_ms: float
     warm_up_ms: float
+    discretization: str = ""  # planning.codegen's status line
+
+
+def _compiled_discretization(params: Any) -> tuple[str, Any]:
+    """Load the SCP discretization compiled to C when it is cached (35 % off a cold plan: 209 ->
+    137 ms, measured); when it is not, build it in a niced background process (gcc, ~20 s) and
+    say so: the worker loads it once built, while no landing is asking for plans, or at its next
+    start. Returns (status, the builder process or None)."""
+    import subprocess
+    import sys
+
+    from planning.codegen import compile_discretization, params_to_json
+
+    status = compile_discretization(params, build=False)
+    if "not built yet" not in status:
+        return status, None
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "planning.codegen", params_to_json(params)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError as exc:
+        return f"scp discretization interpreted (could not start the build: {exc})", None
+    return "scp discretization interpreted (building it in the background)", proc
 
 
 @dataclass(frozen=True)
@@ -64,10 +90,7 @@ class _Fatal:
 def _worker_main(
     req_q: Any,
     rep_q: Any,
-    scenario_name: str,
-    margin_n: float,
-    start_rate_radps: float,
-    landing_speed_mps: float,
+    cfg: ServiceConfig,
     fail_after: int,
 ) -> None:
     """Worker process entry point (module-level so that spawn can import it)."""
@@ -80,21 +103,15 @@ def _worker_main(
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
     try:
-        from companion.closed_loop import planning_scenario
-        from planning.planner import Planner
-        from planning.scenario import load_scenario
-
         t0 = time.perf_counter()
-        planner = Planner(
-            planning_scenario(load_scenario(scenario_name), margin_n, landing_speed_mps),
-            start_rate_max_radps=start_rate_radps,
-        )
+        planner = make_planner(cfg)
         setup_ms = (time.perf_counter() - t0) * 1e3
+        disc, builder = _compiled_discretization(planner.scenario.params)
         warm_ms = planner.warm_up()
     except Exception as exc:  # reported, the service decides (no landing without a planner)
         rep_q.put(_Fatal(f"{type(exc).__name__}: {exc}"))
         return
-    rep_q.put(_Ready(setup_ms, warm_ms))
+    rep_q.put(_Ready(setup_ms, warm_ms, disc))
     dump_dir = os.environ.get("AVC_LANDER_DUMP_FAILED_PLANS")
     served = 0
     while True:
@@ -103,6 +120,13 @@ def _worker_main(
         except queue.Empty:
             if os.getppid() != parent:
                 return  # the service is gone (no PDEATHSIG on this platform): do not linger
+            if builder is not None and builder.poll() is not None:
+                # built in the background: load it now, a second without requests (not mid-landing)
+                if builder.returncode == 0:
+                    from planning.codegen import compile_discretization
+
+                    compile_discretization(planner.scenario.params, build=False)
+                builder = None
             continue
         if req is None:
             return
@@ -112,24 +136,52 @@ def _worker_main(
                 if nxt is None:
                     return
                 req = nxt
-        t0 = time.perf_counter()
-        if 0 <= fail_after <= served:
-            rep_q.put(PlanReply(req.seq, False, None, "failed", "injected planner failure", 0.0, ""))
-            continue
+        rep = answer(planner, req, injected_failure=0 <= fail_after <= served)
         served += 1
-        try:
-            res = planner.plan(req.state, req.t_now_s, carrier=req.carrier, warm_start=req.warm_start)
-            plan = res.plan
-            ok = bool(plan.usable) and bool(np.all(np.isfinite(plan.state)))
-            ms = (time.perf_counter() - t0) * 1e3
-            if not ok and dump_dir:
-                _dump(dump_dir, scenario_name, margin_n, req, plan.message)
-            rep_q.put(
-                PlanReply(req.seq, ok, plan if ok else None, str(plan.status), plan.message, ms, res.phase)
-            )
-        except Exception as exc:  # a failed plan is an event, not a crash
-            ms = (time.perf_counter() - t0) * 1e3
-            rep_q.put(PlanReply(req.seq, False, None, "error", f"{type(exc).__name__}: {exc}", ms, ""))
+        if not rep.ok and dump_dir and rep.status != "injected":
+            _dump(dump_dir, cfg.scenario, cfg.limits.planning_margin_n, req, rep.message)
+        rep_q.put(rep)
+
+
+def make_planner(cfg: ServiceConfig) -> Any:
+    """The service's :class:`planning.planner.Planner` (worker and in-process drivers alike): its
+    scenario flown by its airframe (:func:`companion.config.flight_scenario`), bounded by its limits
+    (:func:`flight_planner`)."""
+    return flight_planner(flight_scenario(cfg), cfg.limits)
+
+
+def flight_planner(scenario: Any, limits: LimitsConfig) -> Any:
+    """A :class:`planning.planner.Planner` for ``scenario`` as
+    :func:`companion.closed_loop.planning_scenario` bounds it for flight (rotor margin, speed in the
+    cone, tilt below the setpoint limit); node 2's body rates within the tracker's limit."""
+    from companion.closed_loop import planning_scenario
+    from planning.planner import Planner
+
+    return Planner(
+        planning_scenario(scenario, limits.planning_margin_n, limits.landing_speed_mps, limits.max_tilt_deg),
+        start_rate_max_radps=limits.max_rate_radps,
+    )
+
+
+def answer(planner: Any, req: PlanRequest, *, injected_failure: bool = False) -> PlanReply:
+    """Plan ``req`` (its measured compute time in the reply); never raises. ``injected_failure``:
+    the ``faults.planner_fail_after`` test hook (a failed reply, 0 ms)."""
+    if injected_failure:
+        return PlanReply(req.seq, False, None, "injected", "injected planner failure", 0.0, "")
+    t0 = time.perf_counter()
+    try:
+        res = planner.plan(req.state, req.t_now_s, carrier=req.carrier, warm_start=req.warm_start)
+        plan = res.plan
+        ok = bool(plan.usable) and bool(np.all(np.isfinite(plan.state)))
+        ms = (time.perf_counter() - t0) * 1e3
+        return PlanReply(req.seq, ok, plan if ok else None, str(plan.status), plan.message, ms, res.phase)
+    except Exception as exc:  # a failed plan is an event, not a crash
+        import traceback
+
+        ms = (time.perf_counter() - t0) * 1e3
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" at {os.path.basename(tb[-1].filename)}:{tb[-1].lineno}" if tb else ""
+        return PlanReply(req.seq, False, None, "error", f"{type(exc).__name__}{where}: {exc}", ms, "")
 
 
 def _dump(dump_dir: str, scenario_name: str, margin_n: float, req: PlanRequest, message: str) -> None:
@@ -152,31 +204,23 @@ class Replanner:
 
     def __init__(
         self,
-        scenario_name: str,
-        planning_margin_n: float,
-        start_rate_max_radps: float,
-        landing_speed_mps: float,
+        cfg: ServiceConfig,
         fail_after: int = -1,
     ) -> None:
-        """``start_rate_max_radps``: the tracker's body-rate limit, the plans' bound at node 2;
-        ``landing_speed_mps``: the plans' speed bound relative to the carrier in the cone."""
+        """``cfg``: the service's (scenario, airframe and the limits that bound the plans: see
+        :func:`make_planner`); ``fail_after``: the ``faults.planner_fail_after`` test hook."""
         import multiprocessing as mp
 
         self._ctx = mp.get_context("spawn")
         self._req: Any = self._ctx.Queue()
         self._rep: Any = self._ctx.Queue()
-        self._args = (
-            scenario_name,
-            float(planning_margin_n),
-            float(start_rate_max_radps),
-            float(landing_speed_mps),
-            int(fail_after),
-        )
+        self._args = (cfg, int(fail_after))
         self._proc: Any = None
         self.ready = False
         self.fatal: str | None = None
         self.setup_ms = float("nan")
         self.warm_up_ms = float("nan")
+        self.discretization = ""  # the worker's planning.codegen status
         self.in_flight: PlanRequest | None = None
         self.in_flight_since_s = 0.0
         self._seq = 0
@@ -220,6 +264,7 @@ class Replanner:
             if isinstance(msg, _Ready):
                 self.ready = True
                 self.setup_ms, self.warm_up_ms = msg.setup_ms, msg.warm_up_ms
+                self.discretization = msg.discretization
                 continue
             if isinstance(msg, _Fatal):
                 self.fatal = msg.message

@@ -26,6 +26,8 @@ from enum import Enum
 
 import numpy as np
 
+from companion.config import MAX_TILT_DEG
+from planning.geometry import yaw_from_quat
 from planning.model import FloatArray
 
 
@@ -37,6 +39,8 @@ class Fault(Enum):
     FIRST_PLAN_TIMEOUT = "no_first_plan"
     PILOT_OVERRIDE = "left_offboard"
     DESCENT_UNSAFE = "descent_too_fast"
+    PAD_UNCERTAIN = "pad_height_unknown"  # the pad is not known well enough to descend onto it
+    TRACKER_FAILURES = "nmpc_failures"  # the NMPC fell back this many ticks in a row: PX4 takes over
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,7 @@ class SafetyLimits:
     carrier_timeout_s: float = 0.5
     carrier_deviation_m: float = 0.35
     max_replan_failures: int = 3
-    max_tilt_deg: float = 35.0
+    max_tilt_deg: float = MAX_TILT_DEG
     thrust_min_norm: float = 0.0
     thrust_max_norm: float = 1.0
     touchdown_max_offset_m: float = 0.25
@@ -76,8 +80,7 @@ def level_hover(yaw_rad: float, hover_thrust_norm: float) -> tuple[FloatArray, f
 
 def yaw_of(q_wxyz: FloatArray) -> float:
     """Heading (rad, ENU) of a body FLU -> ENU quaternion; 0 if not finite."""
-    w, x, y, z = (float(v) for v in q_wxyz)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    yaw = yaw_from_quat(q_wxyz)
     return yaw if math.isfinite(yaw) else 0.0
 
 

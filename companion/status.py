@@ -112,6 +112,7 @@ class FlightRecord:
     failsafes: list[dict[str, Any]] = field(default_factory=list)
     setpoints_sent: int = 0
     setpoints_replaced: int = 0
+    closed_form_ticks: int = 0  # ticks flown by the closed-form tracker (the NMPC failed or was off)
     stream_time_s: float = 0.0
     replans_ok: int = 0
     replans_failed: int = 0
@@ -134,18 +135,24 @@ class FlightRecord:
 
 
 def report_dict(
-    rec: FlightRecord,
+    core: Any,
     *,
     final_state: str,
     duration_s: float,
     malformed: int,
     counters: dict[str, Any],
-    mission_history: list[dict[str, Any]],
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """REPORT.json: RUN.json's keys + final_state, setpoint_rate_hz, latency_ms, malformed_messages,
-    failsafes (and the details behind them)."""
+    """REPORT.json from a :class:`companion.guidance.GuidanceCore`'s record: RUN.json's keys +
+    final_state, setpoint_rate_hz, latency_ms, malformed_messages, failsafes (and the details
+    behind them). ``events`` is the text log; ``event_log`` the same events typed (kind + fields)."""
+    rec: FlightRecord = core.rec
+    t0 = core.t0_s
+    if core.landing_started_s is not None and core.last_tick_s is not None:
+        rec.landing_time_s = max(core.last_tick_s - core.landing_started_s, 1e-6)
     replans = rec.replans_ok + rec.replans_failed + rec.replans_late
+    est = core.carrier_est.stats
+    res = est.residual_pos_m
     d: dict[str, Any] = {
         "landed": final_state == "landed",
         "touchdown_error_m": finite_or_none(rec.touchdown_error_m),
@@ -166,7 +173,9 @@ def report_dict(
         "terminal_reaim_hz": rec.terminal_reaims / rec.terminal_time_s if rec.terminal_time_s > 0 else None,
         "max_tilt_deg": rec.max_tilt_deg,
         "rotor_thrust_violation_n": rec.thrust_violation_n,
-        "events": list(rec.events),
+        "nmpc_fallbacks": int(core.tracker.stats.fallbacks),
+        "events": core.event_lines(),
+        "event_log": [e.as_json(t0) for e in core.events],
         "final_state": final_state,
         "setpoint_rate_hz": rec.setpoints_sent / rec.stream_time_s if rec.stream_time_s > 0 else None,
         "latency_ms": {"p50": pct(rec.latency_ms, 50), "p99": pct(rec.latency_ms, 99)},
@@ -175,9 +184,25 @@ def report_dict(
         "failsafes": list(rec.failsafes),
         "setpoints_sent": rec.setpoints_sent,
         "setpoints_replaced_by_gate": rec.setpoints_replaced,
+        "closed_form_ticks": rec.closed_form_ticks,
         "duration_s": duration_s,
-        "mission": mission_history,
+        "mission": [
+            {"t_s": round(t - t0, 3), "from": tr.old.value, "to": tr.new.value, "why": tr.why}
+            for t, tr in core.mission.history
+        ],
         "counters": counters,
+        "scenario": core.cfg.scenario,
+        "hover_thrust_estimate": core.hover_est.hover_thrust_normalized,
+        "go_arounds": core.mission.go_arounds,
+        "carrier_estimator": {
+            "updates": est.updates,
+            "rejected_outliers": est.rejected_outliers,
+            "duplicates": est.duplicates,
+            "resets": est.resets,
+            "turn_rate_radps": core.carrier_est.turn_rate_radps,
+            "residual_pos_rms_m": float(np.sqrt(np.mean(np.square(res)))) if res else None,
+        },
+        "nmpc": core.compile_status,
     }
     if extra:
         d.update(extra)

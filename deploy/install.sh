@@ -13,16 +13,21 @@
 #   --system-site-packages  let the venv see the interpreter's packages (e.g. the distribution's
 #                           python3-numpy/python3-scipy on a small ARM board)
 #   --no-deps               install avc-lander itself only (its dependencies are there already)
+#   --no-constraints        let pip choose the dependency versions (within pyproject's bounds)
+#                           instead of the tested ones in deploy/constraints.txt, e.g. to keep the
+#                           distribution's numpy/scipy with --system-site-packages
 #   --wheels DIR            offline: install from the wheels in DIR only (pip --no-index); make
 #                           DIR where the index is reachable, same Python and CPU architecture:
-#                           pip download -d DIR . setuptools wheel [MAVProxy]
+#                           pip download -d DIR -c deploy/constraints.txt . setuptools wheel [MAVProxy]
 #   --with-mavproxy         also install MAVProxy into the venv (the router alternative)
 #   --no-systemd            do not create the user or install units (also automatic when not
 #                           root or when systemd is not running)
 #   --uninstall             stop and remove the units and the prefix; the config is kept
 #
 # The project is installed from this checkout (the directory above deploy/), not from an index;
-# its dependencies come from the package index (or --wheels). The config is copied only if absent.
+# its dependencies come from the package index (or --wheels) at the exact versions the tests passed
+# with (deploy/constraints.txt; no matplotlib: plots are the [plot] extra, which the flight service
+# does not need). The config is copied only if absent.
 set -eu
 
 SRC_DIR=$(CDPATH= cd -- "$(dirname -- "$0")/.." && pwd)
@@ -32,6 +37,7 @@ CONFIG_DIR=
 PYTHON=python3
 SYSTEM_SITE=0
 NO_DEPS=0
+USE_CONSTRAINTS=1
 WHEELS=
 WITH_MAVPROXY=0
 USE_SYSTEMD=1
@@ -54,6 +60,7 @@ while [ $# -gt 0 ]; do
         --wheels=*) WHEELS=${1#*=}; shift ;;
         --system-site-packages) SYSTEM_SITE=1; shift ;;
         --no-deps) NO_DEPS=1; shift ;;
+        --no-constraints) USE_CONSTRAINTS=0; shift ;;
         --with-mavproxy) WITH_MAVPROXY=1; shift ;;
         --no-systemd) USE_SYSTEMD=0; shift ;;
         --uninstall) UNINSTALL=1; shift ;;
@@ -132,6 +139,11 @@ PIP="$PREFIX/venv/bin/python -m pip --disable-pip-version-check --no-input"
 PIP_OPTS=""
 [ -n "$WHEELS" ] && PIP_OPTS="--no-index --find-links $WHEELS"
 [ "$NO_DEPS" = 1 ] && PIP_OPTS="$PIP_OPTS --no-deps"
+CONSTRAINTS=$SRC_DIR/deploy/constraints.txt
+if [ "$USE_CONSTRAINTS" = 1 ]; then
+    [ -f "$CONSTRAINTS" ] || die "no $CONSTRAINTS (use --no-constraints to resolve versions freely)"
+    PIP_OPTS="$PIP_OPTS -c $CONSTRAINTS"
+fi
 # a non-editable install from a copy: the checkout may move or change afterwards
 BUILD_DIR=$(mktemp -d "${TMPDIR:-/tmp}/avc-lander-src.XXXXXX")
 trap 'rm -rf "$BUILD_DIR"' EXIT

@@ -13,6 +13,7 @@ quaternion, ...) count as ``rejected_values`` and never reach a state.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -39,7 +40,7 @@ from mav_link.states import (
     frozen_array,
 )
 from planning.errors import InputError
-from planning.model import quat_to_rotmat
+from planning.geometry import quat_to_rotmat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -98,6 +99,12 @@ class DecoderCounters:
     unsupported_frame: int = 0
     internal_errors: int = 0  # exceptions caught inside the parser (also counted in bad_data)
     last_reject_reason: str = ""
+
+    def malformed(self) -> int:
+        """Malformed input: bad checksums, signatures, bytes, truncated frames, rejected values.
+        Valid messages of ids this dialect does not define (``unknown_msgid``: PX4's EVENT 410,
+        CURRENT_MODE 436, ...) are valid traffic, counted apart."""
+        return self.bad_crc + self.bad_signature + self.bad_data + self.truncated + self.rejected_values
 
     def frames(self) -> int:
         """Frames delimited by the parser (good or bad)."""
@@ -166,6 +173,20 @@ def _finite(*vals: float) -> bool:
     return all(map(math.isfinite, vals))
 
 
+def _pose_std_enu(cov: Any) -> FloatArray | None:
+    """(3,) position 1-sigma (m) in ENU from ODOMETRY's pose_covariance (upper-triangular 6x6,
+    row-major, NED: x, y, z at 0, 6, 11); None when unknown (NaN first element, by MAVLink) or not
+    a valid variance."""
+    try:
+        var_ned = (float(cov[0]), float(cov[6]), float(cov[11]))
+    except (TypeError, IndexError, ValueError):
+        return None
+    if not all(math.isfinite(v) and v >= 0.0 for v in var_ned):
+        return None
+    n, e, d = (math.sqrt(v) for v in var_ned)
+    return frozen_array((e, n, d))  # ENU: x = east, y = north, z = up (a std has no sign)
+
+
 @dataclass(slots=True)
 class _Kin:
     """Mutable per-system kinematics (NED/FRD as received, converted on output)."""
@@ -177,6 +198,8 @@ class _Kin:
     position_time_s: float | None = None
     attitude_time_s: float | None = None
     time_boot_ms: int = 0
+    position_time_boot_ms: int | None = None  # the vehicle's stamp of the latest position/velocity
+    pos_std_enu_m: FloatArray | None = None  # (3,) the estimator's own 1-sigma, from ODOMETRY
     origin: GeoPoint | None = None
     home: GeoPoint | None = None
     home_local_enu_m: FloatArray | None = None
@@ -426,6 +449,8 @@ class Decoder:
         kin.q_enu_flu_wxyz = frozen_array(frames.quat_ned_frd_to_enu_flu(q_ned_frd))
         kin.rates_flu_radps = frozen_array(frames.frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed)))
         kin.position_time_s = kin.attitude_time_s = now_s
+        kin.position_time_boot_ms = int(m.time_usec // 1000)
+        kin.pos_std_enu_m = _pose_std_enu(m.pose_covariance)
         return self._emit(kin, is_vehicle, "ODOMETRY", now_s, int(m.time_usec // 1000))
 
     def _on_local_position_ned(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
@@ -434,6 +459,7 @@ class Decoder:
         kin.pos_enu_m = frozen_array(frames.ned_to_enu((m.x, m.y, m.z)))
         kin.vel_enu_mps = frozen_array(frames.ned_to_enu((m.vx, m.vy, m.vz)))
         kin.position_time_s = now_s
+        kin.position_time_boot_ms = int(m.time_boot_ms)
         return self._emit(kin, is_vehicle, "LOCAL_POSITION_NED", now_s, int(m.time_boot_ms))
 
     def _set_attitude(
@@ -543,6 +569,8 @@ class Decoder:
             rates_flu_radps=kin.rates_flu_radps,
             position_time_s=kin.position_time_s,
             attitude_time_s=kin.attitude_time_s,
+            position_time_boot_ms=kin.position_time_boot_ms,
+            pos_std_enu_m=kin.pos_std_enu_m,
             armed=kin.armed,
             mode=kin.mode,
             landed_state=kin.landed_state,
@@ -620,6 +648,7 @@ class Decoder:
             q_enu_flu_wxyz=kin.q_enu_flu_wxyz,
             rates_flu_radps=kin.rates_flu_radps,
             attitude_time_s=kin.attitude_time_s,
+            pos_std_enu_m=kin.pos_std_enu_m,
         )
         self.carrier = st
         return st
@@ -637,6 +666,7 @@ def _replace_carrier_attitude(c: CarrierState, kin: _Kin) -> CarrierState:
         q_enu_flu_wxyz=kin.q_enu_flu_wxyz,
         rates_flu_radps=kin.rates_flu_radps,
         attitude_time_s=kin.attitude_time_s,
+        pos_std_enu_m=c.pos_std_enu_m,
     )
 
 
@@ -701,6 +731,27 @@ class Encoder:
         return self._mav.heartbeat_encode(
             MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
         )
+
+    def statustext(self, severity: int, text: str) -> MAVLinkMessage:
+        """STATUSTEXT for the ground station (PX4 forwards it when MAV_x_FORWARD is on): ``severity``
+        MAV_SEVERITY 0..7, ``text`` printable ASCII, 1..50 characters (one message, no chunks)."""
+        sev = int(severity)
+        if not 0 <= sev <= 7:
+            raise SetpointError(f"STATUSTEXT severity {severity}: must be in [0, 7] (MAV_SEVERITY)")
+        ok = isinstance(text, str) and 1 <= len(text) <= 50 and text.isascii() and text.isprintable()
+        if not ok:
+            raise SetpointError(f"STATUSTEXT text {text!r}: must be 1..50 printable ASCII characters")
+        return self._mav.statustext_encode(sev, text.encode("ascii"), 0, 0)
+
+    def named_value_float(self, name: str, value: float, time_boot_ms: int = 0) -> MAVLinkMessage:
+        """NAMED_VALUE_FLOAT (a value a ground station can plot): ``name`` 1..10 ASCII letters, digits
+        or '_', ``value`` finite (its unit is the name's)."""
+        if not isinstance(name, str) or not 1 <= len(name) <= 10 or not re.fullmatch(r"[A-Za-z0-9_]+", name):
+            raise SetpointError(f"NAMED_VALUE_FLOAT name {name!r}: must be 1..10 of [A-Za-z0-9_]")
+        if not _finite(value):
+            raise SetpointError(f"NAMED_VALUE_FLOAT {name} = {value}: must be finite")
+        t_ms = int(time_boot_ms) & 0xFFFFFFFF
+        return self._mav.named_value_float_encode(t_ms, name.encode("ascii"), float(value))
 
     def command_long(
         self,

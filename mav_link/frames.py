@@ -16,7 +16,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from planning.model import quat_multiply
+from planning.geometry import quat_multiply, yaw_from_quat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -107,5 +107,4 @@ def euler_from_quat_ned_frd(q_ned_frd_wxyz: npt.ArrayLike) -> tuple[float, float
     w, x, y, z = (float(v) for v in np.asarray(q_ned_frd_wxyz, dtype=float))
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    return roll, pitch, yaw_from_quat((w, x, y, z))

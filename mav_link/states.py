@@ -86,6 +86,8 @@ class VehicleState:
     rates_flu_radps: FloatArray | None = None
     position_time_s: float | None = None
     attitude_time_s: float | None = None
+    position_time_boot_ms: int | None = None  # vehicle's stamp of the latest position/velocity, ms
+    pos_std_enu_m: FloatArray | None = None  # (3,) estimator's own position 1-sigma (ODOMETRY), m
     armed: bool = False
     mode: FlightMode | None = None
     landed_state: LandedState = LandedState.UNDEFINED
@@ -133,6 +135,7 @@ class CarrierState:
     q_enu_flu_wxyz: FloatArray | None = None
     rates_flu_radps: FloatArray | None = None
     attitude_time_s: float | None = None
+    pos_std_enu_m: FloatArray | None = None  # (3,) the carrier estimator's own 1-sigma (ODOMETRY), m
 
     def age_s(self, now_s: float) -> float:
         """Seconds since the position was received."""

@@ -57,11 +57,13 @@ class Px4Packer:
         frame_id: int = 1,
         child_frame_id: int = 1,
         t_us: int = 1_000_000,
+        pose_covariance: list[float] | None = None,
     ) -> bytes:
         nan21 = [math.nan] * 21
+        pose = nan21 if pose_covariance is None else pose_covariance
         return self.pack(
             self.mav.odometry_encode(
-                t_us, frame_id, child_frame_id, *pos, list(q), *vel, *rates, nan21, nan21, 0, 0, 0
+                t_us, frame_id, child_frame_id, *pos, list(q), *vel, *rates, pose, nan21, 0, 0, 0
             )
         )
 

@@ -153,7 +153,7 @@ class _LinkBase:
         system_id: int | None,
         component_id: int,
         signing_key: bytes | None,
-        tlog_path: str | Path | None,
+        tlog_path: str | Path | TlogWriter | None,
         event_queue_len: int,
         decoder: Decoder | None = None,
     ):
@@ -166,7 +166,12 @@ class _LinkBase:
         self._event_queue_len = max(1, event_queue_len)
         self._event_ready = asyncio.Event()
         self._subs: list[Subscription] = []
-        self._tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        # a TlogWriter is shared with the link that owns it (one .tlog for both links, closed by
+        # its owner); a path opens one of our own
+        self._owns_tlog = not isinstance(tlog_path, TlogWriter)
+        self._tlog = tlog_path if isinstance(tlog_path, TlogWriter) else None
+        if tlog_path is not None and self._tlog is None:
+            self._tlog = TlogWriter(tlog_path)  # type: ignore[arg-type]
         self._closed = False
         self._datagrams_in = 0
         self._datagrams_out = 0
@@ -264,8 +269,13 @@ class _LinkBase:
         self._event_ready.set()
         for sub in tuple(self._subs):
             sub.close()
-        if self._tlog is not None:
+        if self._tlog is not None and self._owns_tlog:
             self._tlog.close()
+
+    @property
+    def tlog_writer(self) -> TlogWriter | None:
+        """This link's recorder, to share with another link (``open_link(..., tlog_path=it)``)."""
+        return self._tlog
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -467,14 +477,15 @@ async def open_link(
     system_id: int | None = None,
     component_id: int = 191,
     signing_key: bytes | None = None,
-    tlog_path: str | Path | None = None,
+    tlog_path: str | Path | TlogWriter | None = None,
     replay_speed: float | None = None,
     event_queue_len: int = EVENT_QUEUE_LEN,
     decoder: Decoder | None = None,
 ) -> UdpLink | SerialLink | TlogReplayLink:
     """Open a link from a connection string (see mav_link.connection). ``system_id``: our source
     system id (default: the configured vehicle's, as PX4 expects of its companion). ``decoder``:
-    share another link's decoder (e.g. the carrier on its own radio link)."""
+    share another link's decoder (e.g. the carrier on its own radio link); ``tlog_path``: a file to
+    record to, or another link's ``tlog_writer`` to record both links into one .tlog."""
     spec = parse_connection(connection) if isinstance(connection, str) else connection
     kw: dict[str, Any] = dict(
         config=config,

@@ -20,6 +20,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from planning.model import NU, NX, FloatArray, QuadrotorParams, dynamics_function, rk4_foh_substeps
 
@@ -67,10 +68,43 @@ def _interval_map(params: QuadrotorParams, substeps: int) -> ca.Function:
     return fun
 
 
+# compiled twins of ``_interval_map`` (planning.codegen registers them), by vehicle and substeps
+_COMPILED: dict[tuple[QuadrotorParams, int], ca.Function] = {}
+
+
+def symbolic_interval_function(params: QuadrotorParams, substeps: int = SUBSTEPS) -> ca.Function:
+    """One interval's ``(x, u0, u1, T, h) -> (phi, vec A, vec B-, vec B+, s)`` (CasADi SX)."""
+    return _interval_map(params, substeps)
+
+
+def use_compiled_interval(params: QuadrotorParams, fun: ca.Function, substeps: int = SUBSTEPS) -> None:
+    """Evaluate the discretization of ``params`` with ``fun`` (a compiled twin of
+    :func:`symbolic_interval_function`, checked by the caller) from now on, in this process."""
+    _COMPILED[(params, substeps)] = fun
+    interval_function.cache_clear()
+
+
 @lru_cache(maxsize=16)
 def interval_function(params: QuadrotorParams, n_intervals: int, substeps: int = SUBSTEPS) -> ca.Function:
-    """Mapped CasADi function over ``n_intervals`` columns (built once per vehicle and shape)."""
-    return _interval_map(params, substeps).map(n_intervals)
+    """Mapped CasADi function over ``n_intervals`` columns (built once per vehicle and shape); the
+    compiled interval when one is registered (``use_compiled_interval``), else CasADi's VM."""
+    base = _COMPILED.get((params, substeps))
+    return (base if base is not None else _interval_map(params, substeps)).map(n_intervals)
+
+
+@lru_cache(maxsize=16)
+def jacobian_pattern(params: QuadrotorParams, substeps: int = SUBSTEPS) -> npt.NDArray[np.bool_]:
+    """(13, 22) structural nonzeros of one interval's ``[A | B- | B+ | s]`` (CasADi's sparsity of
+    the symbolic sensitivities): e.g. only 88 of A's 169 entries can be nonzero (no state depends on
+    the position but the position itself). Entries outside the pattern are exactly zero."""
+    fun = _interval_map(params, substeps)
+    mask = np.zeros((NX, NX + 2 * NU + 1), dtype=bool)
+    col = 0
+    for out, ncols in ((1, NX), (2, NU), (3, NU), (4, 1)):
+        rows = np.asarray(fun.sparsity_out(out).row(), dtype=int)  # column-major (i, j) -> j*13+i
+        mask[rows % NX, col + rows // NX] = True
+        col += ncols
+    return mask
 
 
 def discretize(

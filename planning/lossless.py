@@ -22,11 +22,12 @@ from typing import Literal
 
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 from planning.carrier import CarrierMotion
 from planning.model import FloatArray
 from planning.scenario import Scenario
-from planning.solver import solve_clarabel
+from planning.solver import solve_clarabel, solve_clarabel_plain
 
 LcStatus = Literal["optimal", "infeasible", "failed"]
 
@@ -111,6 +112,8 @@ class LosslessProblem:
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
         self.problem = cp.Problem(cp.Minimize(self.w @ self.sigma), cons)
         assert self.problem.is_dcp(dpp=True)  # type: ignore[call-arg]
+        # True: Clarabel's default settings, no retry (the benchmark's plain baseline)
+        self.plain_clarabel = False
 
     def node_times(self, t_l_s: float, t_f_s: float) -> FloatArray:
         """(N,) node times: phase 1 uniform on [0, t_l], phase 2 uniform on [t_l, t_f]."""
@@ -139,46 +142,64 @@ class LosslessProblem:
         t = self.node_times(t_l_s, t_f_s)
         dt = np.diff(t)
         g = self._g
-        self.s0.value = np.concatenate([start_pos_m, start_vel_mps])
-        self.pf.value = car.position_m(t_f_s) + pad
-        self.vf.value = car.velocity_mps(t_f_s)
-        self.apex.value = np.array([car.position_m(tk) + pad for tk in t[l - 1 :]])
-        self.dt.value = np.repeat(dt[:, None], 3, axis=1)
-        self.dt2.value = np.repeat(dt[:, None] ** 2, 3, axis=1)
+        s0 = np.concatenate([start_pos_m, start_vel_mps])
+        pf = car.position_m(t_f_s) + pad
+        vf = car.velocity_mps(t_f_s)
+        apex = np.array([car.position_m(tk) + pad for tk in t[l - 1 :]])
         gp = np.zeros((n - 1, 3))
         gp[:, 2] = -0.5 * g * dt**2
         gv = np.zeros((n - 1, 3))
         gv[:, 2] = -g * dt
-        self.gp.value = gp
-        self.gv.value = gv
         if objective == "time_integral":
             w = np.zeros(n)
             w[:-1] += 0.5 * dt
             w[1:] += 0.5 * dt
         else:  # (51a): the plain sum over nodes
             w = np.ones(n)
-        self.w.value = w
         t0 = time.perf_counter()
-        status = solve_clarabel(self.problem)
+        st, sol = self._solve_data(s0, pf, vf, apex, dt, gp, gv, w)
         ms = (time.perf_counter() - t0) * 1e3
+        if sol is not None:
+            pos, vel, thr, sig = sol
+            return PointMassPlan("optimal", t, pos, vel, thr, sig, t_l_s, t_f_s, ms, float(w @ sig))
         nan3 = np.full((n, 3), np.nan)
+        return PointMassPlan(st, t, nan3, nan3, nan3, np.full(n, np.nan), t_l_s, t_f_s, ms, math.inf)
+
+    def _solve_data(
+        self,
+        s0: FloatArray,
+        pf: FloatArray,
+        vf: FloatArray,
+        apex: FloatArray,
+        dt: FloatArray,
+        gp: FloatArray,
+        gv: FloatArray,
+        w: FloatArray,
+    ) -> tuple[LcStatus, tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None]:
+        """Solve for the start ``s0`` (6,), terminal ``pf``/``vf`` (3,), pad ``apex`` (N-l+1, 3),
+        steps ``dt`` (N-1,) s, gravity terms ``gp``/``gv`` (N-1, 3), weights ``w`` (N,); returns
+        ``("optimal", (p, v, u, sigma))`` or the status and None."""
+        self.s0.value = s0
+        self.pf.value = pf
+        self.vf.value = vf
+        self.apex.value = apex
+        self.dt.value = np.repeat(dt[:, None], 3, axis=1)
+        self.dt2.value = np.repeat(dt[:, None] ** 2, 3, axis=1)
+        self.gp.value = gp
+        self.gv.value = gv
+        self.w.value = w
+        status = solve_clarabel_plain(self.problem) if self.plain_clarabel else solve_clarabel(self.problem)
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.p.value is not None:
             assert self.v.value is not None and self.u.value is not None
             assert self.sigma.value is not None
-            return PointMassPlan(
-                "optimal",
-                t,
+            sol = (
                 np.array(self.p.value),
                 np.array(self.v.value),
                 np.array(self.u.value),
                 np.array(self.sigma.value),
-                t_l_s,
-                t_f_s,
-                ms,
-                float(self.problem.value),
             )
-        kind: LcStatus = "infeasible" if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE) else "failed"
-        return PointMassPlan(kind, t, nan3, nan3, nan3, np.full(n, np.nan), t_l_s, t_f_s, ms, math.inf)
+            return "optimal", sol
+        return ("infeasible" if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE) else "failed"), None
 
 
 @dataclass(frozen=True)
@@ -237,3 +258,181 @@ def find_flight_time(
     while not feasible(tf) and tf > hi:
         tf = max(hi, 0.5 * (tf + hi))
     return FlightTime(frac * tf, tf, hi, solves, (time.perf_counter() - t0) * 1e3)
+
+
+class DirectLosslessProblem(LosslessProblem):
+    """Problem 1 handed to Clarabel directly: the same SOCP as :class:`LosslessProblem` (the CVXPY
+    reference), structure built once with ``scipy.sparse``; a solve writes the time steps into fixed
+    slots of ``A``, the start, terminal and carrier terms into ``b``, and updates Clarabel in place.
+    Variables ``z = [p (N, 3), v (N, 3), u (N, 3), sigma (N)]`` row-major."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        import clarabel
+
+        from planning.conic import TripletRows, direct_settings
+
+        self.scenario = scenario
+        n, l = scenario.n_nodes, scenario.l_node
+        self.n, self.l = n, l
+        self._m = scenario.params.mass_kg
+        self._g = scenario.params.gravity_mps2
+        gam = math.radians(scenario.cone_angle_deg)
+        hs = scenario.safe_height_m
+        self._hs = hs
+        self._cot = cot = 1.0 / math.tan(gam)
+        k = n - 1
+
+        def p(i: int, j: int) -> int:
+            return i * 3 + j
+
+        def v(i: int, j: int) -> int:
+            return 3 * n + i * 3 + j
+
+        def u(i: int, j: int) -> int:
+            return 6 * n + i * 3 + j
+
+        def sg(i: int) -> int:
+            return 9 * n + i
+
+        self._nvar = 10 * n
+        self._ioff = (0, 3 * n, 6 * n, 9 * n)
+        rows = TripletRows()
+        b = {}
+        cones: list[object] = []
+        # zero cone: start, terminal, dynamics (51b)
+        for col in (p, v):
+            r = rows.new(3)
+            for j in range(3):
+                rows.add(r + j, col(0, j), 1.0)
+        self._r_start = 0
+        self._r_end = rows.m
+        for col in (p, v):
+            r = rows.new(3)
+            for j in range(3):
+                rows.add(r + j, col(n - 1, j), 1.0)
+        # p[i+1] - p[i] - dt v[i] - dt^2/(6m) (2 u[i] + u[i+1]) = gp
+        # v[i+1] - v[i] - dt/(2m) (u[i] + u[i+1]) = gv
+        self._r_dyn = rows.new(6 * k)
+        sp_v = np.zeros((k, 3), dtype=np.int64)
+        sp_u0 = np.zeros((k, 3), dtype=np.int64)
+        sp_u1 = np.zeros((k, 3), dtype=np.int64)
+        sv_u0 = np.zeros((k, 3), dtype=np.int64)
+        sv_u1 = np.zeros((k, 3), dtype=np.int64)
+        for i in range(k):
+            for j in range(3):
+                r = self._r_dyn + i * 3 + j
+                rows.add(r, p(i + 1, j), 1.0)
+                rows.add(r, p(i, j), -1.0)
+                sp_v[i, j] = rows.add(r, v(i, j))
+                sp_u0[i, j] = rows.add(r, u(i, j))
+                sp_u1[i, j] = rows.add(r, u(i + 1, j))
+                r = self._r_dyn + 3 * k + i * 3 + j
+                rows.add(r, v(i + 1, j), 1.0)
+                rows.add(r, v(i, j), -1.0)
+                sv_u0[i, j] = rows.add(r, u(i, j))
+                sv_u1[i, j] = rows.add(r, u(i + 1, j))
+        self._slots = (sp_v, sp_u0, sp_u1, sv_u0, sv_u1)
+        cones.append(clarabel.ZeroConeT(rows.m))
+        # (51d) thrust magnitude bounds on sigma
+        r0 = rows.m
+        r = rows.new(2 * n)
+        for i in range(n):
+            rows.add(r + i, sg(i), -1.0)
+            b[r + i] = -scenario.lc_thrust_min_n
+            rows.add(r + n + i, sg(i), 1.0)
+            b[r + n + i] = scenario.lc_thrust_max_n
+        cones.append(clarabel.NonnegativeConeT(rows.m - r0))
+
+        def soc(dim: int) -> int:
+            cones.append(clarabel.SecondOrderConeT(dim))
+            return rows.new(dim)
+
+        tan_tilt = math.tan(math.radians(scenario.lc_tilt_max_deg))
+        for i in range(n):  # (51e) ||u|| <= sigma ; (51f) tilt
+            r = soc(4)
+            rows.add(r, sg(i), -1.0)
+            for j in range(3):
+                rows.add(r + 1 + j, u(i, j), -1.0)
+            r = soc(3)
+            rows.add(r, u(i, 2), -tan_tilt)
+            rows.add(r + 1, u(i, 0), -1.0)
+            rows.add(r + 2, u(i, 1), -1.0)
+        for i in range(1, n):  # speed limit from node 2 on
+            r = soc(4)
+            b[r] = scenario.max_speed_mps
+            for j in range(3):
+                rows.add(r + 1 + j, v(i, j), -1.0)
+        self._r_ball = soc(4)  # (51g) entry ball
+        b[self._r_ball] = hs * math.cos(gam)
+        for j in range(3):
+            rows.add(self._r_ball + 1 + j, p(l - 1, j), -1.0)
+        self._r_cone = rows.m  # (51h) cone on nodes l..N-1
+        for i in range(l - 1, n - 1):
+            r = soc(3)
+            rows.add(r, p(i, 2), -cot)
+            rows.add(r + 1, p(i, 0), -1.0)
+            rows.add(r + 2, p(i, 1), -1.0)
+        self._a, self._perm = rows.csc(self._nvar)
+        self._a_vals = np.array(rows.v, dtype=float)
+        self._b = np.zeros(rows.m)
+        for row, val in b.items():
+            self._b[row] = val
+        self._cones = cones
+        self._pmat = sp.csc_matrix((self._nvar, self._nvar))
+        self.settings = direct_settings()
+        self._solver: clarabel.DefaultSolver | None = None
+
+    def _solve_data(
+        self,
+        s0: FloatArray,
+        pf: FloatArray,
+        vf: FloatArray,
+        apex: FloatArray,
+        dt: FloatArray,
+        gp: FloatArray,
+        gv: FloatArray,
+        w: FloatArray,
+    ) -> tuple[LcStatus, tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None]:
+        import clarabel
+
+        n, l, m = self.n, self.l, self._m
+        k = n - 1
+        vals = self._a_vals.copy()
+        d3 = np.repeat(dt[:, None], 3, axis=1)
+        sp_v, sp_u0, sp_u1, sv_u0, sv_u1 = self._slots
+        vals[sp_v] = -d3
+        vals[sp_u0] = -2.0 * d3**2 / (6.0 * m)
+        vals[sp_u1] = -(d3**2) / (6.0 * m)
+        vals[sv_u0] = -d3 / (2.0 * m)
+        vals[sv_u1] = -d3 / (2.0 * m)
+        b = self._b.copy()
+        b[0:6] = s0
+        b[self._r_end : self._r_end + 6] = np.concatenate([pf, vf])
+        b[self._r_dyn : self._r_dyn + 3 * k] = gp.ravel()
+        b[self._r_dyn + 3 * k : self._r_dyn + 6 * k] = gv.ravel()
+        b[self._r_ball + 1 : self._r_ball + 4] = -(apex[0] + np.array([0.0, 0.0, self._hs]))
+        nc = n - l
+        blk = b[self._r_cone : self._r_cone + 3 * nc].reshape(nc, 3)
+        blk[:, 0] = -self._cot * apex[:nc, 2]
+        blk[:, 1] = -apex[:nc, 0]
+        blk[:, 2] = -apex[:nc, 1]
+        q = np.zeros(self._nvar)
+        q[9 * n :] = w
+        a_data = vals[self._perm]
+        if self._solver is None:
+            self._a.data[:] = a_data
+            self._solver = clarabel.DefaultSolver(self._pmat, q, self._a, b, self._cones, self.settings)
+        else:
+            self._solver.update(q=q, b=b, A=a_data)
+        sol = self._solver.solve()
+        status = str(sol.status)
+        if status in ("Solved", "AlmostSolved"):
+            z = np.asarray(sol.x)
+            o = self._ioff
+            return "optimal", (
+                z[o[0] : o[1]].reshape(n, 3).copy(),
+                z[o[1] : o[2]].reshape(n, 3).copy(),
+                z[o[2] : o[3]].reshape(n, 3).copy(),
+                z[o[3] :].copy(),
+            )
+        return ("infeasible" if "Infeasible" in status else "failed"), None

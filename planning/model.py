@@ -33,6 +33,9 @@ class QuadrotorParams:
     """Physical parameters of the lander (SI units).
 
     Rotor thrust bounds are per rotor (NOTES: the paper's tables give collective bounds).
+    ``drag_n_per_mps``: linear translational drag ``F = -k v`` (inertial velocity, still air), not
+    in the paper's model (0 there); PX4 SIH's airframe has ``SIH_KDV`` = 1 N/(m/s), which at 2 m/s
+    on its 1 kg vehicle is 2 m/s^2 that a drag-free tracker lags behind.
     """
 
     mass_kg: float = 0.68
@@ -43,6 +46,11 @@ class QuadrotorParams:
     rotor_thrust_max_n: float = 5.0
     body_rate_max_radps: float = 1.0
     gravity_mps2: float = GRAVITY_MPS2
+    drag_n_per_mps: float = 0.0
+
+    def drag_accel(self, v_mps: FloatArray) -> FloatArray:
+        """(3,) drag acceleration (m/s^2) at inertial velocity ``v_mps``."""
+        return -(self.drag_n_per_mps / self.mass_kg) * np.asarray(v_mps, dtype=float)
 
     @property
     def hover_rotor_thrust_n(self) -> float:
@@ -161,6 +169,8 @@ def _dynamics_expr(x: ca.SX, u: ca.SX, p: QuadrotorParams) -> ca.SX:
         2 * (qy * qz - qw * qx) * thrust / p.mass_kg,
         (1 - 2 * (qx * qx + qy * qy)) * thrust / p.mass_kg - p.gravity_mps2,
     )
+    if p.drag_n_per_mps:  # (only then: the paper's model keeps its Jacobian's sparsity)
+        acc = acc - (p.drag_n_per_mps / p.mass_kg) * v
     # q_dot = 0.5 * q ⊗ [0, omega]
     wx, wy, wz = om[0], om[1], om[2]
     qdot = 0.5 * ca.vertcat(
@@ -228,6 +238,7 @@ def dynamics_numpy(x: npt.ArrayLike, u: npt.ArrayLike, params: QuadrotorParams) 
     wrench = params.allocation_matrix() @ ua
     r = quat_to_rotmat(q)
     acc = r @ np.array([0.0, 0.0, wrench[0]]) / params.mass_kg - np.array([0.0, 0.0, params.gravity_mps2])
+    acc = acc - params.drag_n_per_mps / params.mass_kg * xa[3:6]
     qdot = 0.5 * quat_multiply(q, np.concatenate([[0.0], om]))
     jd = np.asarray(params.inertia_kgm2, dtype=float)
     omdot = (wrench[1:4] - np.cross(om, jd * om)) / jd

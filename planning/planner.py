@@ -11,16 +11,25 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from planning.carrier import CarrierMotion, ShiftedCarrier
-from planning.lossless import FlightTime, LosslessProblem, PointMassPlan, find_flight_time
+from planning.conic import DirectScpProblem
+from planning.lossless import (
+    DirectLosslessProblem,
+    FlightTime,
+    LosslessProblem,
+    PointMassPlan,
+    find_flight_time,
+)
 from planning.model import FloatArray
 from planning.scenario import Scenario
 from planning.scp import (
     InitKind,
     Reference,
+    ScpIterations,
     ScpProblem,
     ScpResult,
     init_from_lc,
@@ -46,6 +55,8 @@ TF_ANCHOR_DEFAULT = 0.0
 # dynamically feasible ("max_iterations", usable).
 WARM_MAX_ITERATIONS = 10
 
+Backend = Literal["direct", "cvxpy"]
+
 
 @dataclass
 class PlanResult:
@@ -63,18 +74,47 @@ class PlanResult:
 class Planner:
     """LC + SCP for one scenario shape (vehicle, nodes, constraints), reusable across replans."""
 
-    def __init__(self, scenario: Scenario, *, start_rate_max_radps: float | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        start_rate_max_radps: float | None = None,
+        backend: Backend = "direct",
+    ) -> None:
         """``start_rate_max_radps``: the body-rate bound at node 2 of every plan (see
-        :meth:`planning.scp.ScpProblem.iterate`): a service or simulation that plans from measured
+        :meth:`planning.scp.ScpIterations.iterate`): a service or simulation that plans from measured
         states passes its tracker's rate limit; None keeps the scenario's bound on every node (the
-        paper's problem, used for plans from the scenario's start)."""
+        paper's problem, used for plans from the scenario's start).
+
+        ``backend``: ``"direct"`` (default) hands the SCP subproblem to Clarabel directly
+        (:mod:`planning.conic`); ``"cvxpy"`` solves the readable CVXPY formulation
+        (:class:`planning.scp.ScpProblem`, the benchmark's baseline). Same problem, same optimum."""
         t0 = time.perf_counter()
         self.scenario = scenario
         self.start_rate_max_radps = start_rate_max_radps
-        self.lc = LosslessProblem(scenario)
-        self.scp = ScpProblem(scenario)
-        self.scp_descent = ScpProblem(scenario, descent=True)
+        self.backend = backend
+        self.lc = LosslessProblem(scenario) if backend == "cvxpy" else DirectLosslessProblem(scenario)
+        self.scp: ScpIterations
+        self.scp_descent: ScpIterations
+        if backend == "cvxpy":
+            self.scp = ScpProblem(scenario)
+            self.scp_descent = ScpProblem(scenario, descent=True)
+        elif backend == "direct":
+            self.scp = DirectScpProblem(scenario)
+            self.scp_descent = DirectScpProblem(scenario, descent=True)
+        else:
+            raise ValueError(f"backend = {backend!r}: must be 'direct' or 'cvxpy'")
+        self._anchored: dict[bool, ScpIterations] = {}  # direct problems with the t_f anchor (lazy)
         self.setup_ms = (time.perf_counter() - t0) * 1e3
+
+    def _problem(self, descent: bool, anchored: bool) -> ScpIterations:
+        """The subproblem to iterate: the direct path builds the anchor's variable only when asked
+        (without a weight it would be a cost-free ray of the problem)."""
+        if not anchored or self.backend == "cvxpy":
+            return self.scp_descent if descent else self.scp
+        if descent not in self._anchored:
+            self._anchored[descent] = DirectScpProblem(self.scenario, descent=descent, anchor=True)
+        return self._anchored[descent]
 
     def warm_up(self) -> float:
         """Solve the scenario once so that CVXPY/Clarabel/CasADi first-call costs are paid (ms)."""
@@ -109,6 +149,7 @@ class Planner:
         max_iterations: int | None = None,
         tf_anchor_weight: float = TF_ANCHOR_DEFAULT,
         cold_fallback: bool = True,
+        budget_s: float | None = None,
     ) -> PlanResult:
         """Plan from ``start_state`` (13,) at ``t_now_s`` (scenario clock).
 
@@ -118,8 +159,14 @@ class Planner:
         ``tf_anchor_weight > 0`` penalizes moving the touchdown time), and once past its entry node
         the descent variant is used. When a warm approach replan is not usable and ``cold_fallback``,
         the plan is made again as a cold one from ``start_state`` (``PlanResult.init`` says so).
+
+        ``budget_s`` (s, from this call) makes the SCP anytime (real-time SCP): no iteration is
+        started that would end after it; the result is the newest iterate that meets (55)
+        (``max_iterations``, usable) when it did not converge, ``scp.deadline_hit`` says so, and
+        ``scp.virtual_control_l1`` / ``scp.trust_region`` are its feasibility / convergence figures.
         """
         t_start = time.perf_counter()
+        deadline = None if budget_s is None else t_start + float(budget_s)
         sc = self.scenario
         x0 = np.asarray(start_state, dtype=float)
         if x0.shape != (13,) or not np.all(np.isfinite(x0)) or not math.isfinite(t_now_s):
@@ -136,7 +183,7 @@ class Planner:
         if warm_start is not None and warm_start.usable:
             ref, phase = self._shifted_reference(warm_start, x0, t_now_s)
             if ref is not None:
-                problem = self.scp_descent if phase == "descent" else self.scp
+                problem = self._problem(phase == "descent", tf_anchor_weight > 0)
                 res = problem.iterate(
                     ref,
                     x0,
@@ -144,6 +191,7 @@ class Planner:
                     WARM_MAX_ITERATIONS if max_iterations is None else max_iterations,
                     tf_anchor=(ref.t_f_s, tf_anchor_weight) if tf_anchor_weight > 0 else None,
                     start_rate_max_radps=self.start_rate_max_radps,
+                    deadline_s=deadline,
                 )
                 out = self._result(res, ref, t_now_s, None, "warm", None, phase, t_start)
                 if out.plan.usable or not cold_fallback or phase == "descent":
@@ -177,7 +225,12 @@ class Planner:
             else:
                 ref = init_zero(sc, tl_k, tf_k)
             res = self.scp.iterate(
-                ref, x0, car, max_iterations, start_rate_max_radps=self.start_rate_max_radps
+                ref,
+                x0,
+                car,
+                max_iterations,
+                start_rate_max_radps=self.start_rate_max_radps,
+                deadline_s=deadline,
             )
             how = f"{init} after a failed warm start" if warm_failed else init
             out = self._result(res, ref, t_now_s, lc_plan, how, ft, "approach", t_start)

@@ -82,6 +82,10 @@ class Scenario:
     # speed relative to the carrier on the landing-cone nodes (from node 3), m/s; None = unbounded
     # (the paper's problem)
     max_landing_speed_mps: float | None = None
+    # attitude tilt bound of the 6-DoF plan from node 2 on, deg: ||(q_x, q_y)|| <= sin(tilt / 2).
+    # None = the paper's Problem 2 (no attitude bound: only the 3-DoF thrust tilt is bounded). A
+    # flying companion sets it below its setpoint limit, or its acceptance refuses the plan.
+    max_attitude_tilt_deg: float | None = None
     scp: ScpSettings = field(default_factory=ScpSettings)
     description: str = ""
 
@@ -235,6 +239,7 @@ def _params(s: _Section) -> QuadrotorParams:
         rotor_thrust_max_n=s.number("rotor_thrust_max_n", lo=0, lo_open=True),
         body_rate_max_radps=s.number("body_rate_max_radps", lo=0, lo_open=True),
         gravity_mps2=s.number("gravity_mps2", 9.81, lo=0, lo_open=True),
+        drag_n_per_mps=s.number("drag_n_per_mps", 0.0, lo=0, hi=100),
     )
     s.finish()
     if p.rotor_thrust_min_n >= p.rotor_thrust_max_n:
@@ -364,10 +369,13 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
     lim = root.sub("limits", required=False)
     vmax = 15.0
     vland: float | None = None
+    att_tilt: float | None = None
     if lim is not None:
         vmax = lim.number("max_speed_mps", vmax, lo=0, lo_open=True, hi=100)
         if lim.has("max_landing_speed_mps"):
             vland = lim.number("max_landing_speed_mps", lo=0, lo_open=True, hi=100)
+        if lim.has("max_attitude_tilt_deg"):
+            att_tilt = lim.number("max_attitude_tilt_deg", lo=0, lo_open=True, hi=90, hi_open=True)
         lim.finish()
 
     sc = root.sub("scp", required=False)
@@ -412,6 +420,7 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         time_margin=margin,
         max_speed_mps=vmax,
         max_landing_speed_mps=vland,
+        max_attitude_tilt_deg=att_tilt,
         scp=scp,
         description=description,
     )
@@ -423,22 +432,66 @@ def list_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
 
 
+def list_airframes() -> list[str]:
+    """Names of the shipped airframes (vehicle descriptions, ``planning/airframes/``)."""
+    d = resources.files("planning") / "airframes"
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+
+
+def load_airframe(name_or_path: str | Path) -> QuadrotorParams:
+    """A vehicle description: a shipped airframe by name (``px4-sih-quadx``) or a TOML file by
+    path, whose ``[vehicle]`` table has the scenario's ``[vehicle]`` keys (checked the same way).
+    Why apart from the scenario: the scenario is the landing problem, the airframe is what flies
+    it; a service flies its one airframe in any scenario (``vehicle.airframe`` in its config)."""
+    data, label = _read_toml("airframe", "airframes", list_airframes(), name_or_path)
+    root = _Section(data, "")
+    root.string("name", label)
+    root.string("description", "")
+    vs = root.sub("vehicle")
+    assert vs is not None
+    params = _params(vs)
+    root.finish()
+    return params
+
+
+def with_airframe(scenario: Scenario, params: QuadrotorParams) -> Scenario:
+    """``scenario`` flown by the vehicle ``params``: its 3-DoF thrust bounds kept within what four
+    rotors of that vehicle can give (the scenario's own bounds were written for its vehicle)."""
+    import dataclasses
+
+    return dataclasses.replace(
+        scenario,
+        params=params,
+        lc_thrust_min_n=max(
+            min(scenario.lc_thrust_min_n, 4.0 * params.rotor_thrust_max_n), 4.0 * params.rotor_thrust_min_n
+        ),
+        lc_thrust_max_n=min(
+            max(scenario.lc_thrust_max_n, 4.0 * params.rotor_thrust_min_n), 4.0 * params.rotor_thrust_max_n
+        ),
+    )
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a shipped scenario by name (``paper-1``) or a TOML file by path."""
+    data, label = _read_toml("scenario", "scenarios", list_scenarios(), name_or_path)
+    return scenario_from_dict(data, label)
+
+
+def _read_toml(
+    kind: str, folder: str, shipped: list[str], name_or_path: str | Path
+) -> tuple[dict[str, Any], str]:
+    """A shipped ``planning/<folder>/<name>.toml`` or a file: (parsed TOML, its label)."""
     s = str(name_or_path)
     path = Path(s)
-    if s in list_scenarios():
-        text = (resources.files("planning") / "scenarios" / f"{s}.toml").read_text()
+    if s in shipped:
+        text = (resources.files("planning") / folder / f"{s}.toml").read_text()
         label = s
     elif path.is_file():
         text = path.read_text()
         label = path.stem
     else:
-        raise InputError(
-            f"scenario {s!r}: no such file and not a shipped name ({', '.join(list_scenarios())})"
-        )
+        raise InputError(f"{kind} {s!r}: no such file and not a shipped name ({', '.join(shipped)})")
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), label
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"scenario {s!r}: malformed TOML: {exc}") from None
-    return scenario_from_dict(data, label)
+        raise InputError(f"{kind} {s!r}: malformed TOML: {exc}") from None

@@ -25,7 +25,7 @@ from planning.discretize import discretize
 from planning.lossless import PointMassPlan
 from planning.model import NU, NX, FloatArray, quat_from_z_axis
 from planning.scenario import Scenario
-from planning.solver import solve_clarabel
+from planning.solver import solve_clarabel, solve_clarabel_plain
 from planning.trajectory import PlanStatus
 
 InitKind = Literal["lc", "straight", "zero"]
@@ -60,6 +60,7 @@ class ScpResult:
     virtual_control_l1: float = math.nan
     trust_region: float = math.nan
     message: str = ""
+    deadline_hit: bool = False  # the loop stopped at its deadline (``ScpIterations.iterate``)
 
     @property
     def solve_ms(self) -> float:
@@ -71,8 +72,309 @@ def node_times(n: int, l: int, t_l_s: float, t_f_s: float) -> FloatArray:
     return np.concatenate([np.linspace(0.0, t_l_s, l), np.linspace(t_l_s, t_f_s, n - l + 1)[1:]])
 
 
-class ScpProblem:
-    """The convex subproblem of Problem 2 for one scenario shape, compiled once."""
+@dataclass(frozen=True)
+class SubproblemData:
+    """Every reference-dependent number of one convex subproblem (both solver paths read it).
+
+    Shapes (K = N-1 intervals, nc cone nodes, nv landing-speed nodes, z = NFZ index): ``a``
+    (K, 13, 13), ``b_minus``/``b_plus`` (K, 13, 4), ``s``/``c`` (K, 13): the FOH discretization;
+    ``x0`` (13,), ``x_ref`` (N, 13); ``pf0 + vf t_f`` / ``vf0 + af t_f`` the terminal position (m) /
+    velocity (m/s); ``pe0 + ve T1`` the entry-ball centre; ``cone_p0 + cone_va T1 + cone_vb T2``
+    (nc, 3) the cone apexes; ``v_car`` (nv, 3) the carrier velocity; ``nfz_a[z]`` (l-1, 3),
+    ``nfz_c[z]``/``nfz_b[z]`` (l-1,): ``a^T p_i - c T1 >= b``; ``w_sigma`` (N,), ``w_t`` (2,): the
+    objective's weights on sigma and on (T1, T2).
+    """
+
+    a: FloatArray
+    b_minus: FloatArray
+    b_plus: FloatArray
+    s: FloatArray
+    c: FloatArray
+    x0: FloatArray
+    x_ref: FloatArray
+    t1_ref_s: float
+    tf_ref_s: float
+    pf0: FloatArray
+    vf: FloatArray
+    vf0: FloatArray
+    af: FloatArray
+    pe0: FloatArray
+    ve: FloatArray
+    cone_p0: FloatArray
+    cone_va: FloatArray
+    cone_vb: FloatArray
+    v_car: FloatArray
+    nfz_a: list[FloatArray]
+    nfz_c: list[FloatArray]
+    nfz_b: list[FloatArray]
+    w_sigma: FloatArray
+    w_t: FloatArray
+    discretize_ms: float
+
+
+def cone_first_node(scenario: Scenario, descent: bool) -> int:
+    """0-based first node of the landing cone (node N is the apex itself)."""
+    return 1 if descent else scenario.l_node - 1
+
+
+def landing_speed_first_node(scenario: Scenario, descent: bool) -> int:
+    """0-based first node of the bound on the speed relative to the carrier."""
+    return max(cone_first_node(scenario, descent), 2)
+
+
+def subproblem_data(
+    scenario: Scenario, descent: bool, ref: Reference, x0: FloatArray, carrier: CarrierMotion
+) -> SubproblemData:
+    """Linearize Problem 2 about ``ref``: the discretization, carrier terms, NFZ half-spaces, weights.
+
+    Raises ``FloatingPointError`` when the linearization is not finite (a diverging reference).
+    """
+    sc = scenario
+    n, l = sc.n_nodes, sc.l_node
+    c0 = cone_first_node(sc, descent)
+    v0 = landing_speed_first_node(sc, descent)
+    nz = 0 if descent else len(sc.nfz)
+    pad = sc.pad_offset_m
+    t1, tfr = ref.t_l_s, ref.t_f_s
+    t2 = tfr - t1
+    phase = np.array([t1] * (l - 1) + [t2] * (n - l))
+    share = np.array([1.0 / (l - 1)] * (l - 1) + [1.0 / (n - l)] * (n - l))
+    t0 = time.perf_counter()
+    disc = discretize(sc.params, ref.x, ref.u, phase, share)
+    d_ms = (time.perf_counter() - t0) * 1e3
+    for arr in (disc.a, disc.b_minus, disc.b_plus, disc.s, disc.c, ref.x, x0):
+        if not np.all(np.isfinite(arr)):
+            raise FloatingPointError("non-finite linearization (diverging reference or state)")
+
+    pf, vf, af = (
+        carrier.position_m(tfr) + pad,
+        carrier.velocity_mps(tfr),
+        carrier.acceleration_mps2(tfr),
+    )
+    hs_e = np.array([0.0, 0.0, sc.safe_height_m])
+    pl, vl = carrier.position_m(t1) + pad, carrier.velocity_mps(t1)
+
+    tn = node_times(n, l, t1, tfr)
+    nc = n - 1 - c0
+    p0 = np.zeros((nc, 3))
+    va = np.zeros((nc, 3))
+    vb = np.zeros((nc, 3))
+    for r, i in enumerate(range(c0, n - 1)):
+        # node time as an affine function of (T1, T2): t_i = alpha T1 + beta T2
+        alpha, beta = (i / (l - 1), 0.0) if i < l - 1 else (1.0, (i - (l - 1)) / (n - l))
+        ti = tn[i]
+        pa, v = carrier.position_m(ti) + pad, carrier.velocity_mps(ti)
+        p0[r] = pa - v * ti
+        va[r] = v * alpha
+        vb[r] = v * beta
+    v_car = np.array([carrier.velocity_mps(tn[i]) for i in range(v0, n - 1)]).reshape(-1, 3)
+
+    share1 = np.arange(1, l) / (l - 1)  # t_i = share1_i * T1 for nodes 2..l
+    nfz_a: list[FloatArray] = []
+    nfz_c: list[FloatArray] = []
+    nfz_b: list[FloatArray] = []
+    for z in sc.nfz[:nz]:
+        h = np.asarray(z.h_diag, dtype=float)
+        a = np.zeros((l - 1, 3))
+        c = np.zeros(l - 1)
+        b = np.zeros(l - 1)
+        for r, i in enumerate(range(1, l)):
+            ti = tn[i]
+            rc, rv = z.center_m(ti, carrier), z.center_velocity_mps(ti, carrier)
+            dv = h * (ref.x[i, 0:3] - rc)
+            nd = float(np.linalg.norm(dv))
+            e = dv / nd if nd > 1e-9 else np.array([0.0, 0.0, 1.0])
+            a[r] = h * e  # gradient direction: e^T H (p - r(t)) >= 1
+            # r(t_i) ≈ rc + rv (share1 T1 - ti)
+            c[r] = float(a[r] @ rv) * share1[r]
+            b[r] = 1.0 + float(a[r] @ (rc - rv * ti))
+        nfz_a.append(a)
+        nfz_c.append(c)
+        nfz_b.append(b)
+
+    if sc.scp.objective == "time_integral":
+        # ∫||u|| dt ≈ Σ w_k(T) σ_k, w affine in (T1, T2); linearized about the reference
+        sig = np.linalg.norm(ref.u, axis=1)
+        wa = np.zeros(n)  # d w / d T1
+        wb = np.zeros(n)  # d w / d T2
+        h1, h2 = 1.0 / (l - 1), 1.0 / (n - l)
+        for i in range(n - 1):
+            if i < l - 1:
+                wa[i] += 0.5 * h1
+                wa[i + 1] += 0.5 * h1
+            else:
+                wb[i] += 0.5 * h2
+                wb[i + 1] += 0.5 * h2
+        w_sigma = wa * t1 + wb * t2
+        w_t = np.array([float(sig @ wa), float(sig @ wb)])
+    else:
+        w_sigma = np.ones(n)
+        w_t = np.zeros(2)
+    return SubproblemData(
+        a=disc.a,
+        b_minus=disc.b_minus,
+        b_plus=disc.b_plus,
+        s=disc.s,
+        c=disc.c,
+        x0=np.asarray(x0, dtype=float),
+        x_ref=ref.x,
+        t1_ref_s=t1,
+        tf_ref_s=tfr,
+        pf0=pf - vf * tfr,
+        vf=vf,
+        vf0=vf - af * tfr,
+        af=af,
+        pe0=pl + hs_e - vl * t1,
+        ve=vl,
+        cone_p0=p0,
+        cone_va=va,
+        cone_vb=vb,
+        v_car=v_car,
+        nfz_a=nfz_a,
+        nfz_c=nfz_c,
+        nfz_b=nfz_b,
+        w_sigma=w_sigma,
+        w_t=w_t,
+        discretize_ms=d_ms,
+    )
+
+
+@dataclass(frozen=True)
+class SubproblemSolution:
+    """One solved subproblem: ``x`` (N, 13), ``u`` (N, 4), phase times (s), and the virtual control's
+    1-norm (virtual control plus NFZ buffers), the left side of (55)."""
+
+    x: FloatArray
+    u: FloatArray
+    t_l_s: float
+    t_f_s: float
+    virtual_control_l1: float
+
+
+class ScpIterations:
+    """Algorithm 1's SCP loop over a convex subproblem; subclasses say how one subproblem is solved."""
+
+    scenario: Scenario
+    descent: bool
+    n: int
+    l: int
+
+    def solve_subproblem(
+        self, data: SubproblemData, rate_max: FloatArray, tf_anchor: tuple[float, float]
+    ) -> tuple[str, SubproblemSolution | None]:
+        """Solve one subproblem. ``rate_max`` (N-1, 3) rad/s bounds nodes 2..N; ``tf_anchor`` is
+        ``(t_f anchor (s), weight)``. Returns ``("optimal", solution)`` or ``(status, None)`` with
+        status ``"infeasible"`` or a failure description."""
+        raise NotImplementedError
+
+    def iterate(
+        self,
+        init: Reference,
+        x0: FloatArray,
+        carrier: CarrierMotion | None = None,
+        max_iterations: int | None = None,
+        tf_anchor: tuple[float, float] | None = None,
+        start_rate_max_radps: float | None = None,
+        deadline_s: float | None = None,
+    ) -> ScpResult:
+        """Run Algorithm 1's SCP loop from ``init``; returns the best iterate, never raises.
+
+        ``tf_anchor = (t_f, weight)`` adds ``weight |t_f - t_f,anchor|`` to the cost: replans keep
+        the touchdown time they inherited unless moving it pays (the paper's objective alone is not
+        time-consistent, so receding-horizon replans would otherwise keep postponing touchdown).
+
+        ``start_rate_max_radps`` bounds the body rates at node 2 (the end of the first interval)
+        instead of the plan's ``body_rate_max_radps`` when larger: a measured start state comes from
+        a vehicle whose attitude loop is not held to the plan's (gentle) bound, and from such a state
+        the plan's bound can be unreachable within one interval. Then the SCP converges to a fixed
+        point whose virtual control on the attitude of interval 1 never vanishes (measured on
+        replans dumped by the service: 3 of 3 failed that way, all 3 converge with node 2 relaxed).
+
+        ``deadline_s`` (a ``time.perf_counter()`` instant) makes the loop anytime: no iteration is
+        started that the last one's duration says would end after it (the first always runs).
+        Unconverged, the result is the newest iterate that meets (55) (dynamically feasible:
+        ``max_iterations``, usable) or else the last one (``failed``); ``ScpResult.deadline_hit``
+        says whether the deadline stopped it, ``virtual_control_l1`` / ``trust_region`` are the
+        feasibility / convergence figures of the returned iterate (against ``eps_vc`` / ``eps_tr``).
+        """
+        sc = self.scenario
+        rate = sc.params.body_rate_max_radps
+        rm = np.full((self.n - 1, 3), rate)
+        if start_rate_max_radps is not None:
+            rm[0] = max(rate, float(start_rate_max_radps))
+        anchor = (0.0, 0.0) if tf_anchor is None else (float(tf_anchor[0]), float(tf_anchor[1]))
+        car = sc.carrier if carrier is None else carrier
+        imax = sc.scp.max_iterations if max_iterations is None else max_iterations
+        ref = init
+        res = ScpResult("failed", init.x, init.u, init.t_l_s, init.t_f_s, 0)
+        best: tuple[SubproblemSolution, float] | None = None  # newest iterate meeting (55)
+        last_ms = 0.0
+        for it in range(1, imax + 1):
+            t0 = time.perf_counter()
+            if deadline_s is not None and it > 1 and t0 + last_ms * 1e-3 > deadline_s:
+                res.deadline_hit = True
+                break
+            try:
+                data = subproblem_data(sc, self.descent, ref, x0, car)
+            except (FloatingPointError, ValueError) as exc:
+                res.iterations = it
+                res.status = "failed"
+                res.message = f"{exc} at iteration {it}"
+                return self._best_or(res, best)
+            ts = time.perf_counter()
+            status, sol = self.solve_subproblem(data, rm, anchor)
+            res.solver_ms.append((time.perf_counter() - ts) * 1e3)
+            res.discretize_ms.append(data.discretize_ms)
+            res.iterations = it
+            if sol is None:
+                res.iteration_ms.append((time.perf_counter() - t0) * 1e3)
+                res.status = "infeasible" if status == "infeasible" else "failed"
+                res.message = f"subproblem {status} at iteration {it}"
+                return self._best_or(res, best)
+            x, u, t1, tf = sol.x, sol.u, sol.t_l_s, sol.t_f_s
+            vc_l1 = sol.virtual_control_l1
+            tr = float(np.sum(np.linalg.norm(x - ref.x, axis=1)) + abs(t1 - ref.t_l_s) + abs(tf - ref.t_f_s))
+            res.x, res.u, res.t_l_s, res.t_f_s = x, u, t1, tf
+            res.virtual_control_l1, res.trust_region = vc_l1, tr
+            last_ms = (time.perf_counter() - t0) * 1e3
+            res.iteration_ms.append(last_ms)
+            if tr <= sc.scp.eps_tr and vc_l1 <= sc.scp.eps_vc:  # (54), (55)
+                res.status = "converged"
+                return res
+            if vc_l1 <= sc.scp.eps_vc:
+                best = (sol, tr)
+            ref = Reference(x, u, t1, tf)
+        # (55) met: dynamically feasible though not converged (paper: "safe to use")
+        why = "deadline" if res.deadline_hit else "no convergence"
+        res.status = "failed"
+        res.message = f"{why} after {res.iterations} iterations"
+        return self._best_or(res, best)
+
+    def _best_or(self, res: ScpResult, best: tuple[SubproblemSolution, float] | None) -> ScpResult:
+        """An unconverged ``res`` made usable where an iterate met (55): its own last iterate, else
+        the newest earlier one. An infeasible subproblem stays ``infeasible``."""
+        eps = self.scenario.scp.eps_vc
+        if res.status == "infeasible":
+            return res
+        if res.virtual_control_l1 <= eps:  # (55) met: dynamically feasible though not converged
+            res.status = "max_iterations"
+            return res
+        if best is None:
+            return res
+        sol, tr = best
+        res.x, res.u, res.t_l_s, res.t_f_s = sol.x, sol.u, sol.t_l_s, sol.t_f_s
+        res.virtual_control_l1, res.trust_region = sol.virtual_control_l1, tr
+        res.status = "max_iterations"
+        res.message += "; returned the newest iterate that met (55)"
+        return res
+
+
+class ScpProblem(ScpIterations):
+    """The convex subproblem of Problem 2 for one scenario shape as a CVXPY problem, compiled once.
+
+    The readable reference formulation and the benchmark's baseline;
+    :class:`planning.conic.DirectScpProblem` is the same problem handed to Clarabel directly.
+    """
 
     def __init__(self, scenario: Scenario, *, descent: bool = False) -> None:
         """``descent=True`` builds the variant used when replanning inside the landing cone: no
@@ -84,7 +386,7 @@ class ScpProblem:
         n, l = sc.n_nodes, sc.l_node
         self.n, self.l = n, l
         k = n - 1
-        c0 = 1 if descent else l - 1  # first cone node (0-based); node N is the apex itself
+        c0 = cone_first_node(sc, descent)
         self.c0 = c0
         nc = n - 1 - c0
         gam = math.radians(sc.cone_angle_deg)
@@ -166,6 +468,9 @@ class ScpProblem:
         ]
         if not descent:
             cons.append(cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam))
+        if sc.max_attitude_tilt_deg is not None:  # tilt = 2 asin ||(q_x, q_y)||, from node 2 on
+            half = math.sin(math.radians(sc.max_attitude_tilt_deg) / 2.0)
+            cons.append(cp.norm(X[1:, 7:9], axis=1) <= half)
         if sc.terminal_attitude == "level":
             # level with zero heading: the vector part vanishes. The scalar part is left free: the
             # quaternion's norm is not a constraint of the convex subproblem and drifts by 1e-4 to
@@ -176,7 +481,7 @@ class ScpProblem:
         # measured start's speed): the carrier velocity at the reference node times (a Parameter).
         # Without it the paper's objective dives at T_min and brakes in the last node; flown, such
         # a plan reached the pad plane at 2-3.5 m/s in SITL when the terminal descent took over.
-        self.v0 = max(c0, 2)
+        self.v0 = landing_speed_first_node(sc, descent)
         self.vland = sc.max_landing_speed_mps
         self.Vcar = cp.Parameter((n - 1 - self.v0, 3), name="Vcar")
         if self.vland is not None and self.v0 < n - 1:
@@ -209,180 +514,46 @@ class ScpProblem:
         cons += [self.anchor_dev >= tf - self.tf_anchor, self.anchor_dev >= self.tf_anchor - tf]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         assert self.problem.is_dcp(dpp=True)  # type: ignore[call-arg]
+        # True: Clarabel's default settings, no retry (the benchmark's plain baseline)
+        self.plain_clarabel = False
 
     # ------------------------------------------------------------------------------------------
-    def _set_parameters(self, ref: Reference, x0: FloatArray, carrier: CarrierMotion) -> float:
-        """Refresh every reference-dependent parameter; returns the discretization time (ms).
-
-        Raises ``FloatingPointError`` when the linearization is not finite (a diverging reference).
-        """
-        sc = self.scenario
-        n, l = self.n, self.l
-        pad = sc.pad_offset_m
-        t1, tfr = ref.t_l_s, ref.t_f_s
-        t2 = tfr - t1
-        phase = np.array([t1] * (l - 1) + [t2] * (n - l))
-        share = np.array([1.0 / (l - 1)] * (l - 1) + [1.0 / (n - l)] * (n - l))
-        t0 = time.perf_counter()
-        disc = discretize(sc.params, ref.x, ref.u, phase, share)
-        d_ms = (time.perf_counter() - t0) * 1e3
-        for arr in (disc.a, disc.b_minus, disc.b_plus, disc.s, disc.c, ref.x, x0):
-            if not np.all(np.isfinite(arr)):
-                raise FloatingPointError("non-finite linearization (diverging reference or state)")
-        self.A.value = disc.a.reshape(-1, NX)
-        self.Bm.value = disc.b_minus.reshape(-1, NU)
-        self.Bp.value = disc.b_plus.reshape(-1, NU)
-        self.S.value = disc.s
-        self.C.value = disc.c
-        self.x0.value = x0
-        self.Xref.value = ref.x
-        self.T1ref.value = t1
-        self.TFref.value = tfr
-
-        pf, vf, af = (
-            carrier.position_m(tfr) + pad,
-            carrier.velocity_mps(tfr),
-            carrier.acceleration_mps2(tfr),
+    def solve_subproblem(
+        self, data: SubproblemData, rate_max: FloatArray, tf_anchor: tuple[float, float]
+    ) -> tuple[str, SubproblemSolution | None]:
+        d = data
+        self.rate_max.value = rate_max
+        self.tf_anchor.value, self.w_anchor.value = tf_anchor
+        self.A.value = d.a.reshape(-1, NX)
+        self.Bm.value = d.b_minus.reshape(-1, NU)
+        self.Bp.value = d.b_plus.reshape(-1, NU)
+        self.S.value = d.s
+        self.C.value = d.c
+        self.x0.value = d.x0
+        self.Xref.value = d.x_ref
+        self.T1ref.value = d.t1_ref_s
+        self.TFref.value = d.tf_ref_s
+        self.pf0.value, self.vf.value, self.vf0.value, self.af.value = d.pf0, d.vf, d.vf0, d.af
+        self.pe0.value, self.ve.value = d.pe0, d.ve
+        self.P0.value, self.Va.value, self.Vb.value = d.cone_p0, d.cone_va, d.cone_vb
+        self.Vcar.value = d.v_car
+        for j in range(self.nz):
+            self.nfz_a[j].value, self.nfz_c[j].value, self.nfz_b[j].value = d.nfz_a[j], d.nfz_c[j], d.nfz_b[j]
+        self.w_sigma.value = d.w_sigma
+        self.w_t.value = d.w_t
+        status = solve_clarabel_plain(self.problem) if self.plain_clarabel else solve_clarabel(self.problem)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.X.value is None:
+            infeasible = status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+            return ("infeasible" if infeasible else status), None
+        assert self.U.value is not None and self.nu.value is not None
+        assert self.T1.value is not None and self.T2.value is not None
+        assert self.nfz_slack.value is not None
+        t1 = float(self.T1.value)
+        vc_l1 = float(np.sum(np.abs(self.nu.value)) + np.sum(self.nfz_slack.value))
+        sol = SubproblemSolution(
+            np.array(self.X.value), np.array(self.U.value), t1, t1 + float(self.T2.value), vc_l1
         )
-        self.pf0.value = pf - vf * tfr
-        self.vf.value = vf
-        self.vf0.value = vf - af * tfr
-        self.af.value = af
-        hs_e = np.array([0.0, 0.0, sc.safe_height_m])
-        pl, vl = carrier.position_m(t1) + pad, carrier.velocity_mps(t1)
-        self.pe0.value = pl + hs_e - vl * t1
-        self.ve.value = vl
-
-        tn = node_times(n, l, t1, tfr)
-        nc = n - 1 - self.c0
-        p0 = np.zeros((nc, 3))
-        va = np.zeros((nc, 3))
-        vb = np.zeros((nc, 3))
-        for r, i in enumerate(range(self.c0, n - 1)):
-            # node time as an affine function of (T1, T2): t_i = alpha T1 + beta T2
-            alpha, beta = (i / (l - 1), 0.0) if i < l - 1 else (1.0, (i - (l - 1)) / (n - l))
-            ti = tn[i]
-            pa, v = carrier.position_m(ti) + pad, carrier.velocity_mps(ti)
-            p0[r] = pa - v * ti
-            va[r] = v * alpha
-            vb[r] = v * beta
-        self.P0.value, self.Va.value, self.Vb.value = p0, va, vb
-        self.Vcar.value = np.array([carrier.velocity_mps(tn[i]) for i in range(self.v0, n - 1)]).reshape(
-            -1, 3
-        )
-
-        share1 = np.arange(1, l) / (l - 1)  # t_i = share1_i * T1 for nodes 2..l
-        for j, z in enumerate(sc.nfz[: self.nz]):
-            h = np.asarray(z.h_diag, dtype=float)
-            a = np.zeros((l - 1, 3))
-            c = np.zeros(l - 1)
-            b = np.zeros(l - 1)
-            for r, i in enumerate(range(1, l)):
-                ti = tn[i]
-                rc, rv = z.center_m(ti, carrier), z.center_velocity_mps(ti, carrier)
-                dv = h * (ref.x[i, 0:3] - rc)
-                nd = float(np.linalg.norm(dv))
-                e = dv / nd if nd > 1e-9 else np.array([0.0, 0.0, 1.0])
-                a[r] = h * e  # gradient direction: e^T H (p - r(t)) >= 1
-                # r(t_i) ≈ rc + rv (share1 T1 - ti)
-                c[r] = float(a[r] @ rv) * share1[r]
-                b[r] = 1.0 + float(a[r] @ (rc - rv * ti))
-            self.nfz_a[j].value, self.nfz_c[j].value, self.nfz_b[j].value = a, c, b
-
-        if sc.scp.objective == "time_integral":
-            # ∫||u|| dt ≈ Σ w_k(T) σ_k, w affine in (T1, T2); linearized about the reference
-            sig = np.linalg.norm(ref.u, axis=1)
-            wa = np.zeros(n)  # d w / d T1
-            wb = np.zeros(n)  # d w / d T2
-            h1, h2 = 1.0 / (l - 1), 1.0 / (n - l)
-            for i in range(n - 1):
-                if i < l - 1:
-                    wa[i] += 0.5 * h1
-                    wa[i + 1] += 0.5 * h1
-                else:
-                    wb[i] += 0.5 * h2
-                    wb[i + 1] += 0.5 * h2
-            self.w_sigma.value = wa * t1 + wb * t2
-            self.w_t.value = np.array([float(sig @ wa), float(sig @ wb)])
-        else:
-            self.w_sigma.value = np.ones(n)
-            self.w_t.value = np.zeros(2)
-        return d_ms
-
-    def iterate(
-        self,
-        init: Reference,
-        x0: FloatArray,
-        carrier: CarrierMotion | None = None,
-        max_iterations: int | None = None,
-        tf_anchor: tuple[float, float] | None = None,
-        start_rate_max_radps: float | None = None,
-    ) -> ScpResult:
-        """Run Algorithm 1's SCP loop from ``init``; returns the last iterate, never raises.
-
-        ``tf_anchor = (t_f, weight)`` adds ``weight |t_f - t_f,anchor|`` to the cost: replans keep
-        the touchdown time they inherited unless moving it pays (the paper's objective alone is not
-        time-consistent, so receding-horizon replans would otherwise keep postponing touchdown).
-
-        ``start_rate_max_radps`` bounds the body rates at node 2 (the end of the first interval)
-        instead of the plan's ``body_rate_max_radps`` when larger: a measured start state comes from
-        a vehicle whose attitude loop is not held to the plan's (gentle) bound, and from such a state
-        the plan's bound can be unreachable within one interval. Then the SCP converges to a fixed
-        point whose virtual control on the attitude of interval 1 never vanishes (measured on
-        replans dumped by the service: 3 of 3 failed that way, all 3 converge with node 2 relaxed).
-        """
-        sc = self.scenario
-        rate = sc.params.body_rate_max_radps
-        rm = np.full((self.n - 1, 3), rate)
-        if start_rate_max_radps is not None:
-            rm[0] = max(rate, float(start_rate_max_radps))
-        self.rate_max.value = rm
-        self.w_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[1])
-        self.tf_anchor.value = 0.0 if tf_anchor is None else float(tf_anchor[0])
-        car = sc.carrier if carrier is None else carrier
-        imax = sc.scp.max_iterations if max_iterations is None else max_iterations
-        ref = init
-        res = ScpResult("failed", init.x, init.u, init.t_l_s, init.t_f_s, 0)
-        for it in range(1, imax + 1):
-            t0 = time.perf_counter()
-            try:
-                d_ms = self._set_parameters(ref, x0, car)
-            except (FloatingPointError, ValueError) as exc:
-                res.iterations = it
-                res.status = "failed"
-                res.message = f"{exc} at iteration {it}"
-                return res
-            ts = time.perf_counter()
-            status = solve_clarabel(self.problem)
-            res.solver_ms.append((time.perf_counter() - ts) * 1e3)
-            res.discretize_ms.append(d_ms)
-            res.iterations = it
-            if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.X.value is None:
-                res.iteration_ms.append((time.perf_counter() - t0) * 1e3)
-                infeasible = status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
-                res.status = "infeasible" if infeasible else "failed"
-                res.message = f"subproblem {status} at iteration {it}"
-                return res
-            assert self.U.value is not None and self.nu.value is not None
-            assert self.T1.value is not None and self.T2.value is not None
-            x = np.array(self.X.value)
-            u = np.array(self.U.value)
-            t1 = float(self.T1.value)
-            tf = t1 + float(self.T2.value)
-            assert self.nfz_slack.value is not None
-            vc_l1 = float(np.sum(np.abs(self.nu.value)) + np.sum(self.nfz_slack.value))
-            tr = float(np.sum(np.linalg.norm(x - ref.x, axis=1)) + abs(t1 - ref.t_l_s) + abs(tf - ref.t_f_s))
-            res.x, res.u, res.t_l_s, res.t_f_s = x, u, t1, tf
-            res.virtual_control_l1, res.trust_region = vc_l1, tr
-            res.iteration_ms.append((time.perf_counter() - t0) * 1e3)
-            if tr <= sc.scp.eps_tr and vc_l1 <= sc.scp.eps_vc:  # (54), (55)
-                res.status = "converged"
-                return res
-            ref = Reference(x, u, t1, tf)
-        # (55) met: dynamically feasible though not converged (paper: "safe to use")
-        res.status = "max_iterations" if res.virtual_control_l1 <= sc.scp.eps_vc else "failed"
-        res.message = f"no convergence after {res.iterations} iterations"
-        return res
+        return "optimal", sol
 
 
 # ----------------------------------------------------------------------------------------------

@@ -35,3 +35,8 @@ def solve_clarabel(problem: cp.Problem) -> str:
     if status != cp.OPTIMAL:
         status = _solve(problem, ROBUST_SETTINGS)
     return status
+
+
+def solve_clarabel_plain(problem: cp.Problem) -> str:
+    """Solve ``problem`` with Clarabel's default settings, once (the benchmarks' plain baseline)."""
+    return _solve(problem, ROBUST_SETTINGS)

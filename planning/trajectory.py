@@ -19,6 +19,16 @@ PlanStatus = Literal["converged", "max_iterations", "infeasible", "failed"]
 PLAN_STATUSES: tuple[str, ...] = ("converged", "max_iterations", "infeasible", "failed")
 
 _SUBSTEPS = 8  # RK4 steps per node interval used to build the dense sampling table
+TABLE_SUBSTEPS = _SUBSTEPS
+
+# compiled twins of ``foh_rk4_chain_function`` (planning.codegen registers them), by vehicle
+_COMPILED_CHAIN: dict[tuple[QuadrotorParams, int], Any] = {}
+
+
+def use_compiled_chain(params: QuadrotorParams, fun: Any, substeps: int = _SUBSTEPS) -> None:
+    """Build the sampling tables of plans for ``params`` with ``fun`` (a compiled twin of
+    :func:`planning.model.foh_rk4_chain_function`, checked by the caller) in this process."""
+    _COMPILED_CHAIN[(params, substeps)] = fun
 
 
 @dataclass(frozen=True)
@@ -80,7 +90,8 @@ class Plan:
             self._dense_t = np.asarray(self.t_s, dtype=float).copy()
             self._dense_x = self.state.copy()
             return
-        chain = foh_rk4_chain_function(self.params, _SUBSTEPS).map(n - 1)
+        base = _COMPILED_CHAIN.get((self.params, _SUBSTEPS))
+        chain = (base if base is not None else foh_rk4_chain_function(self.params, _SUBSTEPS)).map(n - 1)
         dt = np.diff(self.t_s) / _SUBSTEPS
         xs = np.asarray(
             chain(self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :])

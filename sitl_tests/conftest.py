@@ -13,7 +13,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,15 +23,14 @@ from typing import Any
 
 import pytest
 
+from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+
 REPO = Path(__file__).resolve().parent.parent
 PROXY = REPO / "sitl_tests" / "faultproxy.py"
 MAX_TILT_DEG = 35.0  # the service's default setpoint tilt limit
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+free_port = free_udp_port
 
 
 @dataclass
@@ -77,14 +75,7 @@ def assert_setpoints_valid(sps: list[tuple[float, list[float], float, int]]) -> 
 
 
 def _stop(p: subprocess.Popen[Any], timeout_s: float = 8.0) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        if p.poll() is not None:
-            return
-        p.send_signal(sig)
-        try:
-            p.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            continue
+    stop_process(p, timeout_s)
 
 
 @pytest.fixture
@@ -129,45 +120,13 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
             )
         procs.append(
             subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "companion.cli",
-                    "mock",
-                    "--scenario",
-                    scenario,
-                    "--target",
-                    f"127.0.0.1:{target}",
-                    "--bind",
-                    str(mock_port),
-                    "--bind-host",
-                    "127.0.0.1",
-                    "--quiet",
-                    *mock_args,
-                ],
+                mock_argv(scenario, target, mock_port, *mock_args),
                 env=env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
         )
-        cmd = [
-            sys.executable,
-            "-m",
-            "companion.cli",
-            "run",
-            "--connect",
-            f"udpin://127.0.0.1:{svc_port}",
-            "--scenario",
-            scenario,
-            "--auto-start",
-            "--report",
-            str(report),
-            "--tlog",
-            str(tlog),
-            "--timeout",
-            str(timeout_s),
-            *service_args,
-        ]
+        cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
         if config is not None:
             cfg = tmp_path / "service.toml"
             cfg.write_text(config)

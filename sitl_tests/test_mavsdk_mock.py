@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,14 +27,13 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardErr
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from companion.launcher import free_udp_port
+
 REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_free_udp_port = free_udp_port
 
 
 async def _latest(gen: AsyncIterator[T], timeout_s: float) -> T:

@@ -40,6 +40,12 @@ def test_replay_carrier_and_lander_plans_toward_the_carrier(tmp_path: Path) -> N
     assert sum(r["plan_status"].values()) == 3
     assert r["messages"]["2:GLOBAL_POSITION_INT"] == 3702
     assert r["decoder"]["bad_crc"] == 0
+    # the service's guidance core ran on the log: carrier estimate -> READY (it streams hold
+    # setpoints while the vehicle is armed and airborne: computed, none sent)
+    g = r["guidance"]
+    assert [m["to"] for m in g["mission"]][:2] == ["WAIT_CARRIER", "READY"]
+    assert g["ticks"] > 1000 and g["setpoints_computed_not_sent"] > 100
+    assert g["nmpc_ms"]["p50"] is not None
 
 
 def test_replay_without_carrier_says_so(tmp_path: Path) -> None:
@@ -47,6 +53,8 @@ def test_replay_without_carrier_says_so(tmp_path: Path) -> None:
     assert rc == 0, out
     assert "no carrier (system 2) in this log" in out
     assert r["carrier_present"] is False and r["plans"] == 0
+    g = r["guidance"]  # the core waited for the carrier and never engaged
+    assert g["final_state"] == "WAIT_CARRIER" and g["setpoints_computed_not_sent"] == 0
 
 
 def test_replay_counts_bad_packets_of_a_foreign_autopilot_log(tmp_path: Path) -> None:

@@ -40,10 +40,19 @@ class StateFilter:
     free tracking). The three axes share one 3x3 covariance (same noise model).
     """
 
-    def __init__(self, mass_kg: float, gravity_mps2: float, config: FilterConfig | None = None):
+    def __init__(
+        self,
+        mass_kg: float,
+        gravity_mps2: float,
+        config: FilterConfig | None = None,
+        drag_n_per_mps: float = 0.0,
+    ):
+        """``drag_n_per_mps``: the vehicle model's linear drag (the NMPC's model has it too, so the
+        bias is what neither models; with the drag left in the bias the tracker would count it twice)."""
         self.config = config or FilterConfig()
         self.mass_kg = mass_kg
         self.g = gravity_mps2
+        self.drag_n_per_mps = drag_n_per_mps
         self.p: FloatArray | None = None
         self.v = np.zeros(3)
         self.bias = np.zeros(3)
@@ -52,8 +61,10 @@ class StateFilter:
         self.t_s = math.nan
 
     def accel_enu(self, q_wxyz: FloatArray, thrust_n: float) -> FloatArray:
-        """(3,) acceleration from collective thrust along body z and gravity (nominal mass)."""
-        return quat_to_rotmat(q_wxyz)[:, 2] * (thrust_n / self.mass_kg) - np.array([0, 0, self.g])
+        """(3,) acceleration from collective thrust along body z, gravity and the model's drag at
+        the filter's velocity (nominal mass)."""
+        a = quat_to_rotmat(q_wxyz)[:, 2] * (thrust_n / self.mass_kg) - np.array([0, 0, self.g])
+        return a - (self.drag_n_per_mps / self.mass_kg) * self.v
 
     def update(self, t_s: float, x_meas: FloatArray, thrust_n: float) -> FloatArray:
         """Fuse a measured 13-state at ``t_s`` given the collective thrust (N) acting since the last
@@ -102,9 +113,11 @@ def predict_ahead(
     mass_kg: float,
     gravity_mps2: float,
     accel_bias_mps2: FloatArray | None = None,
+    drag_n_per_mps: float = 0.0,
 ) -> FloatArray:
     """Roll the 13-state ``horizon_s`` ahead: attitude with the measured body rates, position and
-    velocity with the thrust along the (midpoint) body z axis. For latency compensation."""
+    velocity with the thrust along the (midpoint) body z axis and the drag at the start velocity.
+    For latency compensation."""
     out = np.asarray(x, dtype=float).copy()
     if horizon_s <= 0 or not np.all(np.isfinite(out)):
         return out
@@ -118,6 +131,7 @@ def predict_ahead(
     else:
         q_half = q_end = q
     a = quat_to_rotmat(q_half)[:, 2] * (thrust_n / mass_kg) - np.array([0.0, 0.0, gravity_mps2])
+    a = a - (drag_n_per_mps / mass_kg) * out[3:6]
     if accel_bias_mps2 is not None:
         a = a + np.asarray(accel_bias_mps2, dtype=float)
     out[0:3] = out[0:3] + out[3:6] * horizon_s + 0.5 * a * horizon_s**2

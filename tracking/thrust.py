@@ -83,7 +83,11 @@ class HoverEstimatorConfig:
     ``process_std_per_s``: random-walk std of hover thrust (1/sqrt(s)); ``meas_std``: std of one
     hover-thrust measurement derived from vertical acceleration; ``bounds``: hard limits of the
     estimate; ``max_tilt_rad``: no update above this tilt (cos(tilt) divides the measurement);
-    ``min_specific_force_mps2``: no update near free fall; ``gate_sigma``: innovation gate.
+    ``min_specific_force_mps2``: no update near free fall; ``gate_sigma``: innovation gate;
+    ``band``: the estimate stays within this of the NOMINAL hover thrust (the configured value /
+    PX4's MPC_THR_HOVER), whatever the measurements say: a companion starved of CPU sees jittered,
+    late samples, and an estimate that runs away (0.19-0.39 against 0.5 was seen) flies the
+    vehicle into the ground; a real airframe's hover thrust is known to this band before flight.
     """
 
     process_std_per_s: float = 0.02
@@ -93,6 +97,7 @@ class HoverEstimatorConfig:
     max_tilt_rad: float = math.radians(45.0)
     min_specific_force_mps2: float = 3.0
     gate_sigma: float = 4.0
+    band: float = 0.12
 
 
 class HoverThrustEstimator:
@@ -112,14 +117,19 @@ class HoverThrustEstimator:
         config: HoverEstimatorConfig | None = None,
     ) -> None:
         self.config = config or HoverEstimatorConfig()
-        lo, hi = self.config.bounds
+        c = self.config
+        nominal = thrust_map.hover_thrust_normalized
+        self.nominal = nominal
+        self.bounds = (max(c.bounds[0], nominal - c.band), min(c.bounds[1], nominal + c.band))
+        lo, hi = self.bounds
         self._k = thrust_map.motor_curve_k
         self._map = thrust_map
         self._g = gravity_mps2
-        self.hover_thrust_normalized = min(max(thrust_map.hover_thrust_normalized, lo), hi)
+        self.hover_thrust_normalized = min(max(nominal, lo), hi)
         self.variance = self.config.initial_std**2
         self.updates = 0
         self.rejected = 0
+        self.frozen = False  # set while the guidance falls back: its samples are not trusted
 
     @property
     def thrust_map(self) -> ThrustMap:
@@ -127,8 +137,11 @@ class HoverThrustEstimator:
         return self._map.with_hover(self.hover_thrust_normalized)
 
     def update(self, thr_applied: float, accel_z_mps2: float, tilt_rad: float, dt_s: float) -> bool:
-        """Fuse one sample; True when it was used (False: rejected, gated or not informative)."""
+        """Fuse one sample; True when it was used (False: frozen, rejected, gated or not informative)."""
         c = self.config
+        if self.frozen:
+            self.rejected += 1
+            return False
         self.variance += (c.process_std_per_s**2) * max(dt_s, 0.0)
         vals = (thr_applied, accel_z_mps2, tilt_rad, dt_s)
         finite = all(math.isfinite(v) for v in vals)
@@ -151,8 +164,74 @@ class HoverThrustEstimator:
             self.rejected += 1
             return False
         gain = self.variance / s
-        lo, hi = c.bounds
+        lo, hi = self.bounds
         self.hover_thrust_normalized = min(max(self.hover_thrust_normalized + gain * innov, lo), hi)
         self.variance *= 1.0 - gain
         self.updates += 1
         return True
+
+
+@dataclass(frozen=True)
+class AccelSample:
+    """Vertical acceleration (m/s^2, z up) over a window, with the mean thrust applied over it."""
+
+    accel_z_mps2: float
+    thrust_mean_normalized: float
+    span_s: float
+    last_dt_s: float
+
+
+class VerticalAccelEstimator:
+    """Vertical acceleration from velocity samples timed by the VEHICLE's clock.
+
+    Why: differentiating velocity over the companion's receive clock turns scheduling jitter into
+    acceleration noise (a sample that waited 40 ms in a busy process looks like a 40 ms longer
+    interval), which biased the hover-thrust estimate on loaded machines. PX4 stamps each message
+    (``time_boot_ms`` / ``time_usec``) when it was produced, so ``push`` takes that time. Samples with
+    a repeated or backwards timestamp are dropped (duplicates, reordering); a gap longer than
+    ``max_gap_s`` (link loss, a reboot) restarts the window. The slope is a least-squares fit over
+    the window (``window`` samples spanning at least ``min_span_s``).
+    """
+
+    def __init__(self, window: int = 6, min_span_s: float = 0.05, max_gap_s: float = 0.5) -> None:
+        if window < 3 or min_span_s <= 0 or max_gap_s <= 0:
+            raise ValueError("window must be >= 3, min_span_s and max_gap_s > 0")
+        self.window, self.min_span_s, self.max_gap_s = window, min_span_s, max_gap_s
+        self._t: list[float] = []
+        self._vz: list[float] = []
+        self._thr: list[float] = []
+        self.dropped = 0
+
+    def reset(self) -> None:
+        self._t.clear()
+        self._vz.clear()
+        self._thr.clear()
+
+    def push(self, t_vehicle_s: float, vz_mps: float, thrust_normalized: float) -> AccelSample | None:
+        """Add one sample; returns the window's estimate once the window is full, else None."""
+        if not (math.isfinite(t_vehicle_s) and math.isfinite(vz_mps) and math.isfinite(thrust_normalized)):
+            self.dropped += 1
+            return None
+        if self._t:
+            dt = t_vehicle_s - self._t[-1]
+            if dt <= 0.0:
+                self.dropped += 1
+                return None
+            if dt > self.max_gap_s:
+                self.reset()
+        self._t.append(t_vehicle_s)
+        self._vz.append(vz_mps)
+        self._thr.append(thrust_normalized)
+        if len(self._t) > self.window:
+            del self._t[0], self._vz[0], self._thr[0]
+        if len(self._t) < self.window:
+            return None
+        span = self._t[-1] - self._t[0]
+        if span < self.min_span_s:
+            return None
+        n = len(self._t)
+        tm = sum(self._t) / n
+        vm = sum(self._vz) / n
+        num = sum((t - tm) * (v - vm) for t, v in zip(self._t, self._vz, strict=True))
+        den = sum((t - tm) ** 2 for t in self._t)
+        return AccelSample(num / den, sum(self._thr) / n, span, self._t[-1] - self._t[-2])

@@ -56,6 +56,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scenario", default="paper-4", help="shipped scenario name or TOML file (default paper-4)"
     )
     parser.add_argument(
+        "--profile",
+        default="ideal",
+        metavar="NAME|PATH",
+        help="vehicle and PX4 profile: 'ideal' (default: the v0.1 mock), 'px4-sih' (PX4 SITL's SIH "
+        "quadx: its physics, PX4's loops, EKF-like errors, PX4's land detector and traffic) or a TOML file",
+    )
+    parser.add_argument(
+        "--estimator",
+        choices=("profile", "truth", "gps", "vision"),
+        default="profile",
+        help="position/velocity estimate: the profile's (default), 'truth' (+ white noise), 'gps' "
+        "(EKF2 with GPS: origin off the ground, drifting bias, independent per vehicle) or 'vision' "
+        "(mocap-grade external vision: one shared frame, mm-cm errors)",
+    )
+    parser.add_argument(
         "--target",
         type=_host_port,
         default=("127.0.0.1", 14540),
@@ -88,8 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=0.05,
         metavar="N/(M/S)",
-        help="linear drag on air-relative velocity (default 0.05; 0.6 reproduces PX4 SIH quadx's "
-        "recorded climb response)",
+        help="ideal profile: linear drag on air-relative velocity (default 0.05; 0.6 reproduces PX4 SIH "
+        "quadx's recorded climb response); a sih profile has its own (SIH_KDV)",
     )
     parser.add_argument(
         "--mass-error", type=float, default=0.0, help="true mass = nominal * (1 + this), e.g. 0.05"
@@ -98,13 +113,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--latency-ms", type=float, default=0.0, help="extra command latency applied to setpoints (ms)"
     )
     parser.add_argument(
-        "--noise", type=float, default=1.0, help="sensor noise scale (1 = 1 cm / 1 cm/s / 0.1 deg; 0 = none)"
+        "--noise",
+        type=float,
+        default=1.0,
+        help="noise scale (ideal: 1 = 1 cm / 1 cm/s / 0.1 deg; px4-sih: the profile's white noise of "
+        "the estimate and SIH's gyro noise; 0 = none, biases and origin errors stay)",
     )
     parser.add_argument(
         "--hover-thrust",
         type=float,
-        default=0.5,
-        help="normalized thrust that holds hover (MPC_THR_HOVER), default 0.5",
+        default=None,
+        help="normalized thrust that holds hover (MPC_THR_HOVER); default: the profile's, else 0.5 "
+        "(a sih profile's true hover follows from its mass and rotors)",
     )
     parser.add_argument("--speed", type=float, default=1.0, help="sim speed x real time (default 1)")
     parser.add_argument(
@@ -144,6 +164,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="local UDP port of the carrier's own link (alone: it answers whoever talks to it there; "
         "with --carrier-target and no --carrier-bind: any free port)",
     )
+    parser.add_argument(
+        "--gcs-target",
+        type=_host_port,
+        default=None,
+        metavar="HOST:PORT",
+        help="add a GCS link (as PX4 SITL's, 18570 -> 14550) sending here: the lander's HEARTBEAT and "
+        "STATUSTEXT, and the companion's STATUSTEXT / NAMED_VALUE_FLOAT forwarded while MAV_1_FORWARD = 1",
+    )
+    parser.add_argument(
+        "--gcs-bind",
+        type=_port,
+        default=None,
+        metavar="PORT",
+        help="local UDP port of the GCS link (alone: it sends to whoever talks to it there; with "
+        "--gcs-target and no --gcs-bind: any free port)",
+    )
     parser.add_argument("--pad-radius", type=float, default=0.25, help="carrier pad radius, m (default 0.25)")
     parser.add_argument(
         "--touchdown-speed",
@@ -171,9 +207,15 @@ def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWor
 
     import numpy as np
 
+    from mav_link.mock.profile import load_profile
     from mav_link.mock.px4_behaviour import MockConfig, MockWorld
     from mav_link.mock.vehicle import Disturbances
 
+    prof = load_profile(args.profile)
+    if args.estimator != "profile":
+        prof = prof.with_estimator(args.estimator)
+    if args.hover_thrust is None:
+        args.hover_thrust = prof.hover_thrust if prof.hover_thrust is not None else 0.5
     for name in ("wind", "drag", "mass_error", "latency_ms", "noise", "hover_thrust", "speed"):
         v = getattr(args, name)
         if not math.isfinite(v):
@@ -207,6 +249,8 @@ def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWor
 
     sc = load_scenario(args.scenario)
     n = args.noise
+    # with an EKF-like estimator the position / velocity errors are the estimator's
+    n_pv = 0.0 if prof.estimator.kind != "truth" else n
     dist = Disturbances(
         wind_mean_enu_mps=(args.wind, 0.0, 0.0),
         gust_std_mps=gust,
@@ -214,13 +258,17 @@ def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWor
         drag_coeff_n_per_mps=args.drag,
         motor_time_constant_s=0.03,
         mass_error_fraction=args.mass_error,
-        pos_noise_std_m=0.01 * n,
-        vel_noise_std_mps=0.01 * n,
+        pos_noise_std_m=0.01 * n_pv,
+        vel_noise_std_mps=0.01 * n_pv,
         att_noise_std_rad=0.0017 * n,
         rate_noise_std_radps=0.005 * n,
         latency_s=args.latency_ms / 1000.0,
     )
     off = np.zeros(3) if args.carrier_origin_offset is None else np.array(args.carrier_origin_offset)
+    if args.carrier_origin_offset is None and prof.estimator.kind == "gps":
+        # each PX4 EKF sets its own origin at its first fix: the carrier's is where it starts
+        p0 = sc.carrier.position_m(0.0)
+        off = np.array([float(p0[0]), float(p0[1]), 0.0])
     cfg = MockConfig(
         params=sc.params,
         start_state=np.asarray(sc.start_state, dtype=float),
@@ -235,6 +283,8 @@ def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWor
         max_touchdown_speed_mps=args.touchdown_speed,
         carrier_deviation_std_m=args.carrier_error,
         scenario_name=str(sc.name),
+        profile=None if prof.vehicle_model == "ideal" and prof.estimator.kind == "truth" else prof,
+        noise_scale=n,
     )
     return MockWorld(cfg, log=log)
 
@@ -259,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--tlog {args.tlog}: {exc.strerror}") from None
     own_link = args.carrier_target is not None or args.carrier_bind is not None
     carrier_bind = (args.bind_host, args.carrier_bind or 0) if own_link else None
+    gcs_link = args.gcs_target is not None or args.gcs_bind is not None
+    gcs_bind = (args.bind_host, args.gcs_bind or 0) if gcs_link else None
     server = MockServer(
         world,
         (args.bind_host, args.bind),
@@ -269,6 +321,8 @@ def run(args: argparse.Namespace) -> int:
         tlog=tlog,
         carrier_bind=carrier_bind,
         carrier_target=args.carrier_target,
+        gcs_bind=gcs_bind,
+        gcs_target=args.gcs_target,
     )
     try:
         stats = asyncio.run(server.run())

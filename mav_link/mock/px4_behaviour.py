@@ -28,8 +28,17 @@ in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
 * Parameters: PARAM_REQUEST_READ / LIST / SET answered with PARAM_VALUE, int32 params encoded
   bytewise in the float (PX4's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as recorded).
 * PING and TIMESYNC answered.
-* Contact with the carrier pad (:mod:`mav_link.mock.contact`): touchdown -> landed ON_GROUND and
-  the lander rides on the pad; crash -> STATUSTEXT CRITICAL "crash: <reason>", the lander stops.
+* Contact with the carrier pad (:mod:`mav_link.mock.contact`): touchdown -> the lander rides on
+  the pad (and, without a PX4 land detector, ON_GROUND at once); crash -> STATUSTEXT CRITICAL
+  "crash: <reason>", the lander stops.
+
+With a :class:`~mav_link.mock.profile.MockProfile` (``MockConfig.profile``; None = the ``ideal``
+behaviour above): the ``sih`` vehicle (:mod:`.sih`), EKF-like estimate errors per vehicle
+(:mod:`.estimator`), PX4's land detector (:mod:`.land_detector`: ON_GROUND, the rate integrator
+freeze, "Disarmed by landing" COM_DISARM_LAND after it) and PX4's other traffic
+(:mod:`.px4_traffic`: LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET, CURRENT_EVENT_SEQUENCE,
+CURRENT_MODE at the recorded rates, EVENT on arming, disarming, mode changes and failsafes;
+"Connection to mission computer lost" (CRITICAL) COM_OBC_LOSS_T after a companion's heartbeats stop).
 """
 
 from __future__ import annotations
@@ -45,9 +54,14 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mav_link import frames
+from mav_link.mock import px4_traffic as px4tr
 from mav_link.mock import telemetry as tm
 from mav_link.mock.carrier import CarrierSim
 from mav_link.mock.contact import check_contact
+from mav_link.mock.estimator import EstimateErrors
+from mav_link.mock.land_detector import LandDetectorInput, MulticopterLandDetector
+from mav_link.mock.profile import MockProfile
+from mav_link.mock.sih import SihVehicleSim
 from mav_link.mock.telemetry import GeoOrigin, NedView
 from mav_link.mock.vehicle import (
     AttitudeThrustCommand,
@@ -127,6 +141,8 @@ DEFAULT_PARAMS: tuple[tuple[str, float, int, float, float], ...] = (
     ("COM_RCL_EXCEPT", 4, PARAM_INT32, 0.0, 31.0),
     ("COM_RC_IN_MODE", 1, PARAM_INT32, 0.0, 4.0),
     ("MAV_1_CONFIG", 102, PARAM_INT32, 0.0, 1000.0),
+    ("MAV_1_FORWARD", 1, PARAM_INT32, 0.0, 1.0),  # the companion's messages to the GCS link (server)
+    ("MAV_HB_FORW_EN", 1, PARAM_INT32, 0.0, 1.0),  # ... HEARTBEATs included (PX4's default)
     ("MAV_1_MODE", 2, PARAM_INT32, 0.0, 13.0),
     ("MAV_FWDEXTSP", 1, PARAM_INT32, 0.0, 1.0),
     ("MAV_SYS_ID", 1, PARAM_INT32, 1.0, 250.0),
@@ -179,6 +195,8 @@ class MockConfig:
     ground_crash_speed_mps: float = 3.0
     carrier_deviation_std_m: float = 0.0  # smooth random wander off the scenario's motion (RMS)
     scenario_name: str = "default"
+    profile: MockProfile | None = None  # None: the ideal mock (v0.1 behaviour)
+    noise_scale: float = 1.0  # scales the profile's white noise (gyro, estimate): --noise
 
 
 @dataclass
@@ -331,6 +349,23 @@ class _StreamMonitor:
         return now - start
 
 
+def _px4_param_values(prof: MockProfile) -> dict[str, float]:
+    """The PX4 parameters a ``sih`` profile sets that the mock also serves over PARAM_*."""
+    c = prof.controller
+    out = {
+        "MC_ROLL_P": c.att_p[0],
+        "MC_PITCH_P": c.att_p[1],
+        "MC_YAW_P": c.att_p[2],
+        "MC_ROLLRATE_MAX": c.rate_max_degps[0],
+        "MC_PITCHRATE_MAX": c.rate_max_degps[1],
+        "MC_YAWRATE_MAX": c.rate_max_degps[2],
+        "COM_DISARM_LAND": prof.disarm_land_s,
+    }
+    if prof.hover_thrust is not None:
+        out["MPC_THR_HOVER"] = prof.hover_thrust
+    return out
+
+
 class MockWorld:
     """The mock's sans-I/O core. Feed it with :meth:`handle` (decoded message, sim time) and
     :meth:`advance` (sim time); both return the :class:`OutMsg` to send. Sim time starts at 0."""
@@ -346,15 +381,48 @@ class MockWorld:
         x0 = np.array(cfg.start_state, dtype=float)
         if cfg.start_on_ground:
             x0 = cfg.params.hover_state([x0[0], x0[1], 0.0])
-        self.vehicle = VehicleSim(
-            cfg.params, x0, rng, cfg.disturbances, cfg.hover_thrust_normalized, cfg.physics_dt_s
-        )
+        prof = cfg.profile
+        self.profile = prof
+        self.vehicle: VehicleSim | SihVehicleSim
+        if prof is not None and prof.vehicle_model == "sih":
+            self.vehicle = SihVehicleSim(
+                prof.airframe, prof.controller, x0, rng, cfg.disturbances, gyro_noise_scale=cfg.noise_scale
+            )
+            for name, value in _px4_param_values(prof).items():
+                self.params._values[name] = value
+        else:
+            self.vehicle = VehicleSim(
+                cfg.params, x0, rng, cfg.disturbances, cfg.hover_thrust_normalized, cfg.physics_dt_s
+            )
+        self._est: EstimateErrors | None = None
+        self._carrier_est: EstimateErrors | None = None
+        if prof is not None and prof.estimator.kind != "truth":
+            self._est = EstimateErrors(prof.estimator, np.random.default_rng([cfg.seed, 3]), cfg.noise_scale)
+            self._carrier_est = EstimateErrors(
+                prof.estimator, np.random.default_rng([cfg.seed, 4]), cfg.noise_scale
+            )
+        self._ld: MulticopterLandDetector | None = None
+        if prof is not None and prof.land_detector == "px4":
+            self._ld = MulticopterLandDetector(prof.land_params, initial_landed=self.vehicle.on_ground)
+        self._next_ld_s = 0.0
+        self._airborne_since: float | None = None if self.vehicle.on_ground else 0.0
+        self._traffic = prof is not None and prof.px4_traffic
+        self._event_seq = 0
+        self._events_out: list[OutMsg] = []
+        self._obc_last_s: float | None = None  # last HEARTBEAT of a mission computer
+        self._obc_lost_reported = False
         self.carrier = CarrierSim(
             cfg.carrier,
             cfg.pad_offset_enu_m,
             gravity_mps2=cfg.params.gravity_mps2,
             deviation_std_m=cfg.carrier_deviation_std_m,
             rng=np.random.default_rng([cfg.seed, 2]),  # own stream: the lander's stays the same
+        )
+        # with a PX4 profile, a static carrier with its pad on the ground is a parked, disarmed PX4
+        self._carrier_on_ground = (
+            prof is not None
+            and isinstance(cfg.carrier, StaticCarrier)
+            and float(self.carrier.pad_position_m(0.0)[2]) <= 0.05
         )
         self.t_s = 0.0
         self.home_enu_m = np.array([x0[0], x0[1], 0.0])
@@ -380,6 +448,10 @@ class MockWorld:
         self._meas_cache: tuple[float, FloatArray, NedView] | None = None
         self._lander_streams = {m: _Stream(1.0 / hz) for m, hz in LANDER_STREAMS_HZ.items()}
         self._carrier_streams = {m: _Stream(1.0 / hz) for m, hz in CARRIER_STREAMS_HZ.items()}
+        if self._traffic:
+            for i, (mid, hz) in enumerate(px4tr.STREAMS_HZ.items()):
+                self._lander_streams[mid] = _Stream(1.0 / hz, 0.05 * (i + 1))
+                self._carrier_streams[mid] = _Stream(1.0 / hz, 0.05 * (i + 2))
         self._boot_out: list[OutMsg] = [
             OutMsg(LANDER_SYSID, AUTOPILOT_COMPID, tm.gps_global_origin(0, cfg.origin)),
             OutMsg(CARRIER_SYSID, AUTOPILOT_COMPID, tm.gps_global_origin(0, self.carrier_origin)),
@@ -407,16 +479,36 @@ class MockWorld:
     def _out(self, sysid: int, msg: Msg) -> OutMsg:
         return OutMsg(sysid, AUTOPILOT_COMPID, msg)
 
+    def _event(self, name: str, sysid: int = LANDER_SYSID) -> None:
+        """Queue a PX4 EVENT (410) for the next :meth:`advance` (profiles with PX4's traffic)."""
+        if not getattr(self, "_traffic", False):
+            return
+        self._event_seq = (self._event_seq + 1) % 65536
+        msg = px4tr.RawMessage(
+            px4tr.EVENT,
+            destination_component=0,
+            destination_system=0,
+            id=px4tr.event_id(name),
+            event_time_boot_ms=int(self.t_s * 1000) & 0xFFFFFFFF,
+            sequence=self._event_seq,
+            log_levels=0x66,
+            arguments=[0] * 40,
+        )
+        self._events_out.append(OutMsg(sysid, AUTOPILOT_COMPID, msg))
+
     def _text(self, severity: int, text: str) -> OutMsg:
         self._log(f"STATUSTEXT {severity}: {text}")
         return self._out(LANDER_SYSID, tm.statustext(severity, text))
 
     @property
     def landed(self) -> bool:
-        """PX4 land detector stand-in: on the ground/pad and not pushing to take off."""
+        """PX4's land detector (profile ``land_detector = "px4"``), or its stand-in: on the
+        ground/pad and not pushing to take off."""
         v = self.vehicle
         if self.crashed:
             return True
+        if self._ld is not None:
+            return self._ld.landed
         if not (v.on_ground or v.locked):
             return False
         c = self._cmd
@@ -461,6 +553,7 @@ class MockWorld:
             self._hold_yaw = self._yaw_enu()
         self._log(f"mode {mode_name(*self.mode)} -> {mode_name(*mode)} ({why})")
         self.mode = mode
+        self._event(f"commander_mode_{mode[0]}_{mode[1]}")
 
     # ------------------------------------------------------------------ input
     def handle(self, msg: Msg, now_s: float) -> list[OutMsg]:
@@ -496,6 +589,11 @@ class MockWorld:
                             ),
                         )
                     )
+        elif mtype == "HEARTBEAT":
+            # a mission computer (MAV_TYPE_ONBOARD_CONTROLLER) talking to PX4: watched for loss
+            if int(msg.type) == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER and msg.get_srcSystem() == LANDER_SYSID:
+                self._obc_last_s = now_s
+                self._obc_lost_reported = False
         elif mtype == "TIMESYNC":
             if int(msg.tc1) == 0:
                 out.append(
@@ -698,6 +796,7 @@ class MockWorld:
             self.home_enu_m = np.array([self._hold_pos[0], self._hold_pos[1], self._hold_pos[2]])
             self._armed_at = now_s
             self._log("armed")
+            self._event("commander_armed")
             return [
                 self._text(SEV_INFO, "Armed by external command"),
                 self._ack(LANDER_SYSID, msg, mavlink2.MAV_RESULT_ACCEPTED),
@@ -721,6 +820,7 @@ class MockWorld:
         self.armed = False
         self._cmd = None
         self._log(f"disarmed ({why})")
+        self._event("commander_disarmed")
 
     def _do_set_mode(self, p1: float, p2: float, p3: float, now_s: float) -> tuple[int, list[OutMsg]]:
         if not (math.isfinite(p1) and math.isfinite(p2) and math.isfinite(p3)):
@@ -801,6 +901,9 @@ class MockWorld:
         while self.t_s + dt <= now_s + 1e-9:
             out += self._physics_step(dt)
             out += self._telemetry(self.t_s)  # per step: rates hold at any --speed
+            if self._events_out:
+                out += self._events_out
+                self._events_out = []
         self.counters.sent += len(out)
         return out
 
@@ -813,13 +916,55 @@ class MockWorld:
         self.t_s = self.vehicle.t_s if not self.crashed else t + dt
         if not self.crashed:
             out += self._contact()
+        if self._ld is not None and self.t_s + 1e-9 >= self._next_ld_s:
+            self._next_ld_s = self.t_s + 0.02  # PX4 runs it on each local position (~50 Hz)
+            self._update_land_detector()
         return out
+
+    def _update_land_detector(self) -> None:
+        assert self._ld is not None
+        v = self.vehicle
+        if v.on_ground or v.locked:
+            self._airborne_since = None
+        elif self._airborne_since is None:
+            self._airborne_since = self.t_s
+        c = self._cmd if self.armed else None
+        x_est, _ = self._lander_view()
+        rates = v.gyro_filtered_flu_radps if isinstance(v, SihVehicleSim) else v.true_state[10:13]
+        sf = float(np.linalg.norm(v.specific_force_enu_mps2)) if isinstance(v, SihVehicleSim) else 9.81
+        climb_ctrl = self.mode != OFFBOARD or (
+            self._active_sp is not None and self._active_sp.kind == "position"
+        )
+        hover = v.hover_command() if isinstance(v, SihVehicleSim) else self.cfg.hover_thrust_normalized
+        hover_valid = self._airborne_since is not None and self.t_s - self._airborne_since > 2.0
+        was = self._ld.landed
+        self._ld.update(
+            self.t_s,
+            LandDetectorInput(
+                armed=self.armed,
+                thrust=0.0 if c is None else float(c.thrust_normalized),
+                vel_est_enu_mps=(float(x_est[3]), float(x_est[4]), float(x_est[5])),
+                rates_flu_radps=(float(rates[0]), float(rates[1]), float(rates[2])),
+                specific_force_mps2=sf,
+                climb_rate_control=climb_ctrl,
+                descending=self.mode in (LAND, RTL),
+                hover_thrust=hover,
+                hover_valid=hover_valid,
+            ),
+        )
+        if isinstance(v, SihVehicleSim):
+            v.landed_for_integrator = self._ld.landed or self._ld.maybe_landed
+        if self._ld.landed != was and self.armed:
+            self._log("land detector: landed" if self._ld.landed else "land detector: in air")
+            self._event("land_detector_landed" if self._ld.landed else "land_detector_takeoff")
 
     def _commander(self, t: float) -> list[OutMsg]:
         """Mode logic + the command the attitude controller tracks (called every physics step)."""
         out: list[OutMsg] = []
         # setpoints whose latency has elapsed become active
         lat = self.cfg.disturbances.latency_s
+        if self.profile is not None and self.profile.vehicle_model == "sih":
+            lat += self.profile.controller.setpoint_delay_s  # PX4's module chain
         while self._pending and self._pending[0].t_rx_s + lat <= t + 1e-12:
             self._active_sp = self._pending.popleft()
         loss_t = self.params["COM_OF_LOSS_T"]
@@ -840,6 +985,14 @@ class MockWorld:
         elif self.mode == OFFBOARD:
             self._cmd = self._mode_command(t)
         out += self._land_detector(t)
+        if (
+            self._traffic
+            and self._obc_last_s is not None
+            and not self._obc_lost_reported
+            and t - self._obc_last_s > self.params["COM_OBC_LOSS_T"]
+        ):
+            self._obc_lost_reported = True  # PX4 says so once per loss (measured on SITL)
+            out.append(self._text(SEV_CRITICAL, "Connection to mission computer lost"))
         return out
 
     def _failsafe_mode(self) -> tuple[int, int]:
@@ -1033,6 +1186,9 @@ class MockWorld:
         """Measured (noisy) lander state, sampled once per sim instant for all messages."""
         if self._meas_cache is None or self._meas_cache[0] != self.t_s:
             x = self.vehicle.measured_state()
+            if self._est is not None:
+                xt = self.vehicle.true_state
+                x[0:6] = self._est.apply(xt, self.t_s)[0:6]
             self._meas_cache = (self.t_s, x, NedView.of(x))
         return self._meas_cache[1], self._meas_cache[2]
 
@@ -1050,10 +1206,45 @@ class MockWorld:
             t_ms, 0, [float(v) for v in q], float(rates[0]), float(rates[1]), float(rates[2]), thr
         )
 
+    def _traffic_msg(self, sysid: int, mid: int, now_s: float) -> Msg:
+        """PX4's other onboard-link messages (ids the ``common`` dialect does not define)."""
+        t_ms = int(now_s * 1000)
+        if mid == 8:
+            return px4tr.RawMessage(
+                px4tr.LINK_NODE_STATUS,
+                timestamp=t_ms,
+                tx_buf=100,
+                rx_buf=100,
+                tx_rate=24000,
+                rx_rate=1700,
+                messages_sent=self.counters.sent & 0xFFFFFFFF,
+                messages_received=self.counters.handled & 0xFFFFFFFF,
+            )
+        if mid == 380:
+            landed = self.landed if sysid == LANDER_SYSID else False
+            t_land = -1 if landed else 5
+            return px4tr.RawMessage(
+                px4tr.TIME_ESTIMATE_TO_TARGET,
+                safe_return=t_land,
+                land=t_land,
+                mission_next_item=-1,
+                mission_end=-1,
+                commanded_action=-1,
+            )
+        if mid == 411:
+            return px4tr.RawMessage(px4tr.CURRENT_EVENT_SEQUENCE, sequence=self._event_seq, flags=0)
+        if mid == 436:
+            carrier_mode = LOITER if self._carrier_on_ground else OFFBOARD
+            cm = self.custom_mode() if sysid == LANDER_SYSID else encode_custom_mode(*carrier_mode)
+            return px4tr.current_mode(cm, cm)
+        raise KeyError(mid)
+
     def _stream_msg(self, sysid: int, mid: int, now_s: float) -> Msg:
         t_ms = int(now_s * 1000)
         t_us = int(now_s * 1e6)
         d = self.cfg.disturbances
+        if mid in px4tr.STREAMS_HZ and self._traffic:
+            return self._traffic_msg(sysid, mid, now_s)
         if sysid == LANDER_SYSID:
             if mid == 0:
                 return tm.heartbeat(self.base_mode(), self.custom_mode(), self.system_status())
@@ -1068,19 +1259,32 @@ class MockWorld:
             home_alt = origin.to_geodetic(self.home_enu_m)[2]
         else:
             if mid == 0:
+                if self._carrier_on_ground:  # a PX4 carrier parked on the ground: disarmed, LOITER
+                    return tm.heartbeat(
+                        MAV_MODE_FLAG_CUSTOM
+                        | MAV_MODE_FLAG_STABILIZE
+                        | MAV_MODE_FLAG_AUTO
+                        | MAV_MODE_FLAG_GUIDED,
+                        encode_custom_mode(*LOITER),
+                        int(mavlink2.MAV_STATE_STANDBY),
+                    )
                 return tm.heartbeat(
                     MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE | MAV_MODE_FLAG_ARMED,
                     encode_custom_mode(*OFFBOARD),
                     int(mavlink2.MAV_STATE_ACTIVE),
                 )
             if mid == 245:
-                return tm.extended_sys_state(LandedState.IN_AIR)
+                return tm.extended_sys_state(
+                    LandedState.ON_GROUND if self._carrier_on_ground else LandedState.IN_AIR
+                )
             if mid == 242:
                 return self._home_msg(CARRIER_SYSID, now_s)
             if mid == 1:
                 return tm.sys_status()
             off = np.asarray(self.cfg.carrier_origin_offset_enu_m, dtype=float)
             x = self.carrier.state(now_s)
+            if self._carrier_est is not None:
+                x = self._carrier_est.apply(x, now_s)
             v = NedView.of(x, off)
             origin = self.carrier_origin
             home_alt = origin.to_geodetic(self.carrier.state(0.0)[0:3] - off)[2]
@@ -1091,6 +1295,10 @@ class MockWorld:
         if mid == 32:
             return tm.local_position_ned(t_ms, v)
         if mid == 331:
+            est = self._est if sysid == LANDER_SYSID else self._carrier_est
+            if est is not None and est.spec.odometry_pos_std_m and est.spec.odometry_vel_std_mps:
+                (ph, pv), (vh, vv) = est.spec.odometry_pos_std_m, est.spec.odometry_vel_std_mps
+                return tm.odometry(t_us, v, (ph, ph, pv), (vh, vh, vv), d.att_noise_std_rad)
             return tm.odometry(t_us, v, d.pos_noise_std_m, d.vel_noise_std_mps, d.att_noise_std_rad)
         if mid == 33:
             return tm.global_position_int(t_ms, origin, x[0:3] - off, v, home_alt)

@@ -3,8 +3,13 @@
 Like PX4 SITL's onboard link it binds one local port (default 14580), sends everything to a
 configured target (default 127.0.0.1:14540) and also to every peer that has sent it something in
 the last :data:`PEER_TIMEOUT_S` seconds (e.g. MAVSDK bound elsewhere). The carrier (system 2)
-shares that link, or has one of its own (own port, own target). All behaviour lives in the
-sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module only moves bytes and time.
+shares that link, or has one of its own (own port, own target). An optional GCS link (PX4 SITL's
+18570 -> 14550) carries the lander's HEARTBEAT and STATUSTEXT and, while ``MAV_1_FORWARD`` is 1,
+what the companion sends that is not addressed to the autopilot alone (STATUSTEXT,
+NAMED_VALUE_FLOAT, HEARTBEAT while ``MAV_HB_FORW_EN`` is 1: PX4's forwarding rule, measured on
+SITL), byte for byte; what the GCS sends only makes it a peer (a read-only ground station view).
+All behaviour lives in the sans-I/O :class:`~mav_link.mock.px4_behaviour.MockWorld`; this module
+only moves bytes and time.
 
 Incoming datagrams are split and checked by the codec's frame parser
 (:meth:`mav_link.codec.Decoder.parse_frames`: pymavlink's ``common`` dialect, robust parsing, a
@@ -25,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mav_link.codec import Decoder, DecoderCounters, Encoder
-from mav_link.mock.px4_behaviour import CARRIER_SYSID, MockWorld, OutMsg
+from mav_link.mock.px4_behaviour import CARRIER_SYSID, LANDER_SYSID, MockWorld, OutMsg
 
 PEER_TIMEOUT_S = 10.0
 MAX_PEERS = 16
@@ -112,6 +117,18 @@ class _Endpoint(asyncio.DatagramProtocol):
         return dests
 
 
+class _GcsEndpoint(_Endpoint):
+    """The GCS link: learns its peers, hands nothing to the world."""
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+            del self.peers[min(self.peers, key=lambda a: self.peers[a])]
+        self.peers[addr] = time.monotonic()
+
+
+_GCS_TYPES = frozenset({"HEARTBEAT", "STATUSTEXT"})  # what the lander itself sends to the GCS link
+
+
 class MockServer:
     """Runs a :class:`MockWorld` on UDP in (scaled) real time: one link for both systems, or the
     carrier (system 2) on a link of its own (``carrier_bind``/``carrier_target``), as a carrier
@@ -129,11 +146,14 @@ class MockServer:
         tlog: Any = None,
         carrier_bind: tuple[str, int] | None = None,
         carrier_target: tuple[str, int] | None = None,
+        gcs_bind: tuple[str, int] | None = None,
+        gcs_target: tuple[str, int] | None = None,
     ) -> None:
         """``tlog``: an object with ``write_frames(data, t_s)`` and ``close()`` (e.g.
         :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out.
         ``carrier_bind``: give the carrier its own socket (sending to ``carrier_target`` and its
-        peers); None: the carrier shares the lander's link (as by default)."""
+        peers); None: the carrier shares the lander's link (as by default). ``gcs_bind``: a GCS
+        link (sending to ``gcs_target`` and its peers), see the module docstring."""
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError("speed must be > 0")
         if carrier_target is not None and carrier_bind is None:
@@ -152,6 +172,10 @@ class MockServer:
         self.stats.rx = self._frames.counters
         self._lander_link = _Endpoint(self, target)
         self._carrier_link = self._lander_link if carrier_bind is None else _Endpoint(self, carrier_target)
+        self.gcs_bind = gcs_bind
+        self._gcs_link: _Endpoint | None = None if gcs_bind is None else _GcsEndpoint(self, gcs_target)
+        self.gcs_bound: tuple[str, int] | None = None
+        self.forwarded_to_gcs = 0
         self._stop = asyncio.Event()
         self.ready = asyncio.Event()  # set once the sockets are bound (see ``bound``)
         self.bound: tuple[str, int] = bind
@@ -178,12 +202,33 @@ class MockServer:
         for m in self._frames.parse_frames(data):  # never raises; counts what it drops
             t = m.get_type()
             st.types_in[t] = st.types_in.get(t, 0) + 1
+            if self._gcs_link is not None:
+                self._forward_to_gcs(m)
             try:
                 outs += self.world.handle(m, now)
             except Exception as exc:  # a bug must not kill the link: count and log it
                 st.handler_errors += 1
                 self._log(f"mock: error handling {t}: {exc!r}")
         self._send(outs)
+
+    def _forward_to_gcs(self, m: Any) -> None:
+        """PX4's rule (Mavlink::forward_message): not for the autopilot alone; HEARTBEAT only with
+        MAV_HB_FORW_EN."""
+        if self._gcs_link is None or self._gcs_link.transport is None:
+            return
+        if self.world.params["MAV_1_FORWARD"] != 1:
+            return
+        if m.get_type() == "HEARTBEAT" and self.world.params["MAV_HB_FORW_EN"] != 1:
+            return
+        if (getattr(m, "target_system", 0), getattr(m, "target_component", 0)) == (LANDER_SYSID, 1):
+            return
+        buf = bytes(m.get_msgbuf())
+        for d in self._gcs_link.destinations():
+            try:
+                self._gcs_link.transport.sendto(buf, d)
+                self.forwarded_to_gcs += 1
+            except OSError:
+                self.stats.send_errors += 1
 
     # output -------------------------------------------------------------------------------------
     def _send(self, outs: list[OutMsg]) -> None:
@@ -201,14 +246,21 @@ class MockServer:
                 continue
             if self._tlog is not None:
                 self._tlog.write(buf)
-            if id(link) not in dests:
-                dests[id(link)] = link.destinations()
-            for d in dests[id(link)]:
-                try:
-                    link.transport.sendto(buf, d)
-                    self.stats.datagrams_out += 1
-                except OSError:
-                    self.stats.send_errors += 1
+            links = [link]
+            gcs = self._gcs_link
+            if gcs is not None and o.src_system == LANDER_SYSID and o.msg.get_type() in _GCS_TYPES:
+                links.append(gcs)
+            for ln in links:
+                if ln.transport is None:
+                    continue
+                if id(ln) not in dests:
+                    dests[id(ln)] = ln.destinations()
+                for d in dests[id(ln)]:
+                    try:
+                        ln.transport.sendto(buf, d)
+                        self.stats.datagrams_out += 1
+                    except OSError:
+                        self.stats.send_errors += 1
 
     # main loop ----------------------------------------------------------------------------------
     async def run(self) -> ServerStats:
@@ -224,6 +276,11 @@ class MockServer:
                 raise
             assert self._carrier_link.transport is not None
             self.carrier_bound = self._carrier_link.transport.get_extra_info("sockname")[:2]
+        if self._gcs_link is not None and self.gcs_bind is not None:
+            gcs = self._gcs_link
+            await loop.create_datagram_endpoint(lambda: gcs, local_addr=self.gcs_bind)
+            assert gcs.transport is not None
+            self.gcs_bound = gcs.transport.get_extra_info("sockname")[:2]
         self.ready.set()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -234,6 +291,9 @@ class MockServer:
                 f"mock: carrier (system {CARRIER_SYSID}) on its own link: bound udp "
                 f"{_addr(self.carrier_bound)}, target {_addr(self._carrier_link.target)}"
             )
+        if self.gcs_bound is not None:
+            tgt = self._gcs_link.target if self._gcs_link is not None else None
+            self._log(f"mock: GCS link: bound udp {_addr(self.gcs_bound)}, target {_addr(tgt)}")
         self._t0_wall = time.monotonic()
         t_start_wall = self._t0_wall
         tick_wall = 0.002
@@ -258,7 +318,8 @@ class MockServer:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     loop.remove_signal_handler(sig)
-            for link in {id(x): x for x in (self._lander_link, self._carrier_link)}.values():
+            links = (self._lander_link, self._carrier_link, self._gcs_link)
+            for link in {id(x): x for x in links if x is not None}.values():
                 if link.transport is not None:
                     link.transport.close()
             if self._tlog is not None:

@@ -142,17 +142,25 @@ def local_position_ned(t_boot_ms: int, v: NedView) -> mavlink2.MAVLink_message:
 
 
 def odometry(
-    t_usec: int, v: NedView, pos_std_m: float, vel_std_mps: float, att_std_rad: float
+    t_usec: int,
+    v: NedView,
+    pos_std_m: float | tuple[float, float, float],
+    vel_std_mps: float | tuple[float, float, float],
+    att_std_rad: float,
 ) -> mavlink2.MAVLink_message:
+    """ODOMETRY with diagonal covariances; ``pos_std_m`` / ``vel_std_mps`` one value for all axes
+    or (north, east, down)."""
     pc = [0.0] * 21
     vc = [0.0] * 21
+    ps = (pos_std_m,) * 3 if isinstance(pos_std_m, int | float) else tuple(pos_std_m)
+    vs = (vel_std_mps,) * 3 if isinstance(vel_std_mps, int | float) else tuple(vel_std_mps)
     # upper-triangular row-major 6x6: diagonal indices 0, 6, 11, 15, 18, 20
-    for i, s in zip((0, 6, 11), (pos_std_m,) * 3, strict=True):
+    for i, s in zip((0, 6, 11), ps, strict=True):
         pc[i] = max(s, 1e-3) ** 2
     for i in (15, 18, 20):
         pc[i] = max(att_std_rad, 1e-4) ** 2
-    for i in (0, 6, 11):
-        vc[i] = max(vel_std_mps, 1e-3) ** 2
+    for i, s in zip((0, 6, 11), vs, strict=True):
+        vc[i] = max(s, 1e-3) ** 2
     for i in (15, 18, 20):
         vc[i] = math.nan  # rate covariance unknown (as PX4 leaves it)
     p, u, q, w = v.pos_ned_m, v.vel_ned_mps, v.q_ned_frd_wxyz, v.rate_frd_radps

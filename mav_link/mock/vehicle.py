@@ -232,12 +232,18 @@ def fast_quat_from_z_axis(z_axis: npt.ArrayLike, yaw_rad: float = 0.0) -> FloatA
 
 
 def attitude_rate_setpoint(
-    q_wxyz: npt.ArrayLike, qd_wxyz: npt.ArrayLike, gains: Px4Gains, yawrate_ff_radps: float = 0.0
+    q_wxyz: npt.ArrayLike,
+    qd_wxyz: npt.ArrayLike,
+    gains: Px4Gains,
+    yawrate_ff_radps: float = 0.0,
+    yaw_weight: float | None = None,
 ) -> FloatArray:
     """PX4-style attitude P law: (3,) body-rate setpoint (rad/s) from current and desired attitude.
 
     Tilt (reduced attitude) is corrected first; the yaw part of the error is weighted by
-    ``yaw_P / roll_P`` as PX4's AttitudeControl does, so a large yaw error never slows levelling.
+    ``yaw_weight`` (PX4's MC_YAW_WEIGHT; None: ``yaw_P / roll_P``, as v0.1 did), so a large yaw
+    error never slows levelling. The gains are applied as given (PX4 divides its MC_YAW_P by the
+    weight: pass the divided gain in ``gains.att_p[2]``).
     """
     qa = np.asarray(q_wxyz, dtype=float)
     qb = np.asarray(qd_wxyz, dtype=float)
@@ -250,7 +256,8 @@ def attitude_rate_setpoint(
         q_mix = _qcanon(_qmul(_qconj(qd_red), qd))
         w = max(-1.0, min(1.0, q_mix[0]))
         z = max(-1.0, min(1.0, q_mix[3]))
-        yaw_w = max(0.0, min(1.0, gains.att_p[2] / gains.att_p[0]))
+        yaw_w = gains.att_p[2] / gains.att_p[0] if yaw_weight is None else yaw_weight
+        yaw_w = max(0.0, min(1.0, yaw_w))
         qd_use = _qmul(qd_red, (math.cos(yaw_w * math.acos(w)), 0.0, 0.0, math.sin(yaw_w * math.asin(z))))
     qe = _qcanon(_qmul(_qconj(q), qd_use))
     rate = [2.0 * qe[i + 1] * gains.att_p[i] for i in range(3)]

@@ -330,3 +330,53 @@ def test_a_descent_too_fast_to_fly_goes_around() -> None:
     )
     assert m.state == State.GO_AROUND and StartGoAround in kinds(acts)
     assert any(isinstance(a, Failsafe) and a.fault == Fault.DESCENT_UNSAFE for a in acts)
+
+
+def test_nmpc_failures_in_a_row_hand_the_vehicle_to_px4_hold() -> None:
+    """The ladder's last rung: no setpoint can be computed, so PX4's own HOLD takes over (no
+    go-around: it would need the same failing computation)."""
+    m = Mission(MissionSettings(go_around_attempts=1))
+    engaged(m)
+    acts = m.step(replace(BASE, t_s=3.0, offboard=True, faults=frozenset({Fault.TRACKER_FAILURES})))
+    assert m.state == State.HOLD and m.stream == Stream.NONE and m.final_state_name == "holding"
+    assert RequestHold in kinds(acts) and StartGoAround not in kinds(acts)
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.TRACKER_FAILURES for a in acts)
+
+
+def _in_disarm(m: Mission) -> float:
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, on_ground=True, on_pad=True, in_air=False))
+    down = replace(BASE, offboard=True, on_ground=True, on_pad=True, in_air=False)
+    m.step(replace(down, t_s=3.5, touchdown_safe=True))
+    assert m.state == State.DISARM
+    return m.entered_s
+
+
+def test_a_refused_disarm_is_forced_only_with_the_pads_support_shown() -> None:
+    m = Mission(MissionSettings(force_disarm_after_s=2.0, command_retry_s=0.5))
+    t0 = _in_disarm(m)
+    on_pad = replace(BASE, offboard=True, on_ground=True, on_pad=True, in_air=False)
+
+    def forced(acts: list) -> bool:
+        return any(isinstance(a, RequestDisarm) and a.force for a in acts)
+
+    # PX4 keeps refusing (still armed); before force_disarm_after_s only normal disarms
+    for dt in (0.6, 1.2, 1.8):
+        acts = m.step(replace(on_pad, t_s=t0 + dt, supported=True))
+        assert not forced(acts)
+    # past it but the support not shown (or off the pad, or stale telemetry): still never forced
+    assert not forced(m.step(replace(on_pad, t_s=t0 + 2.5, supported=False)))
+    assert not forced(m.step(replace(on_pad, t_s=t0 + 3.1, supported=True, on_pad=False)))
+    assert not forced(m.step(replace(on_pad, t_s=t0 + 3.7, supported=True, vehicle_fresh=False)))
+    assert forced(m.step(replace(on_pad, t_s=t0 + 4.3, supported=True)))
+    m.step(replace(on_pad, t_s=t0 + 4.6, armed=False))
+    assert m.state == State.LANDED
+
+
+def test_force_disarm_off_never_forces() -> None:
+    m = Mission(MissionSettings(force_disarm_after_s=0.0, command_retry_s=0.5))
+    t0 = _in_disarm(m)
+    on_pad = replace(BASE, offboard=True, on_ground=True, on_pad=True, in_air=False, supported=True)
+    for k in range(1, 30):
+        acts = m.step(replace(on_pad, t_s=t0 + 0.6 * k))
+        assert not any(isinstance(a, RequestDisarm) and a.force for a in acts)

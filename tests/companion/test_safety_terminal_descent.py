@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from companion.carrier_estimator import CarrierPrediction
-from companion.service import quintic_plan, terminal_descent_plan
+from companion.manoeuvres import quintic_plan, terminal_descent_plan
 from planning.model import QuadrotorParams, quat_to_rotmat
 
 P = QuadrotorParams()

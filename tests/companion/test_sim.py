@@ -142,10 +142,10 @@ def test_cli_help_does_not_import_heavy_modules() -> None:
     [
         ["sim", "paper-1", "--wind", "-1"],
         ["sim", "paper-1", "--mass-error", "nan"],
-        ["sim", "paper-1", "--replan-hz", "0"],
+        ["sim", "paper-1", "--compute-factor", "0"],
         ["sim", "paper-1", "--out", "/nonexistent-dir/RUN.json"],
         ["sim", "no-such-scenario"],
-        ["sim", "paper-1", "--qp-solver", "nosuchqp"],
+        ["sim", "paper-1", "--compute-s", "-1"],
     ],
 )
 def test_cli_rejects_bad_input_with_one_line(argv: list[str], capsys: pytest.CaptureFixture) -> None:
@@ -156,44 +156,42 @@ def test_cli_rejects_bad_input_with_one_line(argv: list[str], capsys: pytest.Cap
     assert len(err) == 1 and err[0].startswith("avc-lander sim: error:")
 
 
-def test_cli_no_replan_writes_run_json_and_plot(tmp_path: Path, capsys) -> None:
+@pytest.mark.slow
+def test_cli_flies_the_core_and_writes_the_report_keys_and_plot(tmp_path: Path, capsys) -> None:
+    """``sim`` = the guidance core on the mock in virtual time: RUN.json has REPORT.json's keys
+    (one report for run, demo and sim) and the mock's truth agrees that it landed."""
     from companion.cli import main
 
     out, png = tmp_path / "run.json", tmp_path / "run.png"
-    rc = main(
-        [
-            "sim",
-            "paper-1",
-            "--seed",
-            "3",
-            "--no-replan",
-            "--no-compile",
-            "--out",
-            str(out),
-            "--plot",
-            str(png),
-        ]
-    )
+    rc = main(["sim", "paper-1", "--seed", "3", "--compute-s", "0.15", "--out", str(out), "--plot", str(png)])
     d = json.loads(out.read_text())
     keys = {
         "landed",
+        "final_state",
         "touchdown_error_m",
         "touchdown_relative_speed_mps",
         "tracking_rmse_m",
         "nmpc_ms",
         "replans",
+        "replan_rate_hz",
+        "replan_active_s",
         "replan_ms",
         "max_tilt_deg",
         "rotor_thrust_violation_n",
         "events",
+        "event_log",
+        "failsafes",
+        "setpoint_rate_hz",
+        "mission",
+        "truth",
     }
     assert keys <= set(d)
-    assert set(d["nmpc_ms"]) >= {"p50", "p99"} and set(d["replan_ms"]) >= {"p50", "p99"}
     assert rc == (0 if d["landed"] else 1)
-    assert d["landed"] and d["replans"] == 0
-    assert d["touchdown_error_m"] < 0.06 and d["touchdown_relative_speed_mps"] < 0.45
+    assert d["landed"] and d["truth"]["touchdown"] and not d["truth"]["crashed"]
+    assert d["replans"] >= 1 and d["replan_rate_hz"] > 0
+    assert d["touchdown_error_m"] < 0.25 and d["touchdown_relative_speed_mps"] < 0.5
     assert png.stat().st_size > 10_000
-    assert "touchdown" in capsys.readouterr().out
+    assert "final state: landed" in capsys.readouterr().out
 
 
 # ---- slow: real planner, replanning, all paper scenarios -------------------------------------

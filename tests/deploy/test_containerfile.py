@@ -95,3 +95,16 @@ def test_copied_sources_exist() -> None:
             *srcs, _dest = shlex.split(a)
             for s in srcs:
                 assert (REPO / s).exists(), s
+
+
+def test_builds_at_the_constrained_versions_for_both_architectures() -> None:
+    """The wheels are built with deploy/constraints.txt (whose aarch64 wheels the check proves),
+    and the header documents the two-architecture build."""
+    build = _stages()[0]
+    wheel = [a for w, a in build if w == "RUN" and "pip wheel" in a]
+    assert wheel and "-c deploy/constraints.txt" in wheel[0]
+    assert any(w == "COPY" and "deploy/constraints.txt" in a for w, a in build)
+    text = CONTAINERFILE.read_text()
+    assert "--platform linux/amd64,linux/arm64" in text
+    base = [a for w, a in _instructions() if w == "ARG" and a.startswith("PYTHON_IMAGE=")]
+    assert base and "python:3.1" in base[0]  # the official image: published for amd64 and arm64

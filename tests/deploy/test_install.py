@@ -6,6 +6,7 @@ the full one), so they are marked slow."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -68,6 +69,11 @@ def test_install_rerun_uninstall(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert loc.stdout.strip().startswith(str(prefix / "venv"))
+    # typed packages (PEP 561) and the licence travel with the installed package
+    site = Path(loc.stdout.strip()).parent.parent
+    for pkg in ("companion", "mav_link", "planning", "tracking"):
+        assert (site / pkg / "py.typed").is_file(), pkg
+    assert [p.name for p in site.glob("avc_lander-*.dist-info/licenses/LICENSE")] == ["LICENSE"]
 
     # a user's edit survives a re-run (upgrade)
     cfg.write_text('scenario = "paper-1"\n')
@@ -116,6 +122,23 @@ def test_full_install_with_dependencies_plans(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert s.returncode == 0, s.stderr
+    # the exact versions of deploy/constraints.txt, and no matplotlib (plots are the [plot] extra)
+    venv_py = str(prefix / "venv" / "bin" / "python")
+    code = (
+        "import importlib.metadata as m, json, re\n"
+        "print(json.dumps({re.sub(r'[-_.]+', '-', d.metadata['Name']).lower(): d.version "
+        "for d in m.distributions()}))"
+    )
+    got = json.loads(subprocess.run([venv_py, "-c", code], capture_output=True, text=True, timeout=60).stdout)
+    pins = {}
+    for line in (DEPLOY / "constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            pins[name] = version
+    assert "matplotlib" not in got
+    wrong = {k: (got[k], v) for k, v in pins.items() if k in got and got[k] != v}
+    assert not wrong, f"installed != constraints: {wrong}"
+    assert {"numpy", "scipy", "cvxpy", "clarabel", "casadi", "pymavlink", "pymap3d", "pyserial"} <= set(got)
 
 
 def test_help_documents_every_option() -> None:

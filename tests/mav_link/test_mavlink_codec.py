@@ -165,6 +165,24 @@ def test_odometry_frames() -> None:
     assert_counters_consistent(d)
 
 
+def test_odometry_position_std_and_vehicle_stamp() -> None:
+    """EKF2's own position variance (pose_covariance x, y, z in NED) becomes a 1-sigma in ENU; NaN
+    (MAVLink's 'unknown') or a negative variance gives None; the vehicle's stamp is kept."""
+    d, px4 = decoder(), Px4Packer()
+    cov = [0.0] * 21
+    cov[0], cov[6], cov[11] = 0.04, 0.09, 0.25  # N 0.2 m, E 0.3 m, D 0.5 m
+    st = one(d.feed_datagram(px4.odometry(pose_covariance=cov, t_us=7_250_000), 1.0), VehicleState)
+    assert np.allclose(arr(st.pos_std_enu_m), [0.3, 0.2, 0.5])
+    assert st.position_time_boot_ms == 7250
+    st = one(d.feed_datagram(px4.odometry(t_us=7_300_000), 1.1), VehicleState)
+    assert st.pos_std_enu_m is None
+    cov[6] = -1.0
+    st = one(d.feed_datagram(px4.odometry(pose_covariance=cov), 1.2), VehicleState)
+    assert st.pos_std_enu_m is None
+    st = one(d.feed_datagram(px4.local_position_ned(0.0, 0.0, -1.0, t_ms=8000), 1.3), VehicleState)
+    assert st.position_time_boot_ms == 8000
+
+
 def test_global_position_and_origin_in_vehicle_state() -> None:
     d, px4 = decoder(), Px4Packer()
     d.feed_datagram(px4.gps_global_origin(LAT0, LON0, ALT0), 0.0)

@@ -286,6 +286,36 @@ async def test_tlog_records_both_directions(tmp_path: Path) -> None:
 
 
 @pytest.mark.asyncio
+async def test_two_links_record_into_one_tlog_and_only_the_owner_closes_it(tmp_path: Path) -> None:
+    """The carrier on a link of its own (PX4's two-instance layout) is recorded in the vehicle
+    link's .tlog, so a replay of it has the carrier (the carrier system id 2 here)."""
+    path = tmp_path / "both.tlog"
+    lander, _ = await fake_px4()
+    carrier, _ = await fake_px4()
+    carrier.packer = Px4Packer(sysid=2)
+    cfg = DecoderConfig(vehicle_system_id=1, carrier_system_id=2)
+    veh = await udp_link(LOCAL_ANY, cfg, tlog_path=path)
+    car = await udp_link(LOCAL_ANY, cfg, decoder=veh.decoder, tlog_path=veh.tlog_writer)
+    try:
+        lander.send(lander.packer.local_position_ned(1, 2, -3), veh.local_address)
+        carrier.send(carrier.packer.local_position_ned(4, 5, -6), car.local_address)
+        await until(lambda: veh.counters().datagrams_in == 1 and car.counters().datagrams_in == 1)
+        await car.close()  # not the owner: the file stays open for the vehicle link
+        lander.send(lander.packer.heartbeat(), veh.local_address)
+        await until(lambda: veh.counters().datagrams_in == 2)
+    finally:
+        lander.close()
+        carrier.close()
+        await veh.close()
+    conn = mavutil.mavlink_connection(str(path))
+    msgs = []
+    while (m := conn.recv_match()) is not None:
+        msgs.append((m.get_type(), m.get_srcSystem()))
+    conn.close()
+    assert sorted(msgs) == sorted([("LOCAL_POSITION_NED", 1), ("LOCAL_POSITION_NED", 2), ("HEARTBEAT", 1)])
+
+
+@pytest.mark.asyncio
 async def test_tlog_replay_behind_the_same_interface() -> None:
     """The link-loss log through the Link interface: the consumer polls the latest state as the
     replay runs (it yields every 64 records) and drains the event queue."""

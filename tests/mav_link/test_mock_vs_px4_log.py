@@ -29,6 +29,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m
 
+from mav_link.mock.profile import load_profile
 from mav_link.mock.px4_behaviour import MockConfig, MockWorld
 from mav_link.mock.vehicle import Disturbances
 
@@ -69,9 +70,12 @@ def _read(name: str, until_s: float) -> Recording:
 
 
 def _replay(
-    rec: Recording, until_s: float
+    rec: Recording, until_s: float, profile: str | None = None
 ) -> tuple[MockWorld, list[tuple[float, Any]], dict[str, list[float]]]:
-    w = MockWorld(MockConfig(disturbances=SIH_LIKE, start_on_ground=True))
+    if profile is None:
+        w = MockWorld(MockConfig(disturbances=SIH_LIKE, start_on_ground=True))
+    else:
+        w = MockWorld(MockConfig(start_on_ground=True, profile=load_profile(profile)))
     out: list[tuple[float, Any]] = []
     # keep the run light: only HEARTBEAT / ACK / STATUSTEXT matter here (telemetry is tested elsewhere)
     tx = m.MAVLink(None, srcSystem=1, srcComponent=191)
@@ -175,3 +179,31 @@ def test_link_loss_log_failsafe_and_return_timeline_match_px4() -> None:
     assert hb_rtl - 1.05 <= to_rtl[0] <= hb_rtl + 0.05
     assert hb_back - 1.05 <= back[0] <= hb_back + 0.05
     assert any(text == "STATUSTEXT 2: No offboard signal" for _, text in w.events)
+
+
+def test_px4_sih_profile_flies_the_older_recording_like_px4_without_a_fitted_drag() -> None:
+    """The px4-sih profile (SIH's own drag, mass and rotors: nothing fitted to this log) on the
+    offboard-attitude log of another PX4 session: climb at thrust 0.6 and the -7 deg pitch step."""
+    until = 16.0
+    rec = _read("px4_sih_offboard_attitude.tlog", until)
+    _, out, tr = _replay(rec, until, profile="px4-sih")
+    assert _acks(out, until) == _acks(rec.px4, until)
+    rec_lpn = [(t, -x.z, -x.vz) for t, x in rec.px4 if x.get_type() == "LOCAL_POSITION_NED"]
+    tt = np.array(tr["t"])
+
+    def mock_at(t_chk: float) -> tuple[float, float]:
+        k = int(np.argmin(np.abs(tt - t_chk)))
+        return tr["z"][k], tr["vz"][k]
+
+    def px4_at(t_chk: float) -> tuple[float, float]:
+        _, zr, vzr = min(rec_lpn, key=lambda r: abs(r[0] - t_chk))
+        return zr, vzr
+
+    for t_chk in (5.5, 6.0, 6.5, 7.0):  # climbing at thrust 0.6 (PX4's EKF velocity: +-0.2 m/s)
+        assert mock_at(t_chk)[1] == pytest.approx(px4_at(t_chk)[1], abs=0.25), t_chk
+    gained_mock = mock_at(7.0)[0] - mock_at(5.0)[0]
+    gained_px4 = px4_at(7.0)[0] - px4_at(5.0)[0]
+    assert gained_mock == pytest.approx(gained_px4, rel=0.1)
+    rec_pitch = [x.pitch for t, x in rec.px4 if x.get_type() == "ATTITUDE" and 14.0 < t < 15.5]
+    mock_pitch = [-p for t, p in zip(tr["t"], tr["pitch"], strict=True) if 14.0 < t < 15.5]
+    assert float(np.mean(mock_pitch)) == pytest.approx(float(np.mean(rec_pitch)), abs=math.radians(0.5))

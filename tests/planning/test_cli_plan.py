@@ -14,6 +14,7 @@ import pytest
 from companion.cli import main
 from planning.planner import Planner
 from planning.scenario import load_scenario, scenario_from_dict
+from planning.scp import ScpProblem
 from tests.planning.test_scenario import paper1_dict
 
 
@@ -69,7 +70,8 @@ def test_time_integral_objective_gives_a_feasible_plan() -> None:
 def test_subproblem_is_compiled_once() -> None:
     """Iterations re-solve with new parameter values; CVXPY's compiled parameter program is reused."""
     sc = load_scenario("paper-3")
-    planner = Planner(sc)
+    planner = Planner(sc, backend="cvxpy")
+    assert isinstance(planner.scp, ScpProblem)
     planner.plan(sc.start_state, max_iterations=1)
     prog = planner.scp.problem._cache.param_prog
     assert prog is not None

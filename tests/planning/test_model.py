@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -23,15 +24,22 @@ P = QuadrotorParams()
 finite = st.floats(-5, 5, allow_nan=False)
 
 
+DRAGGED = dataclasses.replace(P, drag_n_per_mps=1.0)  # as PX4 SIH's airframe (SIH_KDV)
+
+
 @settings(max_examples=60, deadline=None)
-@given(st.lists(finite, min_size=13, max_size=13), st.lists(st.floats(0, 6), min_size=4, max_size=4))
-def test_casadi_and_numpy_dynamics_agree(x: list[float], u: list[float]) -> None:
+@given(
+    st.lists(finite, min_size=13, max_size=13),
+    st.lists(st.floats(0, 6), min_size=4, max_size=4),
+    st.sampled_from([P, DRAGGED]),
+)
+def test_casadi_and_numpy_dynamics_agree(x: list[float], u: list[float], p: QuadrotorParams) -> None:
     xa = np.array(x)
     n = np.linalg.norm(xa[6:10])
     xa[6:10] = [1, 0, 0, 0] if n < 1e-3 else xa[6:10] / n
-    f = dynamics_function(P)
+    f = dynamics_function(p)
     a = np.asarray(f(xa, np.array(u))).ravel()
-    b = dynamics_numpy(xa, np.array(u), P)
+    b = dynamics_numpy(xa, np.array(u), p)
     assert np.allclose(a, b, atol=1e-10, rtol=1e-10)
 
 

@@ -89,3 +89,34 @@ def test_predict_ahead_free_fall_and_bias() -> None:
     assert out[2] == pytest.approx(1.0 - 0.5 * G * 0.01)
     assert out[0] == pytest.approx(0.5 * 1.0 * 0.01)
     assert out[5] == pytest.approx(-G * 0.1)
+
+
+def test_with_the_models_drag_the_bias_is_only_what_the_model_lacks() -> None:
+    """A dragged vehicle (SIH's airframe) climbing and sliding on hover thrust, integrated with the
+    shared model: a filter that knows the drag finds no external acceleration; one that does not
+    puts the drag into its bias (which a drag-aware NMPC would then count twice)."""
+    from planning.scenario import load_airframe
+
+    p = load_airframe("px4-sih-quadx")
+    x = p.hover_state([0.0, 0.0, 1.0])
+    x[3:6] = [1.5, 0.0, 0.8]
+    u = np.full(4, p.hover_rotor_thrust_n)
+    knows, ignores = (
+        StateFilter(p.mass_kg, p.gravity_mps2, drag_n_per_mps=p.drag_n_per_mps),
+        StateFilter(p.mass_kg, p.gravity_mps2),
+    )
+    dt = 0.02
+    for k in range(40):  # 0.8 s: the speed decays from 1.7 to 0.8 m/s
+        x = rk4_step(x, u, u, dt, p)
+        knows.update((k + 1) * dt, x, float(u.sum()))
+        ignores.update((k + 1) * dt, x, float(u.sum()))
+    assert np.linalg.norm(knows.bias) < 0.05
+    assert ignores.bias[0] < -0.3 and ignores.bias[2] < -0.15  # the drag, seen as a disturbance
+    # and the latency prediction with the drag matches the model
+    ref = x.copy()
+    for _ in range(50):
+        ref = rk4_step(ref, u, u, 0.001, p)
+    out = predict_ahead(x, 0.05, float(u.sum()), p.mass_kg, p.gravity_mps2, drag_n_per_mps=p.drag_n_per_mps)
+    assert out[3:6] == pytest.approx(ref[3:6], abs=2e-3)
+    off = predict_ahead(x, 0.05, float(u.sum()), p.mass_kg, p.gravity_mps2)
+    assert np.linalg.norm(off[3:6] - ref[3:6]) > 5 * np.linalg.norm(out[3:6] - ref[3:6])

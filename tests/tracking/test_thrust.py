@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracking.thrust import HoverThrustEstimator, ThrustMap
+from tracking.thrust import HoverEstimatorConfig, HoverThrustEstimator, ThrustMap, VerticalAccelEstimator
 
 W = 0.68 * 9.81
 
@@ -89,3 +89,60 @@ def test_estimator_ignores_garbage_and_stays_bounded() -> None:
         est.update(0.95, -5.0, 0.0, 0.02)
     assert 0.1 <= est.hover_thrust_normalized <= 0.9
     assert est.thrust_map.hover_thrust_normalized == est.hover_thrust_normalized
+
+
+def test_estimate_never_leaves_the_band_around_the_nominal_hover_thrust() -> None:
+    """Starved-CPU samples saying 'hover is 0.25' (as seen on a loaded machine) cannot drag the
+    estimate below nominal - band: the vehicle keeps enough thrust to hold its height."""
+    est = HoverThrustEstimator(ThrustMap(0.5, W), config=HoverEstimatorConfig(band=0.12, gate_sigma=1e9))
+    assert est.bounds == pytest.approx((0.38, 0.62))
+    for _ in range(5000):  # thrust 0.5 with +9.8 m/s^2 upward: implies hover 0.25
+        est.update(0.5, 9.81, 0.0, 0.02)
+    assert est.hover_thrust_normalized == pytest.approx(0.38)
+    assert est.updates > 0
+
+
+def test_frozen_estimator_ignores_samples() -> None:
+    est = HoverThrustEstimator(ThrustMap(0.5, W))
+    est.frozen = True
+    assert not est.update(0.6, 0.0, 0.0, 0.02)  # would say hover = 0.6
+    assert est.hover_thrust_normalized == 0.5 and est.updates == 0
+    est.frozen = False
+    assert est.update(0.55, 0.0, 0.0, 0.02)
+    assert est.hover_thrust_normalized > 0.5
+
+
+def test_vertical_accel_on_the_vehicle_clock_is_exact_under_receive_jitter() -> None:
+    """A constant 1.5 m/s^2 climb sampled by PX4 every 20 ms, received with 0-60 ms of jitter, in
+    bursts, duplicated and reordered: on the vehicle's clock the slope is exact; on the receive
+    clock (what v0.1 did) it is far off."""
+    rng = np.random.default_rng(5)
+    a_true = 1.5
+    t_px4 = np.arange(200) * 0.02
+    vz = a_true * t_px4
+    rx = t_px4 + rng.uniform(0.0, 0.06, t_px4.size)  # when the busy companion got to each one
+    order = np.argsort(rx)
+    est_px4 = VerticalAccelEstimator()
+    est_rx = VerticalAccelEstimator()
+    got_px4, got_rx = [], []
+    for i in order:
+        for _ in range(1 + (i % 7 == 0)):  # every 7th sample arrives twice
+            s1 = est_px4.push(float(t_px4[i]), float(vz[i]), 0.5)
+            if s1 is not None:
+                got_px4.append(s1.accel_z_mps2)
+            s2 = est_rx.push(float(rx[i]), float(vz[i]), 0.5)
+            if s2 is not None:
+                got_rx.append(s2.accel_z_mps2)
+    assert est_px4.dropped > 0  # duplicates and late (reordered) samples were dropped
+    assert np.allclose(got_px4, a_true, atol=1e-9)
+    assert float(np.max(np.abs(np.asarray(got_rx) - a_true))) > 0.5  # the receive clock misleads
+
+
+def test_vertical_accel_restarts_after_a_gap_and_rejects_nonfinite() -> None:
+    est = VerticalAccelEstimator(window=3, min_span_s=0.01, max_gap_s=0.5)
+    assert est.push(0.0, 0.0, 0.5) is None
+    assert est.push(0.02, 0.02, 0.5) is None
+    s = est.push(0.04, 0.04, 0.5)
+    assert s is not None and s.accel_z_mps2 == pytest.approx(1.0)
+    assert est.push(2.0, 5.0, 0.5) is None  # 2 s gap: the window starts again
+    assert est.push(float("nan"), 0.0, 0.5) is None and est.dropped == 1

@@ -1,0 +1,1237 @@
+"""The guidance core: one synchronous, sans-I/O pipeline that ``run``, ``sim`` and ``replay`` drive.
+
+Inputs (all times in seconds of ONE clock the driver owns: ``time.monotonic()`` for the service, the
+virtual clock of the in-process sim, the log's clock in a replay; the core never reads a clock):
+
+- :meth:`GuidanceCore.on_vehicle` (every decoded :class:`~mav_link.states.VehicleState`),
+- :meth:`GuidanceCore.on_carrier` (every :class:`~mav_link.states.CarrierState`),
+- :meth:`GuidanceCore.on_status_text`, :meth:`GuidanceCore.on_command_result`,
+  :meth:`GuidanceCore.on_planner_ready`, :meth:`GuidanceCore.on_plan_reply`,
+- :meth:`GuidanceCore.tick` (the control tick) and :meth:`GuidanceCore.plan_request` (the
+  replanner's turn: may be called more often than ticks).
+
+Output per tick (:class:`TickOutput`): the setpoint to stream (or None), the PX4 commands to issue,
+a plan request (or None) and typed :class:`GuidanceEvent` s.
+
+The core owns: the vehicle state filter (with its external-acceleration estimate, given to the
+NMPC, and the latency prediction :func:`tracking.estimator.predict_ahead`), the hover-thrust
+estimate, the carrier estimator, the mission state machine, the ONE plan-acceptance policy
+(:func:`judge_plan`: failed, too low, postponing the touchdown, unflyable; late by timing), the
+terminal descent, the go-around, the NMPC (compiled linearization, ``attitude_lookahead_s`` = 0)
+and the safety gate.
+
+Frames: ENU z-up, body FLU, quaternions ``[w, x, y, z]`` body -> ENU; normalized thrust [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from companion.config import MAX_TILT_DEG, ServiceConfig, flight_scenario
+from companion.ladder import DegradationLadder, LadderConfig, Rung, TickHealth
+from companion.manoeuvres import quintic_plan, terminal_descent_plan
+from companion.mission import (
+    LANDING,
+    Failsafe,
+    Mission,
+    MissionSettings,
+    Notice,
+    Observation,
+    RequestArm,
+    RequestDisarm,
+    RequestHold,
+    RequestOffboard,
+    StartGoAround,
+    StartLanding,
+    State,
+    Stream,
+    Transition,
+)
+from companion.relative import RelativeStateConfig, pad_uncertainty
+from companion.replanner import PlanReply, PlanRequest
+from companion.safety import (
+    Fault,
+    ReplanWatch,
+    SafetyLimits,
+    carrier_deviation_m,
+    carrier_stale,
+    check_touchdown,
+    gate_setpoint,
+    inside_cone,
+    vehicle_stale,
+    yaw_of,
+)
+from companion.status import FlightRecord
+from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, TouchdownDetector
+from mav_link.px4 import Px4MainMode
+from mav_link.states import CarrierState, LandedState, StatusText, VehicleState
+from planning.geometry import quat_to_rotmat
+from planning.model import FloatArray, QuadrotorParams, tilt_rad
+from planning.trajectory import Plan, hover_plan
+
+# ---- named constants (why each value: see the comment)
+CARRIER_MIN_UPDATES = 10  # carrier samples before the estimate counts as ready
+CONE_HEIGHT_MARGIN_M = 0.3  # "inside the cone" up to the safe height plus this
+ON_PAD_MARGIN_M = 0.1  # on the pad: within the touchdown offset bound plus this ...
+ON_PAD_HEIGHT_M = 0.2  # ... and this close to the pad plane
+GO_AROUND_REACHED_M = 0.35  # go-around target reached: this close ...
+GO_AROUND_REACHED_MPS = 0.4  # ... and slower than this
+GO_AROUND_MIN_CLIMB_M = 0.3  # a go-around never ends lower than this above the start
+TERMINAL_REAIM_PERIOD_S = 0.25  # terminal descent re-aimed at the newest carrier prediction
+TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
+TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
+POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto the pad at this
+# SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
+# attitude is given), so the attitude setpoint must lead the state: at 0 it is the state's own
+# attitude and the vehicle cannot be steered (measured in virtual time on the mock, paper-4: 0 ->
+# tracking RMSE 0.9 m and no landing; 0.10 / 0.15 / 0.20 s -> 6-10 / 4.1-4.8 / 5.2-6.0 cm). 0.15 s
+# is 1 / MC_ROLL_P (6.5): the lead that makes PX4's attitude P loop ask for the NMPC's rate (an
+# explicit q (x) exp(omega / P) gave the same 3.8 cm). tracking/nmpc.py's "must be 0" holds for a
+# vehicle that receives the rate feed-forward (the old in-process sim), not for what PX4 is sent.
+ATTITUDE_LOOKAHEAD_S = 0.15
+HOVER_WINDOW = 6  # velocity samples differentiated for the hover-thrust estimate
+HOVER_MAX_GAP_S = 0.2  # velocity samples further apart (PX4 time) restart the window
+LEAD_S_COLD = 0.6  # a cold plan starts this far ahead of its request (until compute is measured)
+LEAD_S_WARM = 0.2
+LEAD_MAX_S_COLD = 3.0
+LEAD_MAX_S_WARM = 1.0
+LEAD_FACTOR = 1.1  # lead = factor x slowest of the last few compute times + margin
+LEAD_MARGIN_S = 0.03
+LEAD_MIN_S = 0.05
+LEAD_HISTORY = 5
+TRACE_MAX_SAMPLES = 200_000  # trace for plots: every other tick, bounded
+UNFLYABLE_RATE_FACTOR = 1.5  # plan body rates (from node 3) beyond this x the vehicle's bound
+UNFLYABLE_TILT_DEG = MAX_TILT_DEG  # plan tilt beyond this at any node
+PAD_FLOOR_MARGIN_M = 0.05  # a plan may dip this far below its own pad (FOH overshoot at touchdown)
+PLAN_MAX_DELAY_S = 0.5  # a replan landing later than the current plan by more is rejected ...
+PLAN_MAX_TOTAL_DELAY_S = 0.75  # ... or later than this approach's first plan by more
+
+
+class Px4Command(Enum):
+    """A PX4 command the driver issues (with its COMMAND_ACK wait) and reports back."""
+
+    ARM = "arm"
+    OFFBOARD = "offboard"
+    HOLD = "hold"
+    DISARM = "disarm"
+    FORCE_DISARM = "force_disarm"  # param2 21196: past PX4's "not landed" check
+
+
+class EventKind(Enum):
+    TRANSITION = "transition"
+    FAILSAFE = "failsafe"
+    NOTICE = "notice"
+    GO_AROUND = "go_around"
+    TERMINAL_DESCENT = "terminal_descent"
+    DESCENT_REFUSED = "descent_refused"
+    REPLAN_LATE = "replan_late"  # a request overdue (counts toward the watchdog)
+    REPLAN_DISCARDED = "replan_discarded"  # a late plan that arrived after all
+    REPLAN_REJECTED = "replan_rejected"  # failed or refused by the acceptance policy
+    NMPC = "nmpc"  # NMPC fallback or clamp (per tick: not printed)
+    SETPOINT_REPLACED = "setpoint_replaced"  # the gate replaced a setpoint (per tick: not printed)
+    COMMAND = "command"  # a PX4 command's outcome
+    PX4_TEXT = "px4_text"  # STATUSTEXT from PX4 or the carrier
+    PLANNER = "planner"  # planner worker ready / failed
+    SERVICE = "service"  # driver-level: timeout, shutdown, tick errors
+    TOUCHDOWN = "touchdown"  # contact: offset_m from the pad centre, speed_mps relative to it
+
+
+QUIET_KINDS = frozenset({EventKind.NMPC, EventKind.SETPOINT_REPLACED})
+
+
+class Rejection(Enum):
+    """Why a plan reply is not flown."""
+
+    FAILED = "failed"
+    TOO_LOW = "too_low"
+    POSTPONES_TOUCHDOWN = "postpones_touchdown"
+    UNFLYABLE = "unflyable"
+    LATE = "late"
+
+
+@dataclass(frozen=True)
+class GuidanceEvent:
+    """One typed event: ``kind`` plus the fields that apply; ``message`` is for humans only."""
+
+    t_s: float
+    kind: EventKind
+    message: str
+    fault: Fault | None = None
+    state: State | None = None  # TRANSITION: the new state
+    rejection: Rejection | None = None
+    command: Px4Command | None = None
+    accepted: bool | None = None  # COMMAND: the outcome
+    seq: int | None = None  # plan request sequence number
+    severity: int | None = None  # PX4_TEXT: MAV_SEVERITY
+    old_state: State | None = None  # TRANSITION: the state left
+    detail: str | None = None  # TRANSITION: why; FAILSAFE: the decision
+    measured: float | None = None  # FAILSAFE: the quantity behind it (s, m, count or m/s)
+    offset_m: float | None = None  # TOUCHDOWN: horizontal offset from the pad centre
+    speed_mps: float | None = None  # TOUCHDOWN: speed relative to the pad
+
+    def as_json(self, t0_s: float) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "t_s": round(self.t_s - t0_s, 3),
+            "kind": self.kind.value,
+            "message": self.message,
+        }
+        for name in ("fault", "state", "rejection", "command", "old_state"):
+            v = getattr(self, name)
+            if v is not None:
+                d[name] = v.value
+        for name in ("accepted", "seq", "severity", "detail", "measured", "offset_m", "speed_mps"):
+            v = getattr(self, name)
+            if v is not None:
+                d[name] = v
+        return d
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """SET_ATTITUDE_TARGET content (type_mask 7): attitude body FLU -> ENU, normalized thrust."""
+
+    t_s: float
+    q_enu_flu_wxyz: FloatArray
+    thrust_norm: float
+    replaced_by_gate: bool
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    setpoint: Setpoint | None
+    commands: tuple[Px4Command, ...]
+    plan_request: PlanRequest | None
+    events: tuple[GuidanceEvent, ...]
+
+
+@dataclass(frozen=True)
+class AcceptancePolicy:
+    """The one plan-acceptance policy (sim, service, replay). Limits in SI / degrees."""
+
+    min_plan_height_m: float = 0.15
+    max_rate_radps: float = math.inf  # from node 3 (node 2 may carry the tracker's start limit)
+    max_tilt_deg: float = UNFLYABLE_TILT_DEG
+    max_delay_s: float = PLAN_MAX_DELAY_S
+    max_total_delay_s: float = PLAN_MAX_TOTAL_DELAY_S
+
+
+def judge_plan(
+    reply: PlanReply, current: Plan | None, first_end_s: float | None, policy: AcceptancePolicy
+) -> tuple[Rejection | None, str]:
+    """(None, "") when the reply's plan may be flown, else why not. ``current``: the plan being
+    flown; ``first_end_s``: touchdown time of this approach's first plan (a receding horizon that
+    keeps postponing the touchdown never lands)."""
+    plan = reply.plan
+    if not reply.ok or plan is None or not bool(np.all(np.isfinite(plan.state))):
+        return Rejection.FAILED, f"{reply.status} {reply.message[:80]}"
+    low = float(np.min(plan.state[:, 2]))
+    # the floor is relative to the pad the plan lands on, not only to the EKF's origin: PX4's local
+    # z = 0 is where its EKF started, not the ground (measured -0.50 .. +0.23 m), so a pad on the
+    # ground can read below zero; a plan may always go down to its own pad
+    floor = min(policy.min_plan_height_m, float(plan.state[-1, 2]) - PAD_FLOOR_MARGIN_M)
+    if low < floor:
+        return Rejection.TOO_LOW, f"goes down to z = {low:.2f} m (< {floor:.2f} m)"
+    end_new = plan.t0_s + plan.t_f_s
+    if current is not None and end_new > current.t0_s + current.t_f_s + policy.max_delay_s:
+        return (
+            Rejection.POSTPONES_TOUCHDOWN,
+            f"touchdown {end_new - current.t0_s - current.t_f_s:.2f} s later",
+        )
+    if first_end_s is not None and end_new > first_end_s + policy.max_total_delay_s:
+        return (
+            Rejection.POSTPONES_TOUCHDOWN,
+            f"touchdown {end_new - first_end_s:.2f} s after the first plan's",
+        )
+    why = plan_unflyable(plan, policy)
+    if why:
+        return Rejection.UNFLYABLE, why
+    return None, ""
+
+
+def plan_unflyable(plan: Plan, policy: AcceptancePolicy) -> str:
+    """Why ``plan`` cannot be flown ('' when it can): body rates or tilt, from node 3 (nodes 1-2
+    carry the measured start, which a gust may have tilted: that is the tracker's to correct)."""
+    if plan.state.shape[0] <= 2:
+        return ""
+    rate = float(np.max(np.abs(plan.state[2:, 10:13])))
+    if rate > policy.max_rate_radps:
+        return f"body rate {rate:.2f} rad/s"
+    s2 = float(np.max(plan.state[2:, 7] ** 2 + plan.state[2:, 8] ** 2))
+    tilt = math.degrees(2.0 * math.asin(min(1.0, math.sqrt(s2))))
+    if tilt > policy.max_tilt_deg:
+        return f"tilt {tilt:.0f} deg"
+    return ""
+
+
+def vehicle_x(v: VehicleState | None) -> FloatArray | None:
+    """The 13-state of a VehicleState (None until position, velocity, attitude and rates are known)."""
+    if v is None or not v.has_kinematics:
+        return None
+    assert v.pos_enu_m is not None and v.vel_enu_mps is not None
+    assert v.q_enu_flu_wxyz is not None and v.rates_flu_radps is not None
+    return np.concatenate([v.pos_enu_m, v.vel_enu_mps, v.q_enu_flu_wxyz, v.rates_flu_radps])
+
+
+@dataclass
+class _PlanState:
+    """The plans the core knows about (all on the driver's clock)."""
+
+    landing: Plan | None = None
+    landing_carrier: Any = None  # the carrier prediction the landing plan was made for
+    first_end_s: float | None = None  # touchdown time of this approach's first accepted plan
+    hold: Plan | None = None
+    hold_pos: FloatArray | None = None
+    go_around: Plan | None = None
+    go_around_target: FloatArray | None = None
+    tracked: Plan | None = None
+
+
+@dataclass
+class _ReplanState:
+    fresh_needed: bool = False
+    next_s: float = 0.0
+    late_marks: int = 0
+    in_flight: PlanRequest | None = None
+    in_flight_since_s: float = 0.0
+    in_flight_cold: bool = False
+    carriers: dict[int, Any] = field(default_factory=dict)
+    lead_s: dict[bool, float] = field(default_factory=lambda: {True: LEAD_S_COLD, False: LEAD_S_WARM})
+    compute_hist: dict[bool, list[float]] = field(default_factory=lambda: {True: [], False: []})
+    seq: int = 0
+
+
+class GuidanceCore:
+    """Build with the service config, then feed it (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        *,
+        auto_start: bool,
+        t0_s: float,
+        compile_nmpc: bool = True,
+        scenario: Any = None,
+    ) -> None:
+        """``t0_s``: the driver's clock at start (report times count from it); ``scenario``: a loaded
+        :class:`planning.scenario.Scenario` (default: ``config.scenario`` flown by
+        ``vehicle.airframe``); ``compile_nmpc``: compile the NMPC's linearization with gcc (cached),
+        as ``sim`` always did."""
+        from companion.carrier_estimator import CarrierEstimator, CarrierFilterConfig
+        from companion.closed_loop import compile_tracker
+        from tracking.estimator import StateFilter
+        from tracking.nmpc import NmpcConfig, NmpcTracker
+        from tracking.thrust import (
+            HoverEstimatorConfig,
+            HoverThrustEstimator,
+            ThrustMap,
+            VerticalAccelEstimator,
+        )
+
+        cfg = config
+        self.cfg = cfg
+        self.t0_s = t0_s
+        self.scenario = scenario if scenario is not None else flight_scenario(cfg)
+        self.params: QuadrotorParams = self.scenario.params
+        self.pad_offset = np.asarray(self.scenario.pad_offset_m, dtype=float)
+        self.tracker = NmpcTracker(
+            self.params,
+            NmpcConfig(
+                post_plan_descent_mps=POST_PLAN_DESCENT_MPS,
+                attitude_lookahead_s=ATTITUDE_LOOKAHEAD_S,
+                max_tilt_deg=cfg.limits.max_tilt_deg,
+                max_rate_radps=cfg.limits.max_rate_radps,
+            ),
+        )
+        self.compile_status = compile_tracker(self.tracker) if compile_nmpc else "nmpc interpreted"
+        # pay the tracker's first-call costs (reference table, first QP: ~60 ms) before any
+        # telemetry arrives, not in the first control ticks; READY's hold plan replaces this one
+        warm = hover_plan(self.params, np.array([0.0, 0.0, 1.0]), 2.0)
+        self.tracker.set_plan(warm)
+        self.tracker.update(0.5, self.params.hover_state([0.0, 0.0, 1.0]))
+        from tracking.fallback import ClosedFormTracker
+
+        # the degradation ladder's rungs below the NMPC: a closed-form tracker (no solver), then PX4
+        self.closed_form = ClosedFormTracker(self.params, self.tracker.limits)
+        self.ladder = DegradationLadder(
+            LadderConfig(state_budget_s=max(cfg.timeouts.vehicle_s, 2.0 / cfg.rates.control_hz))
+        )
+        weight_n = self.params.mass_kg * self.params.gravity_mps2
+        h0, band = cfg.vehicle.hover_thrust, cfg.vehicle.hover_thrust_band
+        self.hover_est = HoverThrustEstimator(
+            ThrustMap(h0, weight_n, cfg.vehicle.motor_curve_k),
+            self.params.gravity_mps2,
+            HoverEstimatorConfig(band=band),  # the estimate stays within h0 +- band
+        )
+        self.filter = StateFilter(
+            self.params.mass_kg, self.params.gravity_mps2, drag_n_per_mps=self.params.drag_n_per_mps
+        )
+        self.carrier_est = CarrierEstimator(CarrierFilterConfig(model=cfg.carrier.model))
+        self.limits = SafetyLimits(
+            vehicle_timeout_s=cfg.timeouts.vehicle_s,
+            carrier_timeout_s=cfg.timeouts.carrier_s,
+            carrier_deviation_m=cfg.mission.carrier_deviation_m,
+            max_replan_failures=cfg.timeouts.max_replan_failures,
+            max_tilt_deg=cfg.limits.max_tilt_deg,
+            thrust_min_norm=0.0,
+            thrust_max_norm=1.0,
+            touchdown_max_offset_m=cfg.mission.touchdown_max_offset_m,
+            touchdown_max_rel_speed_mps=cfg.mission.touchdown_max_rel_speed_mps,
+        )
+        m = cfg.mission
+        self.mission = Mission(
+            MissionSettings(
+                auto_start=auto_start,
+                stream_before_offboard_s=m.stream_before_offboard_s,
+                go_around_attempts=m.go_around_attempts,
+                go_around_min_s=m.go_around_time_s,
+                carrier_reacquire_s=m.carrier_reacquire_s,
+                first_plan_s=cfg.timeouts.first_plan_s,
+                command_retry_s=max(cfg.timeouts.command_ack_s, 0.5),
+                force_disarm_after_s=m.force_disarm_after_s,
+            )
+        )
+        self.policy = AcceptancePolicy(
+            min_plan_height_m=m.min_plan_height_m,
+            max_rate_radps=UNFLYABLE_RATE_FACTOR * self.params.body_rate_max_radps,
+            max_tilt_deg=cfg.limits.max_tilt_deg,  # the setpoint limit (plans keep 5 deg under it)
+        )
+        self.replan_watch = ReplanWatch(cfg.timeouts.max_replan_failures)
+        self.rec = FlightRecord()
+        self.events: list[GuidanceEvent] = []
+        self.plans = _PlanState()
+        self._rp = _ReplanState()
+        self.planner_ready = False
+        # telemetry facts
+        self.vehicle: VehicleState | None = None
+        self._last_carrier_meas: tuple[float, FloatArray] | None = None
+        self._offboard_ack_s = -math.inf
+        self._on_ground_since: float | None = None
+        self._prev_rel: tuple[FloatArray, FloatArray] | None = None
+        self._vz_accel = VerticalAccelEstimator(HOVER_WINDOW, min_span_s=0.01, max_gap_s=HOVER_MAX_GAP_S)
+        self._hover_ok = False  # the last setpoint was an NMPC solution (the estimate may learn)
+        self._nmpc_fallbacks = 0  # in a row
+        self._last_stream_s: float | None = None  # the last tick that streamed a tracked setpoint
+        self.carrier_state: CarrierState | None = None  # the latest (frame source, EKF 1-sigma)
+        self.relative_cfg = RelativeStateConfig()
+        self.touchdown = TouchdownDetector(TouchdownConfig())
+        self.support = SupportWitness()  # the pad carries the vehicle: a refused disarm may be forced
+        self._filter_t: float | None = None
+        self._last_thr = cfg.vehicle.hover_thrust
+        self._last_thrust_n = weight_n
+        self._ticks = 0
+        self._last_tick_s: float | None = None
+        self._terminal = False  # flying the terminal descent (no more replans)
+        self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
+        self._terminal_refresh_s = 0.0
+        self.crashed = False
+        self.landing_started_s: float | None = None
+        self.last_setpoint: Setpoint | None = None
+        self.gave_up: str | None = None  # waited too long for the vehicle or the carrier: stop
+        self._out_events: list[GuidanceEvent] = []
+
+    # ================================================================== inputs
+    def on_vehicle(self, state: VehicleState) -> None:
+        self.vehicle = state
+        if state.source_message in ("LOCAL_POSITION_NED", "ODOMETRY") and state.vel_enu_mps is not None:
+            self._on_velocity_sample(state.time_boot_ms * 1e-3, float(state.vel_enu_mps[2]))
+
+    def _on_velocity_sample(self, t_px4_s: float, vz_mps: float) -> None:
+        """Hover-thrust estimate from PX4's own velocity timestamps (``time_boot_ms``; not the
+        receive times, which jitter under load) and the thrust commanded then; frozen (no sample
+        taken) while the last setpoint was not an NMPC solution (fallback, gate, idle)."""
+        if not (self.cfg.vehicle.estimate_hover_thrust and self.mission.engaged and self._hover_ok):
+            self._vz_accel.reset()
+            return
+        s = self._vz_accel.push(t_px4_s, vz_mps, self._last_thr)
+        v = self.vehicle
+        if s is not None and v is not None and v.q_enu_flu_wxyz is not None:
+            self.hover_est.update(
+                s.thrust_mean_normalized, s.accel_z_mps2, tilt_rad(v.q_enu_flu_wxyz), s.last_dt_s
+            )
+
+    def on_carrier(self, ev: CarrierState) -> None:
+        self.carrier_state = ev
+        ok = self.carrier_est.update(ev.time_s, ev.pos_enu_m, ev.vel_enu_mps, ev.time_boot_ms)
+        if ok or self._last_carrier_meas is None:
+            t_meas = self.carrier_est.t_s if ok else ev.time_s
+            self._last_carrier_meas = (t_meas, np.array(ev.pos_enu_m))
+
+    def on_status_text(self, ev: StatusText) -> None:
+        self.event(ev.time_s, EventKind.PX4_TEXT, f"PX4[{ev.system_id}] {ev.text}", severity=ev.severity)
+        if ev.system_id == self.cfg.vehicle.system_id and ev.severity <= 2 and "crash" in ev.text.lower():
+            self.crashed = True  # the vehicle says it crashed (the mock does; PX4 may not)
+
+    def on_command_result(self, t_s: float, command: Px4Command, accepted: bool, detail: str = "") -> None:
+        """The outcome of a command from :attr:`TickOutput.commands` (``t_s``: when it was known)."""
+        if accepted and command == Px4Command.OFFBOARD:
+            self._offboard_ack_s = t_s
+        text = f"command {command.value}: " + ("accepted" if accepted else detail or "failed")
+        self.event(t_s, EventKind.COMMAND, text, command=command, accepted=accepted)
+
+    def on_planner_ready(self, t_s: float, setup_ms: float, warm_up_ms: float, detail: str = "") -> None:
+        """``detail``: how it plans (e.g. the SCP discretization's compile status)."""
+        self.planner_ready = True
+        extra = f"; {detail}" if detail else ""
+        self.event(
+            t_s,
+            EventKind.PLANNER,
+            f"planner ready (set-up {setup_ms:.0f} ms, warm-up {warm_up_ms:.0f} ms{extra})",
+        )
+
+    def on_plan_refused(self, req: PlanRequest) -> None:
+        """The driver could not hand ``req`` to a planner (nothing was sent)."""
+        if self._rp.in_flight is not None and self._rp.in_flight.seq == req.seq:
+            self._rp.in_flight = None
+
+    def on_plan_reply(self, t_s: float, rep: PlanReply) -> None:
+        """A planner's answer, delivered when it would be available (compute time included)."""
+        rp = self._rp
+        if rp.in_flight is not None and rp.in_flight.seq == rep.seq:
+            rp.in_flight = None
+        self.rec.replan_ms.append(rep.compute_ms)
+        if rep.compute_ms > 0:
+            cold = rp.in_flight_cold
+            # lead time for the next request of this kind: the slowest of the last few compute
+            # times plus a margin (the plan then starts when it arrives, not before)
+            hist = rp.compute_hist[cold]
+            hist.append(rep.compute_ms / 1e3)
+            del hist[:-LEAD_HISTORY]
+            cap = LEAD_MAX_S_COLD if cold else LEAD_MAX_S_WARM
+            rp.lead_s[cold] = min(max(LEAD_FACTOR * max(hist) + LEAD_MARGIN_S, LEAD_MIN_S), cap)
+        carrier = rp.carriers.pop(rep.seq, None)
+        rp.carriers.clear()
+        req_late = rp.late_marks > 0
+        rp.late_marks = 0
+        if req_late:
+            self.event(
+                t_s,
+                EventKind.REPLAN_DISCARDED,
+                f"replan {rep.seq} arrived late ({rep.compute_ms:.0f} ms): discarded",
+                seq=rep.seq,
+                rejection=Rejection.LATE,
+            )
+            return
+        if self.mission.state not in LANDING or self._terminal:
+            return  # e.g. aborted meanwhile, or already in the terminal descent
+        why, text = judge_plan(rep, self.plans.landing, self.plans.first_end_s, self.policy)
+        if why is not None:
+            self.rec.replans_failed += 1
+            self.replan_watch.record("failed")
+            verb = "failed" if why == Rejection.FAILED else f"rejected ({why.value})"
+            self.event(
+                t_s, EventKind.REPLAN_REJECTED, f"replan {rep.seq} {verb}: {text}", seq=rep.seq, rejection=why
+            )
+            if self.plans.landing is None:
+                rp.fresh_needed = True
+            return
+        assert rep.plan is not None
+        self.rec.replans_ok += 1
+        self.replan_watch.record("ok")
+        self.plans.landing = rep.plan
+        self.plans.landing_carrier = carrier
+        if self.plans.first_end_s is None:
+            self.plans.first_end_s = rep.plan.t0_s + rep.plan.t_f_s
+
+    # ================================================================== events
+    def event(self, t_s: float, kind: EventKind, message: str, **fields: Any) -> GuidanceEvent:
+        ev = GuidanceEvent(t_s, kind, message, **fields)
+        self.events.append(ev)
+        self._out_events.append(ev)
+        return ev
+
+    def event_lines(self) -> list[str]:
+        """The event log as text (``t=`` seconds since start), for reports and logs."""
+        return [f"t={e.t_s - self.t0_s:.2f} {e.message}" for e in self.events]
+
+    # ================================================================== replanner
+    def plan_request(self, now: float) -> PlanRequest | None:
+        """The replanner's turn: count an overdue request as late, or make a new request (at
+        ``rates.replan_hz`` while landing, from the state predicted at the plan's start)."""
+        cfg = self.cfg
+        rp = self._rp
+        req = rp.in_flight
+        if req is not None:
+            if self.mission.state not in LANDING or self._terminal:
+                return None  # an answer nobody needs any more: not counted
+            # a request is late once, when it has not arrived ``replan_deadline_s`` after its
+            # planned start; a planner that hangs (no answer for ``planner_hang_s``) counts as
+            # late for every replan it blocks, so it trips the watchdog
+            deadline = cfg.timeouts.replan_deadline_s
+            marks = 0 if now < req.t_now_s + deadline else 1
+            if now - rp.in_flight_since_s > cfg.timeouts.planner_hang_s:
+                marks = cfg.timeouts.max_replan_failures
+            if marks > rp.late_marks:
+                rp.late_marks = marks
+                self.replan_watch.record("late")
+                self.rec.replans_late += 1
+                self.event(
+                    now, EventKind.REPLAN_LATE, f"replan {req.seq} late (> {deadline:.2f} s)", seq=req.seq
+                )
+            return None
+        if not self.planner_ready or self.mission.state not in LANDING or now < rp.next_s or self._terminal:
+            return None
+        x = vehicle_x(self.vehicle)
+        if x is None or not self.carrier_est.initialized:
+            return None
+        warm = None if rp.fresh_needed else self.plans.landing
+        if warm is not None and warm.t0_s + warm.t_f_s - now < cfg.mission.replan_min_remaining_s:
+            return None  # too close to touchdown: fly the last plan out
+        t_plan = now + rp.lead_s[warm is None]
+        x0 = self._predicted_start(now, t_plan, x)
+        rp.seq += 1
+        new = PlanRequest(rp.seq, t_plan, x0, self.carrier_est.prediction(), warm)
+        rp.in_flight = new
+        rp.in_flight_since_s = now
+        rp.in_flight_cold = warm is None
+        rp.carriers[new.seq] = new.carrier
+        rp.late_marks = 0
+        rp.fresh_needed = False
+        rp.next_s = now + 1.0 / cfg.rates.replan_hz
+        return new
+
+    def _predicted_start(self, now: float, t_plan: float, x: FloatArray) -> FloatArray:
+        """The state at ``t_plan`` (when the plan will take over): the measured state moved along
+        the reference being tracked (its change from now to ``t_plan``), attitude and rates taken
+        from the reference then. Planning from where the vehicle will be, not where it was, keeps a
+        plan that takes 200 ms to compute from starting 200 ms in the past."""
+        out = np.asarray(x, dtype=float).copy()
+        plan = self.plans.tracked
+        if plan is None:
+            return out
+        a = plan.sample(now - plan.t0_s).state
+        b = plan.sample(t_plan - plan.t0_s).state
+        out[0:6] += b[0:6] - a[0:6]
+        if plan is self.plans.landing:
+            out[6:10] = b[6:10] / max(float(np.linalg.norm(b[6:10])), 1e-9)
+            out[10:13] = b[10:13]
+        return out
+
+    # ================================================================== control tick
+    def tick(self, now: float) -> TickOutput:
+        """One control tick at ``now``: watchdogs -> mission -> plans -> NMPC -> gate."""
+        self._out_events = []
+        commands: list[Px4Command] = []
+        self._ticks += 1
+        dt = 0.0 if self._last_tick_s is None else max(now - self._last_tick_s, 0.0)
+        self._last_tick_s = now
+        if self.mission.state in LANDING:
+            if self._terminal:
+                self.rec.terminal_time_s += dt
+            else:
+                self.rec.replan_active_s += dt
+        cfg = self.cfg
+        v = self.vehicle
+        x = vehicle_x(v)
+        v_age = v.age_s(now) if v is not None else math.inf
+        faults: set[Fault] = set()
+        vehicle_fresh = x is not None and not vehicle_stale(v_age, self.limits)
+        if not vehicle_fresh:
+            faults.add(Fault.VEHICLE_STALE)
+        c_age = self.carrier_est.age_s(now)
+        c_ok = self.carrier_est.initialized and self.carrier_est.stats.updates >= CARRIER_MIN_UPDATES
+        if carrier_stale(c_age, self.limits):
+            faults.add(Fault.CARRIER_STALE)
+            c_ok = False
+        pred = self.carrier_est.prediction() if self.carrier_est.initialized else None
+        rel_p = rel_v = None
+        if x is not None and pred is not None:
+            rel_p = x[0:3] - (pred.position_m(now) + self.pad_offset)
+            rel_v = x[3:6] - pred.velocity_mps(now)
+        # carrier vs the path the landing plan assumed
+        if self.plans.landing_carrier is not None and self._last_carrier_meas is not None:
+            t_m, p_m = self._last_carrier_meas
+            if (
+                carrier_deviation_m(p_m, self.plans.landing_carrier.position_m(t_m))
+                > self.limits.carrier_deviation_m
+            ):
+                faults.add(Fault.CARRIER_DEVIATION)
+        if self.replan_watch.tripped:
+            faults.add(Fault.REPLAN_FAILURES)
+        if self._descent_fault is not None:
+            faults.add(self._descent_fault)
+        if self.ladder.rung == Rung.PX4:
+            faults.add(Fault.TRACKER_FAILURES)  # the ladder's last rung: PX4's HOLD
+        landed = v.landed_state if v is not None else LandedState.UNDEFINED
+        px4_on_ground = landed == LandedState.ON_GROUND
+        armed = bool(v is not None and v.armed)
+        # contact with the pad by our own detector (PX4 may never say ON_GROUND under OFFBOARD
+        # attitude control while tilt or thrust is still commanded: measured 26-35 s without)
+        contact = None
+        if self.mission.state in (State.DESCEND, State.TOUCHDOWN) and rel_p is not None and rel_v is not None:
+            hover = self.hover_est.hover_thrust_normalized
+            contact = self.touchdown.update(
+                now,
+                float(rel_p[2]),
+                float(rel_v[2]),
+                self._last_thr / hover,
+                self.pad_uncertainty().vertical_m,
+                px4_on_ground,
+            )
+            if contact.timed_out and self.mission.state == State.DESCEND and self._descent_fault is None:
+                self._descent_fault = Fault.DESCENT_UNSAFE
+                self.event(
+                    now,
+                    EventKind.DESCENT_REFUSED,
+                    f"no contact with the pad {self.touchdown.config.max_descent_s:.0f} s into the descent",
+                    fault=Fault.DESCENT_UNSAFE,
+                )
+                faults.add(Fault.DESCENT_UNSAFE)
+        elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
+            self.touchdown.reset()
+        on_ground = px4_on_ground or (contact is not None and contact.phase == ContactPhase.CONFIRMED)
+        supported = False
+        if self.mission.state == State.DISARM and rel_p is not None and rel_v is not None:
+            hover = self.hover_est.hover_thrust_normalized
+            supported = self.support.update(now, float(rel_p[2]), float(rel_v[2]), self._last_thr / hover)
+        else:
+            self.support.reset()
+        in_air = landed in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING) or (
+            landed == LandedState.UNDEFINED and armed
+        )
+        self._on_ground_since = (self._on_ground_since or now) if on_ground else None
+        td_safe, td_reason = False, ""
+        if rel_p is not None and rel_v is not None:
+            confirmed = (
+                self._on_ground_since is not None
+                and now - self._on_ground_since >= cfg.mission.touchdown_confirm_s
+            )
+            td = check_touchdown(confirmed, rel_p, rel_v, self.limits)
+            td_safe, td_reason = td.safe, td.reason
+        near_target = False
+        tgt = self.plans.go_around_target
+        if tgt is not None and x is not None:
+            near_target = bool(
+                np.linalg.norm(x[0:3] - tgt) < GO_AROUND_REACHED_M
+                and np.linalg.norm(x[3:6]) < GO_AROUND_REACHED_MPS
+            )
+        on_pad = bool(
+            rel_p is not None
+            and float(np.linalg.norm(rel_p[0:2])) <= cfg.mission.touchdown_max_offset_m + ON_PAD_MARGIN_M
+            and abs(float(rel_p[2])) <= ON_PAD_HEIGHT_M
+        )
+        cone = rel_p is not None and inside_cone(
+            rel_p, self.scenario.cone_angle_deg, self.scenario.safe_height_m + CONE_HEIGHT_MARGIN_M
+        )
+        obs = Observation(
+            t_s=now,
+            vehicle_fresh=vehicle_fresh,
+            armed=armed,
+            offboard=self._offboard(),
+            in_air=in_air,
+            on_ground=on_ground,
+            on_pad=on_pad,
+            carrier_ready=c_ok,
+            planner_ready=self.planner_ready,
+            has_landing_plan=self.plans.landing is not None,
+            inside_cone=cone,
+            touchdown_safe=td_safe,
+            touchdown_reason=td_reason,
+            near_go_around_target=near_target,
+            committed=self._committed(now, rel_p),
+            crashed=self.crashed,
+            faults=frozenset(faults),
+            rel_pos_m=rel_p,
+            supported=supported,
+        )
+        prev_state = self.mission.state
+        for act in self.mission.step(obs):
+            cmd = self._execute(act, now, x, pred)
+            if cmd is not None:
+                commands.append(cmd)
+        st = self.mission.state
+        if (
+            st == State.DESCEND
+            and pred is not None
+            and x is not None
+            and rel_p is not None
+            and rel_v is not None
+        ):
+            if (
+                not self._terminal
+                and self._descent_fault is None
+                and float(rel_p[2]) <= cfg.mission.terminal_height_m
+            ):
+                self._enter_terminal(now, x, pred, rel_p, rel_v)
+            elif self._terminal:
+                self._refresh_terminal(now, pred, x)
+        if st not in LANDING:
+            self._terminal = False
+        # touchdown figures: horizontal offset and relative speed at the last tick before the
+        # feet reached the pad plane (PX4 reports ON_GROUND up to 200 ms later)
+        if st == State.TOUCHDOWN and prev_state != State.TOUCHDOWN:
+            rp, rv = (rel_p, rel_v) if self._prev_rel is None else self._prev_rel
+            if rp is not None and rv is not None:
+                self.rec.touchdown_error_m = float(np.linalg.norm(rp[0:2]))
+                self.rec.touchdown_relative_speed_mps = float(np.linalg.norm(rv))
+                self.event(
+                    now,
+                    EventKind.TOUCHDOWN,
+                    f"touchdown {self.rec.touchdown_error_m:.3f} m off the pad centre at "
+                    f"{self.rec.touchdown_relative_speed_mps:.2f} m/s",
+                    offset_m=self.rec.touchdown_error_m,
+                    speed_mps=self.rec.touchdown_relative_speed_mps,
+                )
+        if rel_p is not None and rel_v is not None and not on_ground and float(rel_p[2]) > TOUCHDOWN_PLANE_M:
+            self._prev_rel = (rel_p.copy(), rel_v.copy())
+        if self.mission.engaged and x is not None:
+            self.rec.max_tilt_deg = max(self.rec.max_tilt_deg, math.degrees(tilt_rad(x[6:10])))
+        if st in LANDING:
+            self.landing_started_s = self.landing_started_s or now
+        self._check_waits(now)
+        sp = self._stream(now, x, vehicle_fresh, in_air)
+        self.last_setpoint = sp
+        self._trace(now, x, pred, st, sp)
+        req = self.plan_request(now)
+        return TickOutput(sp, tuple(commands), req, tuple(self._out_events))
+
+    def _check_waits(self, now: float) -> None:
+        """``timeouts.wait_vehicle_s`` / ``wait_carrier_s``: waiting longer in WAIT_VEHICLE /
+        WAIT_CARRIER gives up (:attr:`gave_up`; the service stops)."""
+        st, t_in = self.mission.state, self.mission.entered_s
+        if self.gave_up is not None or st not in (State.WAIT_VEHICLE, State.WAIT_CARRIER):
+            return
+        if st == State.WAIT_VEHICLE:
+            limit, what = (
+                self.cfg.timeouts.wait_vehicle_s,
+                "vehicle telemetry (check the link and PX4's MAVLink instance)",
+            )
+        else:
+            limit, what = (
+                self.cfg.timeouts.wait_carrier_s,
+                f"carrier telemetry (system {self.cfg.carrier.system_id})",
+            )
+        t_in = t_in if st != State.WAIT_VEHICLE or self.mission.history else self.t0_s
+        if now - t_in > limit:
+            self.gave_up = f"no {what} for {limit:.0f} s"
+            self.event(now, EventKind.NOTICE, f"giving up: {self.gave_up}")
+
+    def _offboard(self) -> bool:
+        v = self.vehicle
+        if v is None:
+            return False
+        hb = v.heartbeat_time_s if v.heartbeat_time_s is not None else -math.inf
+        if self._offboard_ack_s > hb:
+            return True  # our accepted request is newer than the last heartbeat
+        return v.mode is not None and v.mode.main == Px4MainMode.OFFBOARD
+
+    def _committed(self, now: float, rel_p: FloatArray | None) -> bool:
+        """In the last part of the descent (plan ends within ``commit_s`` or the feet are within
+        ``commit_height_m`` of the pad) a go-around is more dangerous than the last good plan."""
+        m = self.cfg.mission
+        if self.mission.state != State.DESCEND:
+            return False
+        if self._terminal:
+            return True
+        p = self.plans.landing
+        if p is not None and p.t0_s + p.t_f_s - now < m.commit_s:
+            return True
+        return rel_p is not None and float(rel_p[2]) < m.commit_height_m
+
+    # ------------------------------------------------------------------ terminal descent
+    def _enter_terminal(
+        self, now: float, x: FloatArray, pred: Any, rel_p: FloatArray, rel_v: FloatArray
+    ) -> None:
+        cfg = self.cfg
+        plan, violation = terminal_descent_plan(
+            self.params,
+            rel_p,
+            rel_v,
+            pred,
+            self.pad_offset,
+            now,
+            yaw_of(x[6:10]),
+            touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
+            rotor_margin_n=cfg.limits.planning_margin_n,
+        )
+        h = float(rel_p[2])
+        refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
+        if refusal:
+            # the pad is not known well enough relative to the vehicle: never descend blind
+            self._descent_fault = Fault.PAD_UNCERTAIN
+            self.event(
+                now,
+                EventKind.DESCENT_REFUSED,
+                f"terminal descent refused: {refusal}",
+                fault=Fault.PAD_UNCERTAIN,
+            )
+            return
+        if violation > cfg.mission.terminal_violation_max:
+            # coming in faster than the rotors can brake within the height left: go around
+            self._descent_fault = Fault.DESCENT_UNSAFE
+            self.event(
+                now,
+                EventKind.DESCENT_REFUSED,
+                f"terminal descent refused at {h:.2f} m above the pad: relative velocity "
+                f"{np.round(rel_v, 2).tolist()} m/s cannot be flown (limit violation {violation:.2f})",
+                fault=Fault.DESCENT_UNSAFE,
+            )
+            return
+        self._terminal = True
+        self.plans.landing = plan
+        self.plans.landing_carrier = pred
+        self._terminal_refresh_s = now
+        self.touchdown.start(now)
+        self.event(
+            now,
+            EventKind.TERMINAL_DESCENT,
+            f"terminal descent from {h:.2f} m above the pad ({plan.t_f_s:.2f} s, relative to the "
+            f"predicted pad; limit violation {violation:.2f})",
+        )
+
+    def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:
+        """Every 0.25 s re-aim the terminal descent at the newest carrier prediction, continuing
+        the current reference (relative position, velocity and acceleration) to touchdown at the
+        same time: the prediction made at the cone entry drifts over seconds on a turning carrier."""
+        tp = self.plans.landing
+        if tp is None:
+            return
+        t_rem = tp.t0_s + tp.t_f_s - now
+        if now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S or t_rem < TERMINAL_REAIM_MIN_LEFT_S:
+            return
+        tr = now - tp.t0_s
+        s0, s1 = tp.sample(tr - 0.01).state, tp.sample(tr + 0.01).state
+        ref = tp.sample(tr).state
+        acc_abs = (s1[3:6] - s0[3:6]) / 0.02
+        self.plans.landing, _ = terminal_descent_plan(
+            self.params,
+            ref[0:3] - (pred.position_m(now) + self.pad_offset),
+            ref[3:6] - pred.velocity_mps(now),
+            pred,
+            self.pad_offset,
+            now,
+            yaw_of(x[6:10]),
+            touchdown_speed_mps=self.cfg.mission.terminal_touchdown_speed_mps,
+            duration_s=t_rem,
+            rel_a0=acc_abs - pred.acceleration_mps2(now),
+            rotor_margin_n=self.cfg.limits.planning_margin_n,
+        )
+        self.plans.landing_carrier = pred
+        self._terminal_refresh_s = now
+        self.rec.terminal_reaims += 1
+
+    def pad_uncertainty(self) -> Any:
+        """1-sigma of the pad relative to the vehicle (:func:`companion.relative.pad_uncertainty`)
+        from both EKFs' reported covariances and how the carrier's position reached our frame."""
+        from mav_link.states import FrameSource
+
+        c = self.carrier_state
+        v = self.vehicle
+        return pad_uncertainty(
+            v.pos_std_enu_m if v is not None else None,
+            c.pos_std_enu_m if c is not None else None,
+            c.frame_source if c is not None else FrameSource.GLOBAL_VIA_ORIGIN,
+            self.relative_cfg,
+        )
+
+    def _fault_value(self, fault: Fault, now: float) -> float | None:
+        """The measured quantity behind a failsafe, for the pilot's text (s, m, count or m/s)."""
+        cfg = self.cfg
+        if fault == Fault.VEHICLE_STALE:
+            return self.vehicle.age_s(now) if self.vehicle is not None else None
+        if fault == Fault.CARRIER_STALE:
+            return self.carrier_est.age_s(now)
+        if (
+            fault == Fault.CARRIER_DEVIATION
+            and self.plans.landing_carrier is not None
+            and self._last_carrier_meas
+        ):
+            t_m, p_m = self._last_carrier_meas
+            return carrier_deviation_m(p_m, self.plans.landing_carrier.position_m(t_m))
+        if fault == Fault.REPLAN_FAILURES:
+            return float(cfg.timeouts.max_replan_failures)
+        if fault == Fault.FIRST_PLAN_TIMEOUT:
+            return cfg.timeouts.first_plan_s
+        if fault == Fault.DESCENT_UNSAFE and self._prev_rel is not None:
+            return -float(self._prev_rel[1][2])  # sink speed onto the pad
+        if fault == Fault.PAD_UNCERTAIN:
+            return self.pad_uncertainty().vertical_m  # 1-sigma of the pad height
+        return None
+
+    # ------------------------------------------------------------------ actions
+    def _execute(self, act: Any, now: float, x: FloatArray | None, pred: Any) -> Px4Command | None:
+        pl = self.plans
+        if isinstance(act, Transition):
+            self.event(
+                now,
+                EventKind.TRANSITION,
+                f"{act.old.value} -> {act.new.value}: {act.why}",
+                state=act.new,
+                old_state=act.old,
+                detail=act.why,
+            )
+            if act.new in (State.HOLD, State.PILOT, State.LANDED):
+                pl.landing = None
+                pl.landing_carrier = None
+        elif isinstance(act, Failsafe):
+            self.rec.failsafes.append(
+                {"t_s": round(now - self.t0_s, 3), "fault": act.fault.value, "decision": act.decision}
+            )
+            self.event(
+                now,
+                EventKind.FAILSAFE,
+                f"FAILSAFE {act.fault.value}: {act.decision}",
+                fault=act.fault,
+                detail=act.decision,
+                measured=self._fault_value(act.fault, now),
+            )
+        elif isinstance(act, StartLanding):
+            self._descent_fault = None
+            pl.landing = None
+            pl.landing_carrier = None
+            pl.first_end_s = None
+            self._rp.fresh_needed = True
+            self._rp.next_s = now
+            self.replan_watch.reset()
+        elif isinstance(act, StartGoAround):
+            self._descent_fault = None
+            pl.landing = None
+            pl.landing_carrier = None
+            self.replan_watch.reset()
+            if x is not None:
+                self._start_go_around(now, x, pred)
+        elif isinstance(act, Notice):
+            self.event(now, EventKind.NOTICE, act.text)
+        elif isinstance(act, RequestArm):
+            return Px4Command.ARM
+        elif isinstance(act, RequestOffboard):
+            return Px4Command.OFFBOARD
+        elif isinstance(act, RequestHold):
+            return Px4Command.HOLD
+        elif isinstance(act, RequestDisarm):
+            if act.force:
+                self.event(
+                    now,
+                    EventKind.NOTICE,
+                    f"PX4 refuses to disarm; the pad carries the vehicle ({self.support.reason}): "
+                    "disarming with force",
+                )
+                return Px4Command.FORCE_DISARM
+            return Px4Command.DISARM
+        return None
+
+    def _start_go_around(self, now: float, x: FloatArray, pred: Any) -> None:
+        """Climb to a safe point above where the carrier will be (its last known position when its
+        telemetry is stale), over ``go_around_time_s``."""
+        m = self.cfg.mission
+        if pred is not None and not carrier_stale(self.carrier_est.age_s(now), self.limits):
+            base = pred.position_m(now + m.go_around_time_s)
+        elif self._last_carrier_meas is not None:
+            base = self._last_carrier_meas[1]
+        else:
+            base = x[0:3] - np.array([0.0, 0.0, self.scenario.safe_height_m])
+        base = np.asarray(base, dtype=float)
+        target = (
+            base + self.pad_offset + np.array([0.0, 0.0, self.scenario.safe_height_m + m.go_around_height_m])
+        )
+        target[2] = max(target[2], x[2] + GO_AROUND_MIN_CLIMB_M)  # never descend in a go-around
+        pad_z = float(base[2] + self.pad_offset[2])
+        d_xy = x[0:2] - (base[0:2] + self.pad_offset[0:2])
+        dist = float(np.linalg.norm(d_xy))
+        if x[2] < pad_z + GO_AROUND_MIN_CLIMB_M and dist < m.go_around_clearance_m:
+            # below the carrier: a climb would hit it from below; first step out sideways, same
+            # height (the re-approach then plans around it)
+            away = d_xy / dist if dist > 1e-3 else np.array([1.0, 0.0])
+            target = np.array([*(x[0:2] + away * (m.go_around_clearance_m - dist)), x[2]])
+        self.plans.go_around_target = target
+        self.plans.go_around = quintic_plan(self.params, x, target, m.go_around_time_s, now)
+        self.event(now, EventKind.GO_AROUND, f"go-around to {np.round(target, 2).tolist()} (ENU m)")
+
+    # ------------------------------------------------------------------ setpoint stream
+    def _hold_here(self, now: float, x: FloatArray) -> Plan:
+        pl = self.plans
+        if pl.hold_pos is None:
+            pl.hold_pos = x[0:3].copy()
+        if pl.hold is None or now > pl.hold.t0_s + pl.hold.t_f_s - 1.0:
+            p = hover_plan(self.params, pl.hold_pos, self.cfg.mission.hold_hover_s)
+            p.t0_s = now
+            pl.hold = p
+        return pl.hold
+
+    def _plan_for(self, stream: Stream, now: float, x: FloatArray) -> Plan:
+        pl = self.plans
+        if stream == Stream.PLAN and pl.landing is not None:
+            pl.hold_pos = None
+            return pl.landing
+        if stream == Stream.GO_AROUND and pl.go_around is not None:
+            gp = pl.go_around
+            if now <= gp.t0_s + gp.t_f_s:
+                pl.hold_pos = None
+                return gp
+            assert pl.go_around_target is not None
+            pl.hold_pos = pl.go_around_target.copy()  # then hold at the target
+        return self._hold_here(now, x)
+
+    def _estimate(self, now: float, x: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+        """(state predicted to when the command acts, external-acceleration estimate, that time):
+        the filter fuses each new position sample at its receive time, then the state is rolled
+        over its age plus ``vehicle.command_latency_s`` with the thrust last commanded."""
+        from tracking.estimator import StateFilter, predict_ahead
+
+        if not self.mission.engaged:
+            # PX4 is not flying our setpoints (not OFFBOARD yet): the filter's model, driven by the
+            # thrust we command, does not hold, and its acceleration estimate would wind up to
+            # explain PX4's own thrust (measured: 0.59 m/s^2 after 20 s in READY), then steer the
+            # NMPC at engagement. Raw state until engaged; a fresh filter from engagement on.
+            if self._filter_t is not None:
+                self.filter = StateFilter(
+                    self.params.mass_kg, self.params.gravity_mps2, drag_n_per_mps=self.params.drag_n_per_mps
+                )
+                self._filter_t = None
+            return x.copy(), np.zeros(3), now
+        v = self.vehicle
+        t_meas = v.position_time_s if v is not None and v.position_time_s is not None else now
+        if self._filter_t is None or t_meas > self._filter_t:
+            xf = self.filter.update(t_meas, x, self._last_thrust_n)
+            self._filter_t = t_meas
+        else:
+            xf = x.copy()
+            if self.filter.p is not None:
+                xf[0:3], xf[3:6] = self.filter.p, self.filter.v
+        bias = self.filter.bias.copy()
+        horizon = max(now - t_meas, 0.0) + self.cfg.vehicle.command_latency_s
+        xp = predict_ahead(
+            xf,
+            horizon,
+            self._last_thrust_n,
+            self.params.mass_kg,
+            self.params.gravity_mps2,
+            bias,
+            drag_n_per_mps=self.params.drag_n_per_mps,
+        )
+        return xp, bias, t_meas + horizon
+
+    def _stream(self, now: float, x: FloatArray | None, vehicle_fresh: bool, in_air: bool) -> Setpoint | None:
+        """The setpoint for the mission's stream (gated), or None when not streaming."""
+        stream = self.mission.stream
+        if stream == Stream.NONE or x is None or (not vehicle_fresh and self.mission.engaged):
+            if stream == Stream.NONE:
+                self.plans.hold_pos = None
+            return None
+        if stream == Stream.HOLD and not in_air:
+            stream = Stream.IDLE  # never "hold here" on the ground: that would be a take-off
+        thr_map = self.hover_est.thrust_map
+        yaw = yaw_of(x[6:10])
+        nmpc_ok = False
+        if stream == Stream.IDLE:
+            self._nmpc_fallbacks = 0
+            q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            # level and below PX4's land-detector thrust (MPC_MANTHR_MIN + 0.01 = 0.09 under
+            # OFFBOARD attitude control), so PX4 can confirm the landing and accept the disarm
+            thr = min(
+                thr_map.normalized_from_newtons(4.0 * self.params.rotor_thrust_min_n),
+                self.touchdown.config.settle_thrust_norm,
+            )
+            thrust_n = thr_map.newtons_from_normalized(thr)
+        else:
+            plan = self._plan_for(stream, now, x)
+            pl = self.plans
+            if plan is not pl.tracked:
+                # blend from the old reference, except into the terminal descent: it starts from
+                # the measured relative state, and the old plan's last metres are what it replaces
+                blend = pl.tracked is not None and not self._terminal
+                self.tracker.set_plan(plan, now if blend else None)
+                pl.tracked = plan
+            x_est, bias, t_ctrl = self._estimate(now, x)
+            nmpc_ran = self.ladder.rung == Rung.NMPC
+            sp = self.tracker.update(t_ctrl, x_est, bias) if nmpc_ran else None
+            if sp is not None and (sp.status != "ok" or sp.events):
+                self.event(now, EventKind.NMPC, f"nmpc {sp.status} {','.join(sp.events)}")
+            if sp is not None:
+                self._nmpc_fallbacks = self._nmpc_fallbacks + 1 if sp.status != "ok" else 0
+            nmpc_ok = sp is not None and sp.status == "ok"
+            if sp is not None:
+                self.rec.nmpc_ms.append(sp.solve_ms)
+            if sp is None or not nmpc_ok:
+                # the NMPC failed (its own fallback is the plan's feed-forward: open loop) or is off:
+                # the closed-form tracker on the same reference, a few microseconds, no solver
+                sp = self._closed_form_setpoint(t_ctrl, x_est, bias, plan)
+                self.rec.closed_form_ticks += 1
+            self._step_ladder(now, x, plan, nmpc_ok if nmpc_ran else None)
+            q, thrust_n = sp.q_enu_flu_wxyz, sp.thrust_n
+            thr = thr_map.normalized_from_newtons(thrust_n)
+            if stream == Stream.PLAN and pl.landing is not None and now - plan.t0_s <= plan.t_f_s:
+                # measured position against the reference actually tracked (blended across a
+                # plan switch) at the measurement's time, as the sim measures it against truth
+                v = self.vehicle
+                t_meas = v.position_time_s if v is not None and v.position_time_s is not None else now
+                ref = self.tracker.reference_at(t_meas)[0:3]
+                self.rec.sq_track_err.append(float(np.sum((x[0:3] - ref) ** 2)))
+        lo, hi = 4.0 * self.params.rotor_thrust_min_n, 4.0 * self.params.rotor_thrust_max_n
+        self.rec.thrust_violation_n = max(self.rec.thrust_violation_n, thrust_n - hi, lo - thrust_n)
+        g = gate_setpoint(q, thr, self.limits, yaw_rad=yaw, hover_thrust_norm=thr_map.hover_thrust_normalized)
+        if g.replaced:
+            self.rec.setpoints_replaced += 1
+            self.event(now, EventKind.SETPOINT_REPLACED, f"setpoint gate: {g.reason}")
+        self._hover_ok = nmpc_ok and not g.replaced
+        self._last_thr = g.thrust_norm
+        self._last_thrust_n = thr_map.newtons_from_normalized(g.thrust_norm)
+        return Setpoint(now, g.q_enu_flu_wxyz, g.thrust_norm, g.replaced)
+
+    def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray, plan: Plan) -> Any:
+        """The closed-form tracker's setpoint on ``plan``'s reference at ``t_ctrl`` (position,
+        velocity and the acceleration its rotor thrusts and attitude give)."""
+        ref = plan.sample(t_ctrl - plan.t0_s)
+        xr = ref.state
+        a_ref = quat_to_rotmat(xr[6:10])[:, 2] * (float(np.sum(ref.rotor_thrust_n)) / self.params.mass_kg)
+        a_ref[2] -= self.params.gravity_mps2
+        if t_ctrl - plan.t0_s > plan.t_f_s:  # after its end the plan holds its last point
+            a_ref[:] = 0.0
+            xr = xr.copy()
+            xr[3:6] = 0.0
+        return self.closed_form.update(t_ctrl, x_est, xr[0:3], xr[3:6], a_ref, yaw_of(x_est[6:10]), bias)
+
+    def _step_ladder(self, now: float, x: FloatArray, plan: Plan, nmpc_ok: bool | None) -> None:
+        """One measured step of the degradation ladder (tick interval, NMPC outcome, state age, and
+        the vertical envelope against the reference while landing)."""
+        v = self.vehicle
+        age = v.age_s(now) if v is not None else math.inf
+        interval = (
+            now - self._last_stream_s if self._last_stream_s is not None else 1.0 / self.cfg.rates.control_hz
+        )
+        self._last_stream_s = now
+        sink = deficit = None
+        if self.mission.state in LANDING and not self._terminal and now - plan.t0_s <= plan.t_f_s:
+            # against the reference the tracker actually follows (blended across a plan switch)
+            xr = self.tracker.reference_at(now)
+            deficit = float(xr[2] - x[2])  # > 0: below the reference
+            sink = float(xr[5] - x[5])  # > 0: sinking faster than the reference
+        d = self.ladder.step(
+            TickHealth(now, 1.0 / self.cfg.rates.control_hz, 0.0, interval, nmpc_ok, age, sink, deficit)
+        )
+        if d.changed:
+            self.event(now, EventKind.NOTICE, f"degradation ladder -> {d.rung.name}: {d.reason}")
+
+    def _trace(self, now: float, x: FloatArray | None, pred: Any, st: State, sp: Setpoint | None) -> None:
+        r = self.rec
+        if len(r.trace_t) >= TRACE_MAX_SAMPLES or x is None or self._ticks % 2 != 0:
+            return
+        r.trace_t.append(now - self.t0_s)
+        r.trace_pos.append([float(a) for a in x[0:3]])
+        tr = self.plans.tracked
+        ref = tr.sample(now - tr.t0_s).state[0:3] if tr is not None else x[0:3]
+        r.trace_ref.append([float(a) for a in ref])
+        cp = pred.position_m(now) + self.pad_offset if pred is not None else [math.nan] * 3
+        r.trace_carrier.append([float(a) for a in cp])
+        r.trace_state.append(st.value)
+        q_sp, thr_sp = (
+            (sp.q_enu_flu_wxyz, sp.thrust_norm) if sp is not None else (np.array([1.0, 0, 0, 0]), math.nan)
+        )
+        r.trace_cmd.append([float(a) for a in q_sp] + [float(thr_sp)])
+
+    # ================================================================== report facts
+    @property
+    def terminal(self) -> bool:
+        return self._terminal
+
+    @property
+    def last_tick_s(self) -> float | None:
+        return self._last_tick_s
+
+    @property
+    def go_arounds(self) -> int:
+        return self.mission.go_arounds

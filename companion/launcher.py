@@ -1,0 +1,72 @@
+"""The mock + service launcher, written once (``avc-lander demo``, ``sitl_tests``, ``bench/``).
+
+Command lines of ``avc-lander mock`` and ``avc-lander run --auto-start`` on loopback ports, a free
+port, and a polite stop (SIGINT, SIGTERM, SIGKILL). Light at import time (no numerics).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import socket
+import subprocess
+import sys
+from typing import Any
+
+
+def free_udp_port() -> int:
+    """A currently free loopback UDP port (bound and released; the OS does not reuse it at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cli_argv(*args: str) -> list[str]:
+    """``avc-lander ARGS`` run by this interpreter."""
+    return [sys.executable, "-m", "companion.cli", *args]
+
+
+def mock_argv(scenario: str, target_port: int, bind_port: int, *extra: str) -> list[str]:
+    """The mock on 127.0.0.1:``bind_port`` sending to 127.0.0.1:``target_port`` (quiet)."""
+    return cli_argv(
+        "mock",
+        "--scenario",
+        scenario,
+        "--target",
+        f"127.0.0.1:{target_port}",
+        "--bind",
+        str(bind_port),
+        "--bind-host",
+        "127.0.0.1",
+        "--quiet",
+        *extra,
+    )
+
+
+def service_argv(scenario: str, listen_port: int, report: str, timeout_s: float, *extra: str) -> list[str]:
+    """The service listening on 127.0.0.1:``listen_port``, engaging by itself (``--auto-start``)."""
+    return cli_argv(
+        "run",
+        "--connect",
+        f"udpin://127.0.0.1:{listen_port}",
+        "--scenario",
+        scenario,
+        "--auto-start",
+        "--report",
+        report,
+        "--timeout",
+        str(timeout_s),
+        *extra,
+    )
+
+
+def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:
+    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if p.poll() is not None:
+            break
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(timeout_s)
+    return p.poll()

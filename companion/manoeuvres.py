@@ -1,0 +1,140 @@
+"""Closed-form manoeuvres the guidance core flies when it does not fly an SCP plan (pure numerics).
+
+- :func:`quintic_plan`: the go-around climb (rest-to-rest quintic per axis);
+- :func:`terminal_descent_plan`: the last metres, relative to the predicted pad.
+
+Frames: z-up ENU inertial, body FLU, quaternions ``[w, x, y, z]`` body -> ENU; SI units.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from planning.model import NU, NX, FloatArray, QuadrotorParams
+from planning.trajectory import Plan
+from tracking.reference import quintic_coeffs
+
+QUINTIC_NODES = 31  # nodes of a go-around plan
+DESCENT_NODES = 41  # nodes of a terminal-descent plan
+DESCENT_MIN_DURATION_S = 0.4  # shortest terminal descent considered
+DESCENT_SEARCH_SPAN_S = 4.0  # durations tried: [t_min, t_min + this] in DESCENT_STEP_S steps
+DESCENT_STEP_S = 0.1
+UNDERSHOOT_WEIGHT = 10.0  # violation per metre below the pad plane (vs m/s^2 of the others)
+
+
+def quintic_plan(
+    params: QuadrotorParams, x0: FloatArray, p_end: FloatArray, duration_s: float, t0_s: float
+) -> Plan:
+    """Rest-to-rest move from ``x0``'s position/velocity to ``p_end`` (3,) in ``duration_s`` (quintic
+    per axis, zero end velocity and accelerations), level attitude, rotor thrusts from the vertical
+    acceleration. The go-around climb; the NMPC resolves the tilt needed for the horizontal part."""
+    n = QUINTIC_NODES
+    t = np.linspace(0.0, duration_s, n)
+    T = float(duration_s)
+    pw = np.vander(t, 6, increasing=True)
+    x = np.zeros((n, NX))
+    x[:, 6] = 1.0
+    az = np.zeros(n)
+    for i in range(3):
+        c = quintic_coeffs(float(x0[i]), float(x0[3 + i]), float(p_end[i]), 0.0, T)
+        dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
+        ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
+        x[:, i] = pw @ c
+        x[:, 3 + i] = pw @ dc
+        if i == 2:
+            az = pw @ ddc
+    u_each = params.mass_kg * (params.gravity_mps2 + az) / 4.0
+    u_each = np.clip(u_each, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
+    u = np.repeat(u_each[:, None], NU, axis=1)
+    return Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
+
+
+def terminal_descent_plan(
+    params: QuadrotorParams,
+    rel_p0: FloatArray,
+    rel_v0: FloatArray,
+    carrier: Any,
+    pad_offset: FloatArray,
+    t0_s: float,
+    yaw_rad: float,
+    touchdown_speed_mps: float = 0.15,
+    max_accel_mps2: float = 4.0,
+    mean_descent_mps: float = 0.5,
+    duration_s: float | None = None,
+    rel_a0: FloatArray | None = None,
+    rotor_margin_n: float = 0.0,
+) -> tuple[Plan, float]:
+    """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
+    carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
+    arriving at ``touchdown_speed_mps`` downward with zero relative horizontal velocity. Absolute
+    state = predicted pad + relative; attitude along the needed specific force; rotor thrusts from
+    it. The duration is the shortest (but at least height / ``mean_descent_mps``) that keeps the
+    feet above the pad, the relative acceleration below ``max_accel_mps2`` and the collective
+    thrust within the rotor bounds ``rotor_margin_n`` inside the vehicle's (a quadrotor sinks at
+    most at ``g - 4 T_min / m``: the paper's vehicle with the 0.3 N margin only at 0.7 m/s^2, and a
+    quintic that asked for more left the vehicle behind its reference, then touching down at
+    0.6-0.7 m/s, measured on paper-2); ``duration_s`` fixes it (a refresh toward the same touchdown
+    time with a newer carrier prediction). Returns the plan and how far the best duration still
+    breaks those limits (0 when it keeps them: 10 x undershoot in m + excess acceleration and
+    thrust per mass in m/s^2): coming in too fast, no quintic can be flown."""
+    from planning.model import quat_from_z_axis
+
+    n = DESCENT_NODES
+    g = params.gravity_mps2
+    best: tuple[float, float, Any] | None = None  # (violation, T, profile)
+    h0 = max(float(rel_p0[2]), 0.05)
+    vz0 = float(rel_v0[2])
+    t_min = max(DESCENT_MIN_DURATION_S, float(rel_p0[2]) / mean_descent_mps)
+    g_vec = np.array([0.0, 0.0, g])
+    f_min = 4.0 * (params.rotor_thrust_min_n + rotor_margin_n) / params.mass_kg
+    f_max = 4.0 * (params.rotor_thrust_max_n - rotor_margin_n) / params.mass_kg
+    # coming in fast: start braking at once (the deceleration that stops the sink within the height)
+    a0 = min(vz0 * vz0 / (2.0 * h0), max_accel_mps2) if vz0 < 0 else 0.0
+    acc0 = np.array([0.0, 0.0, a0]) if rel_a0 is None else np.asarray(rel_a0, dtype=float)
+    durations = (
+        [duration_s]
+        if duration_s is not None
+        else list(np.arange(t_min, t_min + DESCENT_SEARCH_SPAN_S + 0.01, DESCENT_STEP_S))
+    )
+    for T in durations:
+        t = np.linspace(0.0, T, n)
+        pw = np.vander(t, 6, increasing=True)
+        prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
+        for i in range(3):
+            end_v = -touchdown_speed_mps if i == 2 else 0.0
+            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), float(acc0[i]))
+            dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
+            ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
+            prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
+        undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
+        over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
+        f_abs = np.array([carrier.acceleration_mps2(t0_s + tk) for tk in t]) + prof[2] + g_vec
+        if params.drag_n_per_mps:  # the thrust also pushes against the drag
+            v_abs = np.array([carrier.velocity_mps(t0_s + tk) for tk in t]) + prof[1]
+            f_abs = f_abs - np.array([params.drag_accel(v) for v in v_abs])
+        thrust_per_mass = np.linalg.norm(f_abs, axis=1)  # collective thrust / mass (m/s^2)
+        over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
+        viol = UNDERSHOOT_WEIGHT * undershoot + over_acc + over_thrust
+        if best is None or viol < best[0] - 1e-9:
+            best = (viol, float(T), (t, prof))
+        if viol == 0.0:
+            break  # the shortest that keeps the feet above the pad within the acceleration bound
+    assert best is not None
+    T = best[1]
+    t, prof = best[2]
+    rel, rel_v, rel_a = prof[0], prof[1], prof[2]
+    x = np.zeros((n, NX))
+    u = np.zeros((n, NU))
+    for k in range(n):
+        tk = t0_s + t[k]
+        a_abs = carrier.acceleration_mps2(tk) + rel_a[k]
+        x[k, 0:3] = carrier.position_m(tk) + pad_offset + rel[k]
+        x[k, 3:6] = carrier.velocity_mps(tk) + rel_v[k]
+        f = a_abs + np.array([0.0, 0.0, g]) - params.drag_accel(x[k, 3:6])
+        x[k, 6:10] = quat_from_z_axis(f, yaw_rad)
+        thrust = params.mass_kg * float(np.linalg.norm(f))
+        u[k, :] = np.clip(thrust / 4.0, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
+    plan = Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
+    return plan, best[0]

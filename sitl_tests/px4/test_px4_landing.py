@@ -1,0 +1,65 @@
+"""The service against genuine PX4 SITL (SIH quadx), judged on SIH's ground truth (issue 9).
+
+Each test starts two fresh PX4 instances (lander, carrier), so they run one at a time (~1 min each).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+pytestmark = [pytest.mark.sitl, pytest.mark.px4, pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+def _say(res: object, tmp: Path) -> str:
+    text = json.dumps(res.to_json(), indent=1)  # type: ignore[attr-defined]
+    (tmp / "RESULT.json").write_text(text)
+    return text
+
+
+def test_static_carrier_on_the_ground_lands_on_the_pad(
+    px4: ModuleType, px4_build: Path, tmp_path: Path
+) -> None:
+    res = px4.fly_static(px4_build, tmp_path / "run")
+    why = _say(res, tmp_path)
+    assert res.report.get("final_state") == "landed", why
+    assert res.touchdown_error_m is not None and res.touchdown_error_m <= 0.10, why
+    assert res.lander_height_above_pad_m is not None and abs(res.lander_height_above_pad_m) < 0.15, why
+    assert not res.lander_armed, why
+    assert res.max_tilt_deg < 40.0, why
+
+
+def test_service_killed_mid_approach_px4_failsafe_takes_over(
+    px4: ModuleType, px4_build: Path, tmp_path: Path
+) -> None:
+    """PX4 holds the last setpoint ~1 s, then its offboard-loss failsafe flies the vehicle (HOLD or
+    RTL without RC, depending on parameters): within 2.5 s of the kill it is in an AUTO mode, never
+    back in OFFBOARD, and it ends holding in the air or landed and disarmed, never in a hard impact."""
+    res = px4.fly(px4_build, tmp_path / "run", "kill")
+    why = _say(res, tmp_path)
+    assert res.fault_s is not None, why
+    after = [m for m in res.lander_modes if m[0] > res.fault_s]
+    assert after and after[0][1] == px4.PX4_MAIN_AUTO and after[0][0] - res.fault_s < 2.5, why
+    # never back in OFFBOARD while armed (after a disarm PX4's heartbeat may say OFFBOARD again:
+    # measured, PX4-SITL.md)
+    assert all(m[1] != px4.PX4_MAIN_OFFBOARD for m in after if m[3]), why
+    holding = res.lander_armed and res.lander_mode == (px4.PX4_MAIN_AUTO, px4.PX4_SUB_LOITER)
+    assert holding or not res.lander_armed, why
+    assert res.impact_speed_mps is None or res.impact_speed_mps < 1.5, why
+    assert res.max_tilt_deg < 40.0, why
+
+
+@pytest.mark.parametrize("case", ["carrier-cut", "pilot-hold"])
+def test_fault_ends_with_px4_holding_in_the_air(
+    px4: ModuleType, px4_build: Path, tmp_path: Path, case: str
+) -> None:
+    res = px4.fly(px4_build, tmp_path / "run", case)
+    why = _say(res, tmp_path)
+    assert res.report.get("final_state") in ("holding", "aborted"), why
+    assert res.lander_mode == (px4.PX4_MAIN_AUTO, px4.PX4_SUB_LOITER), why
+    assert res.lander_armed, why
+    assert res.impact_speed_mps is None, why  # never within 0.3 m of the ground
+    assert res.max_tilt_deg < 40.0, why

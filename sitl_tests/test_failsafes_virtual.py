@@ -1,0 +1,281 @@
+"""The failsafe matrix in-process: the guidance core against the mock's world in virtual time
+(:mod:`companion.virtual`: real MAVLink bytes in memory, the service's planner in process with a
+fixed modelled compute time, faults as the UDP fault proxy injects them). Deterministic and faster
+than real time; each flight ends in its documented state, checked on typed events and on the
+mock's own truth (touchdown, crash), and every setpoint sent is checked as on the wire.
+
+The real-UDP flights in ``test_service.py`` stay as smoke tests of the asyncio shell.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.config import config_from_dict
+from companion.virtual import Faults, SentSetpoint, VirtualFlight, mock_world
+
+pytestmark = pytest.mark.slow
+
+MAX_TILT_DEG = 35.0  # the service's default setpoint tilt limit
+COMPUTE_S = 0.15  # modelled planner compute time (warm replans here: 100-300 ms)
+_PLANNERS: dict[str, Any] = {}
+
+
+def _planner(cfg: Any) -> Any:
+    """One warmed-up planner per scenario for the whole module (as the worker keeps one)."""
+    from companion.replanner import make_planner
+
+    key = f"{cfg.scenario}|{cfg.vehicle.airframe}|{cfg.limits}"  # what the planner is made of
+    if key not in _PLANNERS:
+        p = make_planner(cfg)
+        p.warm_up()
+        _PLANNERS[key] = p
+    return _PLANNERS[key]
+
+
+@dataclasses.dataclass
+class Flight:
+    report: dict[str, Any]
+    setpoints: list[SentSetpoint]
+
+    @property
+    def failsafe_faults(self) -> list[str]:
+        return [f["fault"] for f in self.report["failsafes"]]
+
+    def kinds(self, kind: str, **fields: Any) -> list[dict[str, Any]]:
+        """Typed events of ``kind`` whose fields match."""
+        return [
+            e
+            for e in self.report["event_log"]
+            if e["kind"] == kind and all(e.get(k) == v for k, v in fields.items())
+        ]
+
+    @property
+    def transitions(self) -> list[str]:
+        return [m["to"] for m in self.report["mission"]]
+
+
+def _assert_setpoints_valid(sps: list[SentSetpoint]) -> None:
+    """The rule that holds in every flight: no invalid setpoint left (as on the wire)."""
+    for sp in sps:
+        assert sp.type_mask == 7, sp
+        assert all(math.isfinite(v) for v in sp.q_ned_frd_wxyz) and math.isfinite(sp.thrust), sp
+        w, x, y, z = sp.q_ned_frd_wxyz
+        n2 = w * w + x * x + y * y + z * z
+        assert abs(math.sqrt(n2) - 1.0) < 1e-3, sp
+        assert 0.0 <= sp.thrust <= 1.0, sp
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y) / n2))))
+        assert tilt <= MAX_TILT_DEG + 0.05, sp
+
+
+@pytest.fixture
+def fly() -> Callable[..., Flight]:
+    def run(
+        scenario: str = "paper-4",
+        *,
+        faults: Faults | None = None,
+        config: dict[str, Any] | None = None,
+        mock_args: tuple[str, ...] = (),
+        max_time_s: float = 40.0,
+        compute_s: float = COMPUTE_S,
+    ) -> Flight:
+        cfg = config_from_dict({"scenario": scenario, **(config or {})})
+        world = mock_world(["--scenario", scenario, *mock_args])
+        vf = VirtualFlight(cfg, world, compute_s=compute_s, faults=faults, planner=_planner(cfg))
+        rep = vf.run(max_time_s)
+        _assert_setpoints_valid(vf.setpoints)
+        return Flight(rep, vf.setpoints)
+
+    return run
+
+
+def _landed_well(f: Flight, max_error_m: float = 0.25, max_speed_mps: float = 0.5) -> None:
+    """Landed: the core says so, the mock saw a touchdown on its pad and no crash."""
+    r = f.report
+    assert r["final_state"] == "landed", (f.transitions, r["events"][-12:])
+    assert r["truth"]["touchdown"] and not r["truth"]["crashed"], r["truth"]
+    assert r["touchdown_error_m"] is not None and r["touchdown_error_m"] < max_error_m
+    assert r["touchdown_relative_speed_mps"] is not None and r["touchdown_relative_speed_mps"] < max_speed_mps
+
+
+def _commanded(f: Flight, command: str) -> bool:
+    return bool(f.kinds("command", command=command, accepted=True))
+
+
+def test_paper4_moving_carrier_lands(fly) -> None:
+    f = fly("paper-4")
+    _landed_well(f)
+    r = f.report
+    assert r["replans"] >= 1 and r["nmpc_ms"]["p50"] is not None
+    # it tracks what it flies: against the mock's truth as well as against its own measurement
+    assert r["tracking_rmse_m"] is not None and r["tracking_rmse_m"] < 0.3
+    assert r["truth"]["tracking_rmse_m"] < 0.3
+    assert r["setpoint_rate_hz"] >= 45.0
+    assert r["failsafes"] == [] and r["malformed_messages"] == 0
+    assert f.transitions[:4] == ["WAIT_CARRIER", "READY", "APPROACH", "DESCEND"]
+    assert f.transitions[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
+    assert f.kinds("terminal_descent"), "the last metres are the terminal descent"
+
+
+def test_paper1_static_carrier_lands(fly) -> None:
+    _landed_well(fly("paper-1"))
+
+
+def test_paper2_start_below_the_carrier_lands(fly) -> None:
+    f = fly("paper-2")
+    _landed_well(f)
+
+
+def test_paper3_real_flight_vehicle_lands(fly) -> None:
+    f = fly("paper-3")
+    _landed_well(f)
+
+
+def test_vehicle_telemetry_cut_half_a_second_holds(fly) -> None:
+    f = fly(faults=Faults(cut_vehicle=(0.6, 0.5)))
+    r = f.report
+    assert r["faults"]["dropped_vehicle"] > 0
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert "vehicle_telemetry_lost" in f.failsafe_faults
+    assert _commanded(f, "hold")
+    # streaming stopped when the watchdog fired: nothing sent after the HOLD decision
+    t_fs = next(x["t_s"] for x in r["failsafes"] if x["fault"] == "vehicle_telemetry_lost")
+    assert max(sp.t_s for sp in f.setpoints) - r["faults"]["trigger_offboard_s"] <= t_fs
+
+
+def test_vehicle_telemetry_cut_five_seconds_holds(fly) -> None:
+    f = fly(faults=Faults(cut_vehicle=(0.6, 5.0)))
+    r = f.report
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert "vehicle_telemetry_lost" in f.failsafe_faults
+    assert r["duration_s"] > 5.0
+    assert "LANDED" not in f.transitions
+    assert not r["truth"]["crashed"]
+
+
+def test_carrier_telemetry_cut_goes_around_and_lands(fly) -> None:
+    f = fly(faults=Faults(cut_carrier=(0.8, 1.5)), max_time_s=60.0)
+    r = f.report
+    assert r["faults"]["dropped_carrier"] > 0
+    assert "carrier_telemetry_lost" in f.failsafe_faults
+    assert f.transitions.count("GO_AROUND") == 1
+    assert f.kinds("go_around")
+    _landed_well(f)
+
+
+def test_carrier_swerving_during_descent_aborts(fly) -> None:
+    """The carrier leaves the path the plan assumed while the vehicle descends: ABORT; with no
+    go-around configured the documented end is HOLD."""
+    f = fly(faults=Faults(swerve=(0.8, 2.0)), config={"mission": {"go_around_attempts": 0}})
+    r = f.report
+    assert r["faults"]["swerved"] > 0 and r["faults"]["trigger_near_s"] is not None, f.transitions
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert "carrier_left_predicted_path" in f.failsafe_faults
+    assert f.transitions[-2:] == ["ABORT", "HOLD"]
+    assert not r["truth"]["crashed"]
+
+
+def test_planner_failures_abort_to_hold(fly) -> None:
+    f = fly(config={"faults": {"planner_fail_after": 1}})
+    r = f.report
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert "replans_failed" in f.failsafe_faults
+    assert r["replans_failed"] >= 3
+    assert len(f.kinds("replan_rejected", rejection="failed")) >= 3
+    assert _commanded(f, "hold")
+    assert not r["truth"]["crashed"]
+
+
+def test_pilot_switching_out_of_offboard_stops_commanding(fly) -> None:
+    f = fly(faults=Faults(pilot_switch_s=0.5))
+    r = f.report
+    t_switch = r["faults"]["pilot_switch_s"]
+    assert t_switch is not None
+    assert r["final_state"] == "aborted", (f.transitions, r["events"][-12:])
+    assert "left_offboard" in f.failsafe_faults
+    # never asked for OFFBOARD again, and stopped streaming within one heartbeat + a tick
+    assert len(f.kinds("command", command="offboard", accepted=True)) == 1
+    assert r["faults"]["last_setpoint_s"] - t_switch < 1.3
+    assert "LANDED" not in f.transitions
+
+
+def test_a_flight_is_deterministic(fly) -> None:
+    """Same scenario, seed and modelled compute time: the same setpoints, bit for bit."""
+    a, b = fly("paper-1"), fly("paper-1")
+    assert len(a.setpoints) > 100
+    assert a.setpoints == b.setpoints
+    assert a.report["mission"] == b.report["mission"]
+
+
+@pytest.mark.parametrize("scenario", ["paper-2", "paper-3"])
+def test_low_start_and_carrier_above_scenarios_end_safely_with_a_slow_planner(fly, scenario: str) -> None:
+    """paper-2 / paper-3 with the planner 3x slower (the compute time a slower companion computer
+    would need): landed or holding after the go-around, never a crash or a plan into the ground."""
+    f = fly(scenario, compute_s=3 * COMPUTE_S, max_time_s=60.0)
+    r = f.report
+    assert r["final_state"] in ("landed", "holding"), (f.transitions, r["events"][-12:])
+    assert not r["truth"]["crashed"], r["truth"]
+    if r["final_state"] == "landed":
+        _landed_well(f)
+    else:
+        assert set(f.failsafe_faults) <= {"replans_failed", "no_first_plan", "descent_too_fast"}
+        assert _commanded(f, "hold")
+
+
+def test_a_long_wait_before_offboard_does_not_wind_up_the_state_filter() -> None:
+    """While PX4 flies its own HOLD (READY, 8 s here) the thrust we command does not act: the
+    filter must not learn an external acceleration from it (it wound up to 0.59 m/s^2 in 20 s and
+    steered the NMPC at engagement)."""
+    cfg = config_from_dict({"scenario": "paper-2", "mission": {"stream_before_offboard_s": 8.0}})
+    vf = VirtualFlight(cfg, mock_world(["--scenario", "paper-2"]), compute_s=COMPUTE_S, planner=_planner(cfg))
+    vf.run(8.6)  # just past the engagement
+    assert vf.core.mission.engaged
+    assert float(np.linalg.norm(vf.core.filter.bias)) < 0.15, vf.core.filter.bias
+
+
+def test_gps_grade_pad_height_refuses_the_descent_and_ends_in_hold(fly) -> None:
+    """PX4 SIH's physics with GPS-grade EKFs, one per vehicle (the mock's px4-sih profile): the pad
+    height through two independent estimates is known to ~0.5 m, so the service never descends
+    onto it (issue 9: true touchdowns 0.36-1.16 m from the carrier); it goes around once, refuses
+    again and hands the vehicle to PX4's HOLD. Nothing touches the carrier."""
+    f = fly("paper-4", mock_args=("--profile", "px4-sih", "--estimator", "gps", "--seed", "3"))
+    r = f.report
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert not r["truth"]["touchdown"] and not r["truth"]["crashed"], r["truth"]
+    assert set(f.failsafe_faults) == {"pad_height_unknown"}, r["failsafes"]
+    refused = f.kinds("descent_refused", fault="pad_height_unknown")
+    assert len(refused) == 2 and "pad height known to" in refused[0]["message"]
+    assert _commanded(f, "hold") and "GO_AROUND" in f.transitions
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_px4_sih_with_vision_lands_on_the_moving_carrier_modelling_sihs_airframe(fly, seed: int) -> None:
+    """PX4 SIH's physics (1 kg, 5 N rotors, 1 N/(m/s) drag, PX4's attitude loops, land detector)
+    with mocap-grade estimates, the service modelling that airframe (`vehicle.airframe`): it lands
+    on the circling pad, and PX4's own land detector confirms it (the disarm is not forced)."""
+    f = fly(
+        "paper-4",
+        mock_args=("--profile", "px4-sih", "--estimator", "vision", "--seed", str(seed)),
+        config={"vehicle": {"airframe": "px4-sih-quadx"}},
+    )
+    _landed_well(f, max_error_m=0.2, max_speed_mps=0.4)
+    r = f.report
+    assert r["truth"]["tracking_rmse_m"] < 0.2 and r["failsafes"] == []
+    assert _commanded(f, "disarm") and not f.kinds("command", command="force_disarm")
+
+
+def test_without_the_airframe_the_dragged_vehicle_is_not_landed_well(fly) -> None:
+    """The same flight, the service modelling paper-4's drag-free 0.66 kg vehicle: it lags its
+    reference on the pad (what made every px4-sih landing fail before the airframe existed)."""
+    f = fly("paper-4", mock_args=("--profile", "px4-sih", "--estimator", "vision", "--seed", "1"))
+    r = f.report
+    good = (
+        r["final_state"] == "landed" and r["touchdown_error_m"] is not None and r["touchdown_error_m"] < 0.1
+    )
+    assert not good, (r["final_state"], r["touchdown_error_m"])

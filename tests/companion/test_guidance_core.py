@@ -1,0 +1,144 @@
+"""GuidanceCore pieces that need no flight: the plan-acceptance policy and the hover-thrust
+estimate timed by PX4's timestamps, bounded to its band and frozen while falling back."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import config_from_dict
+from companion.guidance import AcceptancePolicy, GuidanceCore, Rejection, judge_plan
+from companion.mission import State
+from companion.replanner import PlanReply
+from mav_link.states import VehicleState, frozen_array
+from planning.scenario import load_scenario
+from planning.trajectory import hover_plan
+
+
+def _reply(plan, ok: bool = True) -> PlanReply:
+    return PlanReply(1, ok, plan if ok else None, "converged" if ok else "failed", "", 100.0, "approach")
+
+
+def _plan(z_m: float = 1.0, t_f_s: float = 2.0, t0_s: float = 0.0):
+    p = hover_plan(load_scenario("paper-1").params, np.array([0.0, 0.0, z_m]), t_f_s)
+    p.t0_s = t0_s
+    return p
+
+
+def test_one_policy_rejects_failed_low_postponing_and_unflyable_plans() -> None:
+    pol = AcceptancePolicy(min_plan_height_m=0.15, max_rate_radps=1.5, max_tilt_deg=35.0)
+    cur = _plan(t_f_s=2.0)
+    assert judge_plan(_reply(_plan()), cur, 2.0, pol) == (None, "")
+    assert judge_plan(_reply(None, ok=False), cur, 2.0, pol)[0] == Rejection.FAILED
+    dips = _plan(z_m=1.0)
+    dips.state[1:3, 2] = 0.1  # down to 0.1 m on the way to a pad at 1.0 m: into the ground
+    assert judge_plan(_reply(dips), cur, 2.0, pol)[0] == Rejection.TOO_LOW
+    # a pad on the ground that PX4's EKF puts at z = -0.22 m (its origin is not the ground, issue 9):
+    # a plan that lands on it, never below it, is flown; one that dips 0.1 m below its pad is not
+    on_low_pad = _plan(z_m=-0.22)
+    assert judge_plan(_reply(on_low_pad), cur, 2.0, pol) == (None, "")
+    on_low_pad.state[1:3, 2] = -0.32
+    assert judge_plan(_reply(on_low_pad), cur, 2.0, pol)[0] == Rejection.TOO_LOW
+    # lands 0.6 s later than the plan it replaces (> 0.5 s): postponing
+    assert judge_plan(_reply(_plan(t_f_s=2.6)), cur, None, pol)[0] == Rejection.POSTPONES_TOUCHDOWN
+    # 0.4 s later than the current plan but 0.8 s after the approach's first plan (> 0.75 s)
+    assert judge_plan(_reply(_plan(t_f_s=2.4)), cur, 1.6, pol)[0] == Rejection.POSTPONES_TOUCHDOWN
+    spin = _plan()
+    spin.state[3:, 10] = 2.0  # 2 rad/s roll rate from node 3 on (limit 1.5)
+    assert judge_plan(_reply(spin), cur, 2.0, pol)[0] == Rejection.UNFLYABLE
+    tilted = _plan()
+    a = math.radians(40.0)
+    tilted.state[:, 6:10] = [math.cos(a / 2), math.sin(a / 2), 0.0, 0.0]
+    assert judge_plan(_reply(tilted), cur, 2.0, pol)[0] == Rejection.UNFLYABLE
+    # tilted only at the measured start (nodes 1-2: a gust), level from node 3: the tracker's to
+    # correct, not a reason to refuse the plan (refusals in a row abort the approach)
+    gust = _plan()
+    gust.state[0:2, 6:10] = [math.cos(a / 2), math.sin(a / 2), 0.0, 0.0]
+    assert judge_plan(_reply(gust), cur, 2.0, pol) == (None, "")
+    gust.state[2, 6:10] = [math.cos(a / 2), math.sin(a / 2), 0.0, 0.0]
+    assert judge_plan(_reply(gust), cur, 2.0, pol)[0] == Rejection.UNFLYABLE
+
+
+@pytest.fixture(scope="module")
+def core_factory():
+    def make(band: float = 0.1) -> GuidanceCore:
+        cfg = config_from_dict(
+            {"scenario": "paper-1", "vehicle": {"hover_thrust": 0.5, "hover_thrust_band": band}}
+        )
+        core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
+        core.mission.state = State.APPROACH  # engaged: the estimate may learn
+        return core
+
+    return make
+
+
+def _feed(
+    core: GuidanceCore, hover_true: float, thr_cmd: float, *, jitter_s: float, ok: bool, n: int = 300
+) -> None:
+    """PX4 samples every 33 ms of its own clock (time_boot_ms) of a vehicle holding ``thr_cmd`` whose
+    true hover thrust is ``hover_true`` (so it accelerates vertically at g (thr / hover - 1));
+    received with a jitter of up to ``jitter_s``."""
+    rng = np.random.default_rng(4)
+    g = core.params.gravity_mps2
+    az = g * (thr_cmd / hover_true - 1.0)
+    q = frozen_array([1.0, 0.0, 0.0, 0.0])
+    for k in range(n):
+        t_px4 = 0.033 * k
+        core._hover_ok = ok
+        core._last_thr = thr_cmd
+        vz = az * t_px4 + rng.normal(0.0, 0.01)
+        core.on_vehicle(
+            VehicleState(
+                system_id=1,
+                source_message="LOCAL_POSITION_NED",
+                time_s=t_px4 + float(rng.uniform(0.0, jitter_s)),  # when it arrived: jittered
+                time_boot_ms=round(t_px4 * 1000),
+                pos_enu_m=frozen_array([0.0, 0.0, 2.0]),
+                vel_enu_mps=frozen_array([0.0, 0.0, vz]),
+                q_enu_flu_wxyz=q,
+                rates_flu_radps=frozen_array([0.0, 0.0, 0.0]),
+            )
+        )
+
+
+def test_hover_estimate_learns_from_px4_timestamps_despite_receive_jitter(core_factory) -> None:
+    core = core_factory()
+    _feed(core, hover_true=0.55, thr_cmd=0.5, jitter_s=0.05, ok=True)
+    assert abs(core.hover_est.hover_thrust_normalized - 0.55) < 0.02
+
+
+def test_hover_estimate_stays_in_its_band(core_factory) -> None:
+    core = core_factory(band=0.1)
+    _feed(core, hover_true=0.8, thr_cmd=0.5, jitter_s=0.0, ok=True)  # would say 0.8
+    assert core.hover_est.hover_thrust_normalized == pytest.approx(0.6, abs=1e-9)
+
+
+def test_hover_estimate_is_frozen_while_the_nmpc_falls_back(core_factory) -> None:
+    core = core_factory()
+    _feed(core, hover_true=0.55, thr_cmd=0.5, jitter_s=0.0, ok=False)
+    assert core.hover_est.hover_thrust_normalized == 0.5
+
+
+def test_waiting_too_long_for_the_vehicle_gives_up(core_factory) -> None:
+    cfg = config_from_dict({"scenario": "paper-1", "timeouts": {"wait_vehicle_s": 2.0}})
+    core = GuidanceCore(cfg, auto_start=True, t0_s=10.0, compile_nmpc=False)
+    for k in range(100):  # 1.9 s of ticks without any telemetry: still waiting
+        assert core.tick(10.0 + 0.019 * k).setpoint is None
+    assert core.gave_up is None
+    out = core.tick(12.1)
+    assert core.gave_up is not None and "vehicle telemetry" in core.gave_up
+    assert any(e.kind.value == "notice" and "giving up" in e.message for e in out.events)
+
+
+def test_the_setpoint_tilt_limit_bounds_both_the_plans_and_their_acceptance() -> None:
+    from companion.closed_loop import PLAN_TILT_MARGIN_DEG
+    from companion.config import flight_scenario
+    from companion.replanner import flight_planner
+
+    cfg = config_from_dict({"scenario": "paper-4", "limits": {"max_tilt_deg": 20.0}})
+    core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
+    assert core.policy.max_tilt_deg == 20.0
+    planner = flight_planner(flight_scenario(cfg), cfg.limits)
+    assert planner.scenario.max_attitude_tilt_deg == pytest.approx(20.0 - PLAN_TILT_MARGIN_DEG)

@@ -1,0 +1,106 @@
+"""The degradation ladder (companion.ladder): each rung's trigger, recovery, and finality of PX4."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.ladder import DegradationLadder, LadderConfig, Rung, TickHealth
+
+P = 0.02  # 50 Hz
+
+
+def h(
+    t: float,
+    compute: float = 0.003,
+    interval: float = P,
+    ok: bool | None = True,
+    age: float = 0.02,
+    sink: float | None = None,
+    deficit: float | None = None,
+) -> TickHealth:
+    return TickHealth(t, P, compute, interval, ok, age, sink, deficit)
+
+
+def test_healthy_ticks_stay_on_the_nmpc() -> None:
+    lad = DegradationLadder()
+    for k in range(500):
+        assert lad.step(h(k * P)).rung == Rung.NMPC
+    assert lad.history == []
+
+
+def test_overruns_in_a_row_drop_to_closed_form_but_isolated_ones_do_not() -> None:
+    lad = DegradationLadder(LadderConfig(overruns_to_drop=3))
+    for k in range(50):  # one overrun in three: never three in a row
+        assert lad.step(h(k * P, compute=0.03 if k % 3 == 0 else 0.003)).rung == Rung.NMPC
+    lad.step(h(1.0, compute=0.03))
+    lad.step(h(1.02, compute=0.03))
+    d = lad.step(h(1.04, compute=0.03))
+    assert d.changed and d.rung == Rung.CLOSED_FORM and "overran" in d.reason
+
+
+def test_nmpc_failures_in_a_row_drop_to_closed_form_and_it_recovers_when_healthy() -> None:
+    cfg = LadderConfig(nmpc_failures_to_drop=3, recover_s=2.0)
+    lad = DegradationLadder(cfg)
+    for k in range(2):
+        assert lad.step(h(k * P, ok=False)).rung == Rung.NMPC
+    d = lad.step(h(2 * P, ok=False))
+    assert d.rung == Rung.CLOSED_FORM and "NMPC failures" in d.reason
+    t = 3 * P
+    while t < 3 * P + 1.99:  # healthy, closed-form flying (the NMPC not run: ok None)
+        assert lad.step(h(t, ok=None)).rung == Rung.CLOSED_FORM
+        t += P
+    for _ in range(3):
+        t += P
+        d = lad.step(h(t, ok=None))
+    assert d.rung == Rung.NMPC and lad.history[-1][1] == Rung.NMPC
+
+
+def test_a_starved_loop_goes_closed_form_then_to_px4_which_is_final() -> None:
+    lad = DegradationLadder(LadderConfig(gap_factor=4.0, gaps_to_px4=5))
+    assert lad.step(h(0.0, interval=0.1)).rung == Rung.CLOSED_FORM
+    t = 0.0
+    for _ in range(4):
+        t += 0.1
+        assert lad.step(h(t, interval=0.1)).rung == Rung.CLOSED_FORM
+    t += 0.1
+    d = lad.step(h(t, interval=0.1))
+    assert d.rung == Rung.PX4 and "starved" in d.reason
+    for k in range(200):  # healthy again: still PX4's
+        assert lad.step(h(t + k * P)).rung == Rung.PX4
+
+
+@pytest.mark.parametrize(
+    ("kw", "why"),
+    [
+        ({"age": 0.5}, "old"),
+        ({"age": float("inf")}, "old"),
+        ({"deficit": 1.2}, "below the plan"),
+    ],
+)
+def test_stale_state_and_the_vertical_envelope_hand_to_px4_at_once(kw: dict, why: str) -> None:
+    lad = DegradationLadder()
+    d = lad.step(h(0.0, **kw))
+    assert d.rung == Rung.PX4 and why in d.reason
+
+
+def test_sinking_faster_than_planned_hands_to_px4_once_it_lasts() -> None:
+    lad = DegradationLadder()
+    hold = lad.config.sink_hold_s
+    assert lad.step(h(0.0, sink=1.8)).rung == Rung.NMPC  # one tick: a transient
+    assert lad.step(h(0.02, sink=0.3)).rung == Rung.NMPC  # and it is over: the clock restarts
+    for k in range(round(hold / 0.02)):
+        assert lad.step(h(0.04 + 0.02 * k, sink=1.8)).rung == Rung.NMPC
+    d = lad.step(h(0.04 + hold, sink=1.8))
+    assert d.rung == Rung.PX4 and "sinking 1.80 m/s faster than planned" in d.reason
+
+
+def test_inside_the_vertical_envelope_nothing_happens() -> None:
+    lad = DegradationLadder()
+    assert lad.step(h(0.0, sink=0.5, deficit=0.4)).rung == Rung.NMPC
+
+
+def test_config_names_the_bad_field() -> None:
+    with pytest.raises(ValueError, match=r"ladder\.gaps_to_px4"):
+        LadderConfig(gaps_to_px4=0)
+    with pytest.raises(ValueError, match=r"ladder\.state_budget_s"):
+        LadderConfig(state_budget_s=-1.0)

@@ -1,0 +1,41 @@
+"""`avc-lander bench` end to end on one case: BENCH.json holds ours and the baseline side by side.
+
+Figures are not asserted (speed lives in bench/, not in tests); the structure and the facts that
+do not depend on the machine are: both paths take the same SCP iterations on the same problem, and
+every warm replan of the landing is usable.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+
+
+@pytest.mark.slow
+def test_bench_writes_ours_beside_the_baseline(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench.json"
+    rc = main(
+        ["bench", "--repeat", "2", "--cases", "paper-1", "--no-nmpc", "--no-compile", "--out", str(out)]
+    )
+    assert rc == 0
+    d = json.loads(out.read_text())
+    case = d["cases"]["paper-1"]
+    assert case["scp_iterations"] == case["baseline"]["scp_iterations"] == 4  # the paper's Table I count
+    assert case["scp_iteration_ms"]["n"] == case["baseline"]["scp_iteration_ms"]["n"] == 8
+    assert case["iteration_ratio_p50"] > 0
+    assert case["iterations_by_init"] == {"lc": 4, "straight": 4, "zero": 5}
+    for label, rep in d["replans"].items():
+        assert rep["replans"] > 10, label
+        assert rep["usable"] == rep["replans"], label
+        assert rep["virtual_control_l1_max"] <= 1e-4, label
+    text = capsys.readouterr().out
+    assert "paper-1" in text and "ratio" in text and "warm replans" in text
+
+
+def test_bench_rejects_a_zero_repeat(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--repeat", "0", "--no-nmpc"]) == 2
+    assert "--repeat = 0: must be >= 1" in capsys.readouterr().err
