@@ -451,7 +451,11 @@ class GuidanceCore:
         v = self.vehicle
         if s is not None and v is not None and v.q_enu_flu_wxyz is not None:
             self.hover_est.update(
-                s.thrust_mean_normalized, s.accel_z_mps2, tilt_rad(v.q_enu_flu_wxyz), s.last_dt_s
+                s.thrust_mean_normalized,
+                s.accel_z_mps2,
+                tilt_rad(v.q_enu_flu_wxyz),
+                s.last_dt_s,
+                drag_accel_mps2=-self.params.drag_n_per_mps * vz_mps / self.params.mass_kg,
             )
 
     def on_carrier(self, ev: CarrierState) -> None:

@@ -136,19 +136,29 @@ class HoverThrustEstimator:
         """The thrust map with the current hover estimate."""
         return self._map.with_hover(self.hover_thrust_normalized)
 
-    def update(self, thr_applied: float, accel_z_mps2: float, tilt_rad: float, dt_s: float) -> bool:
-        """Fuse one sample; True when it was used (False: frozen, rejected, gated or not informative)."""
+    def update(
+        self,
+        thr_applied: float,
+        accel_z_mps2: float,
+        tilt_rad: float,
+        dt_s: float,
+        drag_accel_mps2: float = 0.0,
+    ) -> bool:
+        """Fuse one sample; True when it was used (False: frozen, rejected, gated or not informative).
+        ``drag_accel_mps2``: the vertical drag acceleration at the sample's speed (up +, -k v_z / m):
+        the thrust supplied only the rest (left out, a steady descent against drag reads as a low
+        hover thrust: 0.42 for SIH's true 0.50 at 1.8 m/s down, measured on the px4-sih mock)."""
         c = self.config
         if self.frozen:
             self.rejected += 1
             return False
         self.variance += (c.process_std_per_s**2) * max(dt_s, 0.0)
-        vals = (thr_applied, accel_z_mps2, tilt_rad, dt_s)
+        vals = (thr_applied, accel_z_mps2, tilt_rad, dt_s, drag_accel_mps2)
         finite = all(math.isfinite(v) for v in vals)
         if not finite or tilt_rad > c.max_tilt_rad or thr_applied <= 0.02:
             self.rejected += 1
             return False
-        specific_force = accel_z_mps2 + self._g
+        specific_force = accel_z_mps2 + self._g - drag_accel_mps2
         if specific_force < c.min_specific_force_mps2:
             self.rejected += 1
             return False

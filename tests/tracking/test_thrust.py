@@ -78,6 +78,26 @@ def test_estimator_converges_to_true_hover_from_noisy_acceleration(k: float) -> 
     assert est.updates > 1000
 
 
+def test_estimator_on_a_dragged_vehicle_is_right_only_when_told_the_drag() -> None:
+    """A 1 kg vehicle with 1 N/(m/s) drag (PX4 SIH) and true hover thrust 0.5, descending and
+    climbing at up to 1.8 m/s: told the drag, the estimate stays at 0.5; left out, steady descents
+    read as a low hover thrust (the 0.42 the px4-sih mock showed)."""
+    rng = np.random.default_rng(4)
+    truth = ThrustMap(0.5, 9.81)
+    told, blind = HoverThrustEstimator(ThrustMap(0.5, 9.81)), HoverThrustEstimator(ThrustMap(0.5, 9.81))
+    g, mass, k = 9.81, 1.0, 1.0
+    for i in range(1500):
+        vz = -1.8 if i < 1000 else 1.0 * math.sin(i / 50.0)  # a long descent, then some of both
+        thr = float(rng.uniform(0.35, 0.6))
+        drag = -k * vz / mass
+        az = truth.newtons_from_normalized(thr) / mass - g + drag
+        told.update(thr, az, 0.0, 0.02, drag_accel_mps2=drag)
+        blind.update(thr, az, 0.0, 0.02)
+        if i == 999:
+            assert blind.hover_thrust_normalized < 0.45  # biased low by the descent's drag
+    assert told.hover_thrust_normalized == pytest.approx(0.5, abs=0.005)
+
+
 def test_estimator_ignores_garbage_and_stays_bounded() -> None:
     est = HoverThrustEstimator(ThrustMap(0.5, W))
     for az in (float("nan"), float("inf"), -9.81, -30.0):
