@@ -454,6 +454,7 @@ def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = 
 
 LANDING_SPEED_MPS = 1.5  # default bound on the plans' speed relative to the carrier in the cone
 PLAN_TILT_MARGIN_DEG = 5.0  # plans tilt at most this much less than a setpoint may (deg)
+PLAN_FLOOR_HORIZON_S = 30.0  # the approach's floor is at most the lowest pad over this much motion
 
 
 def planning_scenario(
@@ -461,11 +462,18 @@ def planning_scenario(
     margin_n: float,
     landing_speed_mps: float | None = LANDING_SPEED_MPS,
     max_tilt_deg: float = MAX_TILT_DEG,
+    *,
+    plan_floor_m: float | None = None,
 ) -> Any:
     """The scenario the planner sees: rotor thrust bounds tightened by ``margin_n`` per rotor, the
     speed relative to the carrier on the cone nodes bounded by ``landing_speed_mps`` (unless the
-    scenario sets its own ``limits.max_landing_speed_mps``), and the tilt (3-DoF thrust and 6-DoF
-    attitude) bounded by ``max_tilt_deg - PLAN_TILT_MARGIN_DEG`` (or the scenario's own, if lower).
+    scenario sets its own ``limits.max_landing_speed_mps``), the tilt (3-DoF thrust and 6-DoF
+    attitude) bounded by ``max_tilt_deg - PLAN_TILT_MARGIN_DEG`` (or the scenario's own, if lower),
+    and, given ``plan_floor_m`` (the service's ``mission.min_plan_height_m``), the approach kept at
+    or above that floor, lowered to the scenario's lowest pad where that is lower (the acceptance
+    lets a plan dip 5 cm below its own pad; the scenario's own ``limits.min_height_m`` wins).
+    Without the floor, plans around a carrier standing on the ground went 0.65 m below it and were
+    refused by the acceptance one after another.
 
     Why: PX4's mixer with airmode off cannot raise the thrust to make room for attitude torques, so
     a plan that sits on ``T_min`` (the paper's objective drives rotors there) leaves the vehicle
@@ -484,9 +492,15 @@ def planning_scenario(
         rotor_thrust_min_n=p.rotor_thrust_min_n + margin_n,
         rotor_thrust_max_n=p.rotor_thrust_max_n - margin_n,
     )
+    floor = scenario.min_height_m
+    if floor is None and plan_floor_m is not None:
+        horizon = np.arange(0.0, PLAN_FLOOR_HORIZON_S, 0.5)
+        lowest_pad = min(float(scenario.pad_position_m(float(t))[2]) for t in horizon)
+        floor = min(plan_floor_m, lowest_pad)
     return dataclasses.replace(
         scenario,
         params=params,
+        min_height_m=floor,
         lc_thrust_min_n=max(scenario.lc_thrust_min_n, 4.0 * params.rotor_thrust_min_n),
         lc_thrust_max_n=min(scenario.lc_thrust_max_n, 4.0 * params.rotor_thrust_max_n),
         max_landing_speed_mps=scenario.max_landing_speed_mps

@@ -157,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
                     print("carrier present: building the planner", flush=True)
                     from companion.replanner import flight_planner
 
-                    planner = flight_planner(sc, cfg.limits)
+                    planner = flight_planner(sc, cfg.limits, cfg.mission.min_plan_height_m)
                     planner.warm_up()
                 assert v.pos_enu_m is not None and v.vel_enu_mps is not None
                 assert v.q_enu_flu_wxyz is not None and v.rates_flu_radps is not None

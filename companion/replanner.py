@@ -147,18 +147,25 @@ def make_planner(cfg: ServiceConfig) -> Any:
     """The service's :class:`planning.planner.Planner` (worker and in-process drivers alike): its
     scenario flown by its airframe (:func:`companion.config.flight_scenario`), bounded by its limits
     (:func:`flight_planner`)."""
-    return flight_planner(flight_scenario(cfg), cfg.limits)
+    return flight_planner(flight_scenario(cfg), cfg.limits, cfg.mission.min_plan_height_m)
 
 
-def flight_planner(scenario: Any, limits: LimitsConfig) -> Any:
+def flight_planner(scenario: Any, limits: LimitsConfig, plan_floor_m: float | None = None) -> Any:
     """A :class:`planning.planner.Planner` for ``scenario`` as
     :func:`companion.closed_loop.planning_scenario` bounds it for flight (rotor margin, speed in the
-    cone, tilt below the setpoint limit); node 2's body rates within the tracker's limit."""
+    cone, tilt below the setpoint limit, the approach above ``plan_floor_m``); node 2's body rates
+    within the tracker's limit."""
     from companion.closed_loop import planning_scenario
     from planning.planner import Planner
 
     return Planner(
-        planning_scenario(scenario, limits.planning_margin_n, limits.landing_speed_mps, limits.max_tilt_deg),
+        planning_scenario(
+            scenario,
+            limits.planning_margin_n,
+            limits.landing_speed_mps,
+            limits.max_tilt_deg,
+            plan_floor_m=plan_floor_m,
+        ),
         start_rate_max_radps=limits.max_rate_radps,
     )
 

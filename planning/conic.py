@@ -253,6 +253,12 @@ class DirectScpProblem(ScpIterations):
         ):
             rows.add(r + q, col, sgn)
             b_static[r + q] = bound
+        # the approach's floor: -z_i <= -min_height on nodes 3..l
+        if not descent and sc.min_height_m is not None and l > 2:
+            r = rows.new(l - 2)
+            for rr, i in enumerate(range(2, l)):
+                rows.add(r + rr, lay.x(i, 2), -1.0)
+                b_static[r + rr] = -sc.min_height_m
         # NFZ half-spaces with buffers: -a'p_i + c T1 - slack <= -b ; slack >= 0
         self._r_nfz = rows.new(2 * nz * (l - 1))
         nfz_slots = np.zeros((max(nz, 1), l - 1, 4), dtype=np.int64)

@@ -107,6 +107,8 @@ class LosslessProblem:
             # (51g) entry ball at node l, centred h_s above the pad at t_l
             cp.norm(p[l - 1] - (self.apex[0] + np.array([0.0, 0.0, hs]))) <= hs * math.cos(gam),
         ]
+        if scenario.min_height_m is not None and l > 2:  # the approach's floor, nodes 3..l
+            cons.append(p[2:l, 2] >= scenario.min_height_m)
         # (51h) landing cone on nodes l..N (the last node is the apex itself: skip it)
         d = p[l - 1 : n - 1] - self.apex[: n - l]
         cons.append(cp.norm(d[:, 0:2], axis=1) <= (1.0 / math.tan(gam)) * d[:, 2])
@@ -341,6 +343,11 @@ class DirectLosslessProblem(LosslessProblem):
             b[r + i] = -scenario.lc_thrust_min_n
             rows.add(r + n + i, sg(i), 1.0)
             b[r + n + i] = scenario.lc_thrust_max_n
+        if scenario.min_height_m is not None and l > 2:  # the approach's floor, nodes 3..l
+            r = rows.new(l - 2)
+            for q, i in enumerate(range(2, l)):
+                rows.add(r + q, p(i, 2), -1.0)
+                b[r + q] = -scenario.min_height_m
         cones.append(clarabel.NonnegativeConeT(rows.m - r0))
 
         def soc(dim: int) -> int:

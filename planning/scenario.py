@@ -86,6 +86,11 @@ class Scenario:
     # None = the paper's Problem 2 (no attitude bound: only the 3-DoF thrust tilt is bounded). A
     # flying companion sets it below its setpoint limit, or its acceptance refuses the plan.
     max_attitude_tilt_deg: float | None = None
+    # floor of the approach, m (z-up, the planning frame): the phase-1 nodes from node 3 on stay at
+    # or above it (the landing cone keeps phase 2 above the pad). None = the paper's problem, which
+    # knows no ground: around an NFZ on a carrier standing on the ground its plans dived 0.65 m
+    # below it. A flying companion sets it at its plan floor (at most the pad's height).
+    min_height_m: float | None = None
     scp: ScpSettings = field(default_factory=ScpSettings)
     description: str = ""
 
@@ -370,12 +375,15 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
     vmax = 15.0
     vland: float | None = None
     att_tilt: float | None = None
+    floor: float | None = None
     if lim is not None:
         vmax = lim.number("max_speed_mps", vmax, lo=0, lo_open=True, hi=100)
         if lim.has("max_landing_speed_mps"):
             vland = lim.number("max_landing_speed_mps", lo=0, lo_open=True, hi=100)
         if lim.has("max_attitude_tilt_deg"):
             att_tilt = lim.number("max_attitude_tilt_deg", lo=0, lo_open=True, hi=90, hi_open=True)
+        if lim.has("min_height_m"):
+            floor = lim.number("min_height_m", lo=-1e4, hi=1e4)
         lim.finish()
 
     sc = root.sub("scp", required=False)
@@ -421,6 +429,7 @@ def scenario_from_dict(data: dict[str, Any], name: str = "scenario") -> Scenario
         max_speed_mps=vmax,
         max_landing_speed_mps=vland,
         max_attitude_tilt_deg=att_tilt,
+        min_height_m=floor,
         scp=scp,
         description=description,
     )

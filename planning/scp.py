@@ -468,6 +468,8 @@ class ScpProblem(ScpIterations):
         ]
         if not descent:
             cons.append(cp.norm(X[l - 1, 0:3] - (self.pe0 + self.ve * T1)) <= hs * math.cos(gam))
+            if sc.min_height_m is not None and l > 2:  # the approach's floor, nodes 3..l
+                cons.append(X[2:l, 2] >= sc.min_height_m)
         if sc.max_attitude_tilt_deg is not None:  # tilt = 2 asin ||(q_x, q_y)||, from node 2 on
             half = math.sin(math.radians(sc.max_attitude_tilt_deg) / 2.0)
             cons.append(cp.norm(X[1:, 7:9], axis=1) <= half)

@@ -140,5 +140,5 @@ def test_the_setpoint_tilt_limit_bounds_both_the_plans_and_their_acceptance() ->
     cfg = config_from_dict({"scenario": "paper-4", "limits": {"max_tilt_deg": 20.0}})
     core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
     assert core.policy.max_tilt_deg == 20.0
-    planner = flight_planner(flight_scenario(cfg), cfg.limits)
+    planner = flight_planner(flight_scenario(cfg), cfg.limits, cfg.mission.min_plan_height_m)
     assert planner.scenario.max_attitude_tilt_deg == pytest.approx(20.0 - PLAN_TILT_MARGIN_DEG)
