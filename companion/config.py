@@ -77,6 +77,11 @@ class LimitsConfig:
     max_rate_radps: float = 3.0
     planning_margin_n: float = 0.3
     landing_speed_mps: float = 1.5  # plans' speed relative to the carrier inside the landing cone
+    # every setpoint must be safe to be the last one (companion.safety.HoldEnvelope): PX4 holds it
+    # this long when the stream stops (>= COM_OF_LOSS_T + the link's latency; 0 = off), and held
+    # from the current state the vehicle meets the surface below no faster than hold_impact_mps
+    hold_s: float = 1.2
+    hold_impact_mps: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("limits", "max_rate_radps"): (lambda v: 0.1 <= v <= 10.0, "must be in [0.1, 10]"),
     ("limits", "planning_margin_n"): (lambda v: 0.0 <= v <= 2.0, "must be in [0, 2]"),
     ("limits", "landing_speed_mps"): (lambda v: 0.2 <= v <= 10.0, "must be in [0.2, 10]"),
+    ("limits", "hold_s"): (lambda v: v == 0.0 or 0.2 <= v <= 5.0, "must be 0 (off) or in [0.2, 5]"),
+    ("limits", "hold_impact_mps"): (lambda v: 0.2 <= v <= 3.0, "must be in [0.2, 3]"),
     ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
     ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
     ("mission", "terminal_violation_max"): (lambda v: v >= 0.0, "must be >= 0"),

@@ -56,12 +56,14 @@ from companion.relative import RelativeStateConfig, pad_uncertainty
 from companion.replanner import PlanReply, PlanRequest
 from companion.safety import (
     Fault,
+    HoldEnvelope,
     ReplanWatch,
     SafetyLimits,
     carrier_deviation_m,
     carrier_stale,
     check_touchdown,
     gate_setpoint,
+    hold_safe_thrust_n,
     inside_cone,
     vehicle_stale,
     yaw_of,
@@ -71,7 +73,7 @@ from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, T
 from mav_link.px4 import Px4MainMode
 from mav_link.states import CarrierState, LandedState, StatusText, VehicleState
 from planning.geometry import quat_to_rotmat
-from planning.model import FloatArray, QuadrotorParams, tilt_rad
+from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad
 from planning.trajectory import Plan, hover_plan
 
 # ---- named constants (why each value: see the comment)
@@ -85,6 +87,9 @@ GO_AROUND_MIN_CLIMB_M = 0.3  # a go-around never ends lower than this above the 
 TERMINAL_REAIM_PERIOD_S = 0.25  # terminal descent re-aimed at the newest carrier prediction
 TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
 TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
+HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
+HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
+HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below this (it stands on the ground)
 POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto the pad at this
 # SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
 # attitude is given), so the attitude setpoint must lead the state: at 0 it is the state's own
@@ -382,6 +387,8 @@ class GuidanceCore:
             touchdown_max_offset_m=cfg.mission.touchdown_max_offset_m,
             touchdown_max_rel_speed_mps=cfg.mission.touchdown_max_rel_speed_mps,
         )
+        self.hold_env = HoldEnvelope(hold_s=cfg.limits.hold_s, impact_mps=cfg.limits.hold_impact_mps)
+        self._rel_now: tuple[FloatArray | None, FloatArray | None] = (None, None)
         m = cfg.mission
         self.mission = Mission(
             MissionSettings(
@@ -787,6 +794,7 @@ class GuidanceCore:
         if st in LANDING:
             self.landing_started_s = self.landing_started_s or now
         self._check_waits(now)
+        self._rel_now = (rel_p, rel_v)
         sp = self._stream(now, x, vehicle_fresh, in_air)
         self.last_setpoint = sp
         self._trace(now, x, pred, st, sp)
@@ -851,6 +859,7 @@ class GuidanceCore:
             yaw_of(x[6:10]),
             touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
             rotor_margin_n=cfg.limits.planning_margin_n,
+            hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
@@ -1166,6 +1175,12 @@ class GuidanceCore:
                 ref = self.tracker.reference_at(t_meas)[0:3]
                 self.rec.sq_track_err.append(float(np.sum((x[0:3] - ref) ** 2)))
         lo, hi = 4.0 * self.params.rotor_thrust_min_n, 4.0 * self.params.rotor_thrust_max_n
+        if stream != Stream.IDLE and in_air:
+            held = self._hold_floor(x, q, thrust_n, hi, yaw_of(q))
+            if held is not None:
+                self.rec.hold_floor_ticks += 1
+                q, thrust_n = held
+                thr = thr_map.normalized_from_newtons(thrust_n)
         self.rec.thrust_violation_n = max(self.rec.thrust_violation_n, thrust_n - hi, lo - thrust_n)
         g = gate_setpoint(q, thr, self.limits, yaw_rad=yaw, hover_thrust_norm=thr_map.hover_thrust_normalized)
         if g.replaced:
@@ -1175,6 +1190,50 @@ class GuidanceCore:
         self._last_thr = g.thrust_norm
         self._last_thrust_n = thr_map.newtons_from_normalized(g.thrust_norm)
         return Setpoint(now, g.q_enu_flu_wxyz, g.thrust_norm, g.replaced)
+
+    def _hold_floor(
+        self, x: FloatArray, q: FloatArray, thrust_n: float, thrust_max_n: float, yaw: float
+    ) -> tuple[FloatArray, float] | None:
+        """The tracker's setpoint with its vertical thrust raised where PX4 holding it (the stream
+        stopping now) would bring the vehicle onto the surface below faster than the hold envelope
+        allows (:func:`companion.safety.hold_safe_thrust_n` on the vertical component); the
+        horizontal component is kept (so the attitude levels a little instead of the vehicle
+        accelerating sideways harder), the collective capped at ``thrust_max_n``. None when the
+        setpoint is safe as it is. The surface: the pad when the vehicle is over it within
+        ``HOLD_PAD_REACH_M`` (and not more than ``HOLD_PAD_BELOW_M`` under its plane: resting on it,
+        with the pad's estimate a little high), else the ground (local z 0, or a pad standing lower:
+        a pad that low stands on the ground and is the better measure of it)."""
+        rel_p, rel_v = self._rel_now
+        height, vz = float(x[2]), float(x[5])
+        if rel_p is not None and rel_v is not None:
+            pad_z = float(x[2] - rel_p[2])
+            if rel_p[2] > -HOLD_PAD_BELOW_M and math.hypot(rel_p[0], rel_p[1]) <= HOLD_PAD_REACH_M:
+                height, vz = float(rel_p[2]), float(rel_v[2])
+            elif pad_z < HOLD_GROUND_PAD_M:
+                height = float(x[2]) - min(pad_z, 0.0)
+        f_vec = quat_to_rotmat(np.asarray(q, dtype=float))[:, 2] * thrust_n
+        if not np.all(np.isfinite(f_vec)) or f_vec[2] <= 0.0:
+            return None
+        fv = hold_safe_thrust_n(
+            height,
+            vz,
+            float(f_vec[2]),
+            1.0,
+            self.params.mass_kg,
+            self.params.gravity_mps2,
+            thrust_max_n,
+            self.hold_env,
+            drag_accel_mps2=-self.params.drag_n_per_mps * float(x[5]) / self.params.mass_kg,
+        )
+        if fv <= f_vec[2]:
+            return None
+        fh = f_vec[0:2]
+        room = math.sqrt(max(thrust_max_n**2 - fv**2, 0.0))
+        nh = float(np.linalg.norm(fh))
+        if nh > room:
+            fh = fh * (room / nh)
+        f_new = np.array([fh[0], fh[1], fv])
+        return quat_from_z_axis(f_new, yaw), float(np.linalg.norm(f_new))
 
     def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray, plan: Plan) -> Any:
         """The closed-form tracker's setpoint on ``plan``'s reference at ``t_ctrl`` (position,

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.safety import HoldEnvelope, hold_impact_speed_mps
 from planning.model import NU, NX, FloatArray, QuadrotorParams
 from planning.trajectory import Plan
 from tracking.reference import quintic_coeffs
@@ -65,6 +66,7 @@ def terminal_descent_plan(
     duration_s: float | None = None,
     rel_a0: FloatArray | None = None,
     rotor_margin_n: float = 0.0,
+    hold: HoldEnvelope | None = None,
 ) -> tuple[Plan, float]:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
@@ -78,12 +80,18 @@ def terminal_descent_plan(
     0.6-0.7 m/s, measured on paper-2); ``duration_s`` fixes it (a refresh toward the same touchdown
     time with a newer carrier prediction). Returns the plan and how far the best duration still
     breaks those limits (0 when it keeps them: 10 x undershoot in m + excess acceleration and
-    thrust per mass in m/s^2): coming in too fast, no quintic can be flown."""
+    thrust per mass in m/s^2): coming in too fast, no quintic can be flown.
+
+    ``hold``: among the durations that keep those limits, the shortest whose every point is safe
+    to be the last setpoint PX4 holds (:class:`companion.safety.HoldEnvelope`: its relative height,
+    sink and acceleration held), else the one least over the envelope's impact speed. A quick
+    quintic accelerates down at minimum thrust, then brakes: held there, it drops onto the pad (on
+    paper-4 the hold floor then had to fight it, and it touched down at 0.68 m/s)."""
     from planning.model import quat_from_z_axis
 
     n = DESCENT_NODES
     g = params.gravity_mps2
-    best: tuple[float, float, Any] | None = None  # (violation, T, profile)
+    best: tuple[float, float, float, Any] | None = None  # (violation, hold excess, T, profile)
     h0 = max(float(rel_p0[2]), 0.05)
     vz0 = float(rel_v0[2])
     t_min = max(DESCENT_MIN_DURATION_S, float(rel_p0[2]) / mean_descent_mps)
@@ -117,13 +125,23 @@ def terminal_descent_plan(
         thrust_per_mass = np.linalg.norm(f_abs, axis=1)  # collective thrust / mass (m/s^2)
         over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
         viol = UNDERSHOOT_WEIGHT * undershoot + over_acc + over_thrust
-        if best is None or viol < best[0] - 1e-9:
-            best = (viol, float(T), (t, prof))
-        if viol == 0.0:
-            break  # the shortest that keeps the feet above the pad within the acceleration bound
+        over_hold = 0.0
+        if hold is not None and viol == 0.0:
+            hz, hv, ha = prof[0, :-1, 2], prof[1, :-1, 2], prof[2, :-1, 2]
+            worst = max(
+                hold_impact_speed_mps(float(a), float(b), float(c), hold)
+                for a, b, c in zip(hz, hv, ha, strict=True)
+            )
+            over_hold = max(0.0, worst - hold.impact_mps)
+        if best is None or viol < best[0] - 1e-9 or (viol <= best[0] + 1e-9 and over_hold < best[1] - 1e-9):
+            best = (viol, over_hold, float(T), (t, prof))
+        if viol == 0.0 and over_hold == 0.0:
+            break  # the shortest that keeps the feet above the pad within the bounds (and the hold)
+        if viol == 0.0 and hold is None:
+            break
     assert best is not None
-    T = best[1]
-    t, prof = best[2]
+    T = best[2]
+    t, prof = best[3]
     rel, rel_v, rel_a = prof[0], prof[1], prof[2]
     x = np.zeros((n, NX))
     u = np.zeros((n, NU))

@@ -116,7 +116,8 @@ class Expectations:
     hover_thrust_normalized: PX4 normalized collective thrust that holds hover (0..1);
     motor_curve_k: PX4 THR_MDL_FAC-like curve of the thrust map; max_tilt_deg: setpoint tilt limit;
     replan_period_s: 1 / the configured replan rate; first_plan_s: after engagement, no usable plan
-    within this -> ABORT; planner_start_s: the planner worker must be built and warm within this.
+    within this -> ABORT; planner_start_s: the planner worker must be built and warm within this;
+    hold_s: how long the service's setpoints are made safe to be held (``limits.hold_s``, 0 = off).
     """
 
     vehicle_system_id: int = 1
@@ -133,6 +134,7 @@ class Expectations:
     setpoint_rate_hz: float = 50.0
     signing: bool = False
     scenario: str = "paper-4"
+    hold_s: float = 1.2
 
 
 def expectations_from_config(cfg: Any, vehicle: QuadrotorParams) -> Expectations:
@@ -148,6 +150,7 @@ def expectations_from_config(cfg: Any, vehicle: QuadrotorParams) -> Expectations
         replan_period_s=1.0 / float(cfg.rates.replan_hz),
         first_plan_s=float(cfg.timeouts.first_plan_s),
         planner_start_s=float(cfg.timeouts.planner_start_s),
+        hold_s=float(cfg.limits.hold_s),
         vehicle_timeout_s=float(cfg.timeouts.vehicle_s),
         carrier_timeout_s=float(cfg.timeouts.carrier_s),
         setpoint_rate_hz=float(cfg.rates.control_hz),
@@ -676,6 +679,7 @@ def decode_param_value(wire_value: float, param_type: int) -> float:
 
 
 # PX4 parameters read by the check; required ones FAIL when missing.
+HOLD_LATENCY_MARGIN_S = 0.2  # COM_OF_LOSS_T at most limits.hold_s less this (link latency, PX4 loop)
 REQUIRED_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER", "MAV_SYS_ID")
 OPTIONAL_PARAMS = (
     "MAV_0_CONFIG",
@@ -761,24 +765,32 @@ def check_params(params: Mapping[str, float], exp: Expectations) -> list[CheckRo
     if v is None:
         rows.append(_missing("COM_OF_LOSS_T", True))
     else:
-        if 0.2 <= v <= 1.0:
+        # the service makes every setpoint safe to be held limits.hold_s (HoldEnvelope): PX4 must
+        # not hold one longer than that, less the link's latency
+        hi = min(1.0, exp.hold_s - HOLD_LATENCY_MARGIN_S) if exp.hold_s > 0.0 else 1.0
+        if 0.2 <= v <= hi:
             st = Status.OK
-        elif 1.0 < v <= 2.0:
+        elif hi < v <= 2.0:
             st = Status.WARN
         else:
             st = Status.FAIL
+        held = (
+            f"; the service's setpoints are safe to hold {exp.hold_s:g} s (limits.hold_s)"
+            if exp.hold_s > 0.0
+            else "; limits.hold_s = 0: the service does not make its setpoints safe to hold"
+        )
         rows.append(
             CheckRow(
                 g,
                 "COM_OF_LOSS_T (offboard loss timeout)",
                 st,
                 f"{v:.2f} s",
-                "0.2 .. 1.0 s",
+                f"0.2 .. {hi:.2f} s",
                 ""
                 if st is Status.OK
-                else "param set COM_OF_LOSS_T 1.0 (longer: PX4 keeps flying the "
+                else f"param set COM_OF_LOSS_T {max(0.2, hi):.1f} (longer: PX4 keeps flying the "
                 "last attitude setpoint after the service stops; shorter than 0.2 s: one late packet "
-                "triggers the failsafe)",
+                f"triggers the failsafe){held}",
             )
         )
 

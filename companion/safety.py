@@ -116,6 +116,82 @@ def gate_setpoint(
     return GatedSetpoint(q, thr, True, why)
 
 
+# -------------------------------------------------------------------------- hold envelope
+@dataclass(frozen=True)
+class HoldEnvelope:
+    """Every setpoint that leaves must be safe to be the last one.
+
+    When the stream stops (the service killed, starved or cut off) PX4 keeps flying the last
+    attitude + thrust setpoint for COM_OF_LOSS_T, then its own failsafe takes over (measured on
+    genuine PX4: held 1.1 s; a low-thrust descent setpoint held that long met the ground at
+    2.6-3.3 m/s). ``hold_s``: how long a setpoint may be held (COM_OF_LOSS_T plus the link's
+    latency; 0 turns the envelope off); ``brake_mps2``: how hard PX4's failsafe is assumed to brake
+    a descent after that (its climb-first RTL or HOLD, conservatively below MPC_ACC_UP_MAX);
+    ``impact_mps``: the fastest the vehicle may meet the surface below it."""
+
+    hold_s: float = 1.2
+    brake_mps2: float = 2.0
+    impact_mps: float = 1.0
+
+
+def hold_impact_speed_mps(height_m: float, vz_mps: float, accel_mps2: float, env: HoldEnvelope) -> float:
+    """Speed (m/s) at which the vehicle meets the surface ``height_m`` below it when the vertical
+    acceleration ``accel_mps2`` (up +, net of gravity) is held ``env.hold_s`` from the vertical
+    speed ``vz_mps`` (up +, relative to the surface), then a descent is braked at
+    ``env.brake_mps2``; 0 when it never meets it. Drag is left out (it only slows a descent)."""
+    h, v, a, t = float(height_m), float(vz_mps), float(accel_mps2), env.hold_s
+    if h <= 0.0:
+        return max(-v, 0.0)
+    h_t = h + v * t + 0.5 * a * t * t
+    lowest_inside = a > 0.0 and 0.0 < -v / a < t and h - v * v / (2.0 * a) <= 0.0
+    if h_t <= 0.0 or lowest_inside:  # meets it during the hold: speed from energy at height 0
+        return math.sqrt(max(v * v - 2.0 * a * h, 0.0))
+    v_t = v + a * t
+    if v_t >= 0.0:
+        return 0.0
+    return math.sqrt(max(v_t * v_t - 2.0 * env.brake_mps2 * h_t, 0.0))
+
+
+def hold_safe_thrust_n(
+    height_m: float,
+    vz_mps: float,
+    thrust_n: float,
+    cos_tilt: float,
+    mass_kg: float,
+    gravity_mps2: float,
+    thrust_max_n: float,
+    env: HoldEnvelope,
+    drag_accel_mps2: float = 0.0,
+) -> float:
+    """The least collective thrust (N) >= ``thrust_n`` whose hold at this attitude (``cos_tilt`` of
+    the body z axis from vertical) keeps :func:`hold_impact_speed_mps` within ``env.impact_mps``.
+    ``drag_accel_mps2``: the vertical drag acceleration at the current speed (up +), held constant
+    (a descent that speeds up meets more drag than that: conservative);
+    ``thrust_max_n`` when even that does not (the most the envelope can do). ``thrust_n`` itself
+    whenever it is already safe, the envelope is off or the inputs are not finite: this is a floor
+    on the tracker's thrust, never a replacement of its attitude. About 30 closed-form evaluations."""
+    vals = (height_m, vz_mps, thrust_n, cos_tilt, thrust_max_n, drag_accel_mps2)
+    if env.hold_s <= 0.0 or not all(math.isfinite(v) for v in vals) or cos_tilt <= 0.0:
+        return thrust_n
+
+    def impact(f: float) -> float:
+        a = f * cos_tilt / mass_kg - gravity_mps2 + drag_accel_mps2
+        return hold_impact_speed_mps(height_m, vz_mps, a, env)
+
+    if thrust_n >= thrust_max_n or impact(thrust_n) <= env.impact_mps:
+        return thrust_n
+    if impact(thrust_max_n) > env.impact_mps:
+        return thrust_max_n
+    lo, hi = thrust_n, thrust_max_n  # impact(lo) too fast, impact(hi) within: monotone in thrust
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if impact(mid) <= env.impact_mps:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 # -------------------------------------------------------------------------- watchdogs
 def vehicle_stale(age_s: float, limits: SafetyLimits) -> bool:
     """Vehicle telemetry older than the limit (inf/nan count as stale)."""

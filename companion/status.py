@@ -113,6 +113,7 @@ class FlightRecord:
     setpoints_sent: int = 0
     setpoints_replaced: int = 0
     closed_form_ticks: int = 0  # ticks flown by the closed-form tracker (the NMPC failed or was off)
+    hold_floor_ticks: int = 0  # ticks whose thrust the hold envelope raised (companion.safety.HoldEnvelope)
     stream_time_s: float = 0.0
     replans_ok: int = 0
     replans_failed: int = 0
@@ -185,6 +186,7 @@ def report_dict(
         "setpoints_sent": rec.setpoints_sent,
         "setpoints_replaced_by_gate": rec.setpoints_replaced,
         "closed_form_ticks": rec.closed_form_ticks,
+        "hold_floor_ticks": rec.hold_floor_ticks,
         "duration_s": duration_s,
         "mission": [
             {"t_s": round(t - t0, 3), "from": tr.old.value, "to": tr.new.value, "why": tr.why}

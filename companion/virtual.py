@@ -69,12 +69,15 @@ class Faults:
     heartbeat, duration) during which that system's telemetry is dropped; ``swerve``: (amplitude m,
     duration s) of a smooth eastward excursion of the carrier's reported position from the moment
     the lander is near above it; ``pilot_switch_s``: a ground station sends DO_SET_MODE Hold this
-    long after OFFBOARD."""
+    long after OFFBOARD; ``kill_s``: the companion dies this long after OFFBOARD (SIGKILL: nothing
+    more leaves it, PX4 holds the last setpoint and then flies its own failsafe; the flight ends
+    when the mock's vehicle is disarmed or ``max_time_s`` runs out)."""
 
     cut_vehicle: tuple[float, float] | None = None
     cut_carrier: tuple[float, float] | None = None
     swerve: tuple[float, float] | None = None
     pilot_switch_s: float | None = None
+    kill_s: float | None = None
 
 
 @dataclass
@@ -88,6 +91,7 @@ class FaultLog:
     swerved: int = 0
     pilot_switch_s: float | None = None
     last_setpoint_s: float | None = None
+    killed_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -261,6 +265,8 @@ class VirtualFlight:
 
     # ------------------------------------------------------------------ core -> world
     def _send(self, data: bytes, delay_s: float) -> None:
+        if self.flog.killed_s is not None:
+            return  # a dead process sends nothing
         self._order += 1
         heapq.heappush(self._to_world, _Delivery(self.t + delay_s, self._order, data))
 
@@ -375,7 +381,16 @@ class VirtualFlight:
             self.t = self.world.t_s + dt
             self._from_world(self.world.advance(self.t))
             self.t = self.world.t_s
+            fl = self.flog
             self._deliver()
+            ks, t_off = self.faults.kill_s, fl.trigger_offboard_s
+            if fl.killed_s is None and ks is not None and t_off is not None and self.t - t_off >= ks:
+                fl.killed_s = self.t
+            if fl.killed_s is not None:  # the world flies on without the companion
+                if not self._mock_armed():
+                    self.stop_reason = "killed; PX4 disarmed"
+                    break
+                continue
             self._planner_turn()
             self._command_timeouts()
             if self.t >= self._next_hb:
@@ -410,6 +425,9 @@ class VirtualFlight:
             self.stop_reason = "timeout"
         return self.report()
 
+    def _mock_armed(self) -> bool:
+        return bool(self.world.armed)
+
     def _out_of_offboard(self) -> bool:
         v = self.core.vehicle
         return v is not None and v.mode is not None and v.mode.main != PX4_OFFBOARD_MAIN
@@ -435,6 +453,7 @@ class VirtualFlight:
             "crashed": bool(w.crashed),
             "crash_reason": w.crash_reason,
             "touchdown": bool(w.touchdown),
+            "max_ground_impact_mps": float(w.max_ground_impact_mps),
             "tracking_rmse_m": float(math.sqrt(np.mean(self.sq_err_true))) if self.sq_err_true else None,
         }
         d["faults"] = {k: v for k, v in vars(self.flog).items()}

@@ -279,3 +279,43 @@ def test_without_the_airframe_the_dragged_vehicle_is_not_landed_well(fly) -> Non
         r["final_state"] == "landed" and r["touchdown_error_m"] is not None and r["touchdown_error_m"] < 0.1
     )
     assert not good, (r["final_state"], r["touchdown_error_m"])
+
+
+SIH_QUADX = "sitl_tests/px4/sih_quadx.toml"  # the genuine-PX4 suite's geometry: a carrier on the ground
+
+
+def _fly_killed(fly: Callable[..., Flight], kill_s: float, hold_s: float | None = None) -> Flight:
+    config: dict[str, Any] = {"vehicle": {"airframe": "px4-sih-quadx"}}
+    if hold_s is not None:
+        config["limits"] = {"hold_s": hold_s}
+    return fly(
+        SIH_QUADX,
+        faults=Faults(kill_s=kill_s),
+        mock_args=("--profile", "px4-sih", "--estimator", "vision", "--seed", "1"),
+        config=config,
+        max_time_s=30.0,
+    )
+
+
+@pytest.mark.parametrize("kill_s", [1.5, 2.0, 2.5, 3.0])
+def test_service_killed_mid_approach_px4_holds_its_last_setpoint_and_its_failsafe_lands_it(
+    fly: Callable[..., Flight], kill_s: float
+) -> None:
+    """SIGKILL of the companion mid-approach (as the genuine-PX4 kill case): PX4 flies the last
+    setpoint for COM_OF_LOSS_T, then its RTL lands it. Every setpoint was safe to be the last one
+    (the hold envelope), so the vehicle meets the ground or the pad slowly, never in a crash."""
+    f = _fly_killed(fly, kill_s)
+    truth, faults = f.report["truth"], f.report["faults"]
+    assert faults["killed_s"] is not None and f.report["stop_reason"] == "killed; PX4 disarmed", f.report
+    assert not truth["crashed"], truth
+    assert truth["max_ground_impact_mps"] < 1.5, truth
+    assert f.setpoints[-1].t_s <= faults["killed_s"]  # nothing left the dead process
+
+
+def test_without_the_hold_envelope_the_same_kill_hits_the_ground_hard(fly: Callable[..., Flight]) -> None:
+    """The control case: the same kill with the envelope off (limits.hold_s = 0) holds a low-thrust
+    dive setpoint, and the vehicle hits the ground at over 3 m/s (genuine PX4: 2.6-3.3 m/s)."""
+    f = _fly_killed(fly, 2.0, hold_s=0.0)
+    truth = f.report["truth"]
+    assert f.report["hold_floor_ticks"] == 0
+    assert truth["crashed"] and truth["max_ground_impact_mps"] > 3.0, truth

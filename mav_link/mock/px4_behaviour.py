@@ -434,6 +434,7 @@ class MockWorld:
         self.failsafe_from_offboard = False
         self.crashed = False
         self.crash_reason = ""
+        self.max_ground_impact_mps = 0.0  # fastest ground contact so far (truth, m/s)
         self.touchdown = False
         self._landed_since: float | None = None
         self._armed_at = 0.0
@@ -1126,6 +1127,7 @@ class MockWorld:
                     self.touchdown = False
                     self._log("lift-off from the carrier pad")
             return out
+        self.max_ground_impact_mps = max(self.max_ground_impact_mps, v.last_ground_impact_speed_mps)
         if v.on_ground and v.last_ground_impact_speed_mps > self.cfg.ground_crash_speed_mps:
             out += self._crash(f"hit the ground at {v.last_ground_impact_speed_mps:.1f} m/s")
             return out

@@ -59,6 +59,18 @@ def test_offboard_loss_timeout(value: float, status: str) -> None:
         assert "COM_OF_LOSS_T" in r.fix
 
 
+def test_offboard_loss_timeout_longer_than_the_service_makes_its_setpoints_safe_to_hold_warns() -> None:
+    """limits.hold_s = 0.8: PX4 may hold a setpoint at most 0.6 s (the link's 0.2 s apart), so its
+    default 1.0 s is a warning naming both; with the envelope off the plain 0.2..1.0 range holds."""
+    short = dataclasses.replace(EXP, hold_s=0.8)
+    r = row(pf.check_params(with_param("COM_OF_LOSS_T", 1.0), short), "COM_OF_LOSS_T")
+    assert r.status.value == "WARN" and r.expected == "0.2 .. 0.60 s"
+    assert "param set COM_OF_LOSS_T 0.6" in r.fix and "limits.hold_s" in r.fix
+    assert row(pf.check_params(with_param("COM_OF_LOSS_T", 0.5), short), "COM_OF_LOSS_T").status.value == "OK"
+    off = dataclasses.replace(EXP, hold_s=0.0)
+    assert row(pf.check_params(with_param("COM_OF_LOSS_T", 1.0), off), "COM_OF_LOSS_T").status.value == "OK"
+
+
 @pytest.mark.parametrize(
     ("action", "status"),
     [
