@@ -22,6 +22,7 @@ DESCENT_NODES = 41  # nodes of a terminal-descent plan
 DESCENT_MIN_DURATION_S = 0.4  # shortest terminal descent considered
 DESCENT_SEARCH_SPAN_S = 4.0  # durations tried: [t_min, t_min + this] in DESCENT_STEP_S steps
 DESCENT_STEP_S = 0.1
+ALIGN_FRACTION = 0.75  # the horizontal quintic ends this far into the descent: aligned, then down
 UNDERSHOOT_WEIGHT = 10.0  # violation per metre below the pad plane (vs m/s^2 of the others)
 
 
@@ -112,10 +113,14 @@ def terminal_descent_plan(
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
             end_v = -touchdown_speed_mps if i == 2 else 0.0
-            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, float(T), float(acc0[i]))
+            t_axis = float(T) if i == 2 else ALIGN_FRACTION * float(T)
+            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, t_axis, float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
-            prof[0, :, i], prof[1, :, i], prof[2, :, i] = pw @ c, pw @ dc, pw @ ddc
+            pwa = pw if i == 2 else np.vander(np.minimum(t, t_axis), 6, increasing=True)
+            prof[0, :, i], prof[1, :, i], prof[2, :, i] = pwa @ c, pwa @ dc, pwa @ ddc
+            if i != 2:  # aligned over the pad centre: it stays there (at rest relative to the pad)
+                prof[1:, t > t_axis, i] = 0.0
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
         f_abs = np.array([carrier.acceleration_mps2(t0_s + tk) for tk in t]) + prof[2] + g_vec

@@ -51,6 +51,34 @@ def test_terminal_descent_lands_on_the_moving_pad(rel_p: tuple, rel_v: tuple) ->
         np.testing.assert_allclose(a_model, 0.5 * (acc[k - 1] + acc[k]), atol=0.15)
 
 
+def test_terminal_descent_aligns_over_the_pad_then_descends_and_keeps_the_hold_envelope() -> None:
+    """Horizontally the quintic ends ALIGN_FRACTION into the descent (then at rest over the pad
+    centre, relative to it); vertically it goes on to touchdown. With a hold envelope, every point
+    of the chosen descent is safe to be held (and it is no shorter than without one)."""
+    from companion.manoeuvres import ALIGN_FRACTION
+    from companion.safety import HoldEnvelope, hold_impact_speed_mps
+
+    t0 = 2.0
+    rel_p, rel_v = np.array([0.4, -0.2, 1.0]), np.array([-0.5, 0.3, 0.5])  # climbing in, off centre
+    free, _ = terminal_descent_plan(P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3)
+    env = HoldEnvelope(hold_s=1.2, impact_mps=1.0)
+    pl, violation = terminal_descent_plan(P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3, hold=env)
+    assert violation == 0.0 and pl.t_f_s > free.t_f_s
+    t_abs = t0 + pl.t_s
+    pad = np.array([CIRCLE.position_m(t) for t in t_abs])
+    pad_v = np.array([CIRCLE.velocity_mps(t) for t in t_abs])
+    rel, rel_vel = pl.state[:, 0:3] - pad, pl.state[:, 3:6] - pad_v
+    late = pl.t_s >= ALIGN_FRACTION * pl.t_f_s
+    np.testing.assert_allclose(rel[late, 0:2], 0.0, atol=1e-9)
+    np.testing.assert_allclose(rel_vel[late, 0:2], 0.0, atol=1e-9)
+    assert np.all(np.diff(rel[late, 2]) < 0)  # still going down after the alignment
+    # every point held: relative height, sink and acceleration (finite differences of the plan)
+    acc = np.gradient(rel_vel[:, 2], pl.t_s)
+    held = zip(rel[:-1, 2], rel_vel[:-1, 2], acc[:-1], strict=True)
+    worst = max(hold_impact_speed_mps(float(h), float(v), float(a), env) for h, v, a in held)
+    assert worst <= env.impact_mps + 0.05
+
+
 def test_go_around_climbs_rest_to_rest() -> None:
     x0 = P.hover_state([0.0, 0.0, 1.0])
     x0[3:6] = [0.5, 0.0, -1.0]  # descending when the go-around starts
