@@ -45,6 +45,9 @@ class VehicleConfig:
     # the state is predicted over its age plus this before the NMPC plans from it: the time from
     # a setpoint's send to PX4 acting on it beyond the telemetry's age (0 measured best on the mock)
     command_latency_s: float = 0.0
+    # ... and over the setpoint round trip measured in flight from PX4's ATTITUDE_TARGET echo
+    # (companion.link_latency): the link's latency both ways, which the receive times do not show
+    measure_round_trip: bool = True
     # the vehicle the service models (planner, NMPC, filter): a shipped airframe name or a TOML
     # path (planning.scenario.load_airframe); "" = the scenario's own [vehicle]
     airframe: str = ""

@@ -34,6 +34,7 @@ import numpy as np
 
 from companion.config import MAX_TILT_DEG, ServiceConfig, flight_scenario
 from companion.ladder import DegradationLadder, LadderConfig, Rung, TickHealth
+from companion.link_latency import RoundTripEstimator
 from companion.manoeuvres import quintic_plan, terminal_descent_plan
 from companion.mission import (
     LANDING,
@@ -71,7 +72,7 @@ from companion.safety import (
 from companion.status import FlightRecord
 from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, TouchdownDetector
 from mav_link.px4 import Px4MainMode
-from mav_link.states import CarrierState, LandedState, StatusText, VehicleState
+from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText, VehicleState
 from planning.geometry import quat_to_rotmat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad
 from planning.trajectory import Plan, hover_plan
@@ -87,6 +88,7 @@ GO_AROUND_MIN_CLIMB_M = 0.3  # a go-around never ends lower than this above the 
 TERMINAL_REAIM_PERIOD_S = 0.25  # terminal descent re-aimed at the newest carrier prediction
 TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
 TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
+MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
 HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below this (it stands on the ground)
@@ -388,6 +390,7 @@ class GuidanceCore:
             touchdown_max_rel_speed_mps=cfg.mission.touchdown_max_rel_speed_mps,
         )
         self.hold_env = HoldEnvelope(hold_s=cfg.limits.hold_s, impact_mps=cfg.limits.hold_impact_mps)
+        self.round_trip = RoundTripEstimator()
         self._rel_now: tuple[FloatArray | None, FloatArray | None] = (None, None)
         m = cfg.mission
         self.mission = Mission(
@@ -421,6 +424,7 @@ class GuidanceCore:
         self._prev_rel: tuple[FloatArray, FloatArray] | None = None
         self._vz_accel = VerticalAccelEstimator(HOVER_WINDOW, min_span_s=0.01, max_gap_s=HOVER_MAX_GAP_S)
         self._hover_ok = False  # the last setpoint was an NMPC solution (the estimate may learn)
+        self._pad_contact = False  # PX4 on the ground or the touchdown detector sees contact
         self._nmpc_fallbacks = 0  # in a row
         self._last_stream_s: float | None = None  # the last tick that streamed a tracked setpoint
         self.carrier_state: CarrierState | None = None  # the latest (frame source, EKF 1-sigma)
@@ -451,7 +455,12 @@ class GuidanceCore:
         """Hover-thrust estimate from PX4's own velocity timestamps (``time_boot_ms``; not the
         receive times, which jitter under load) and the thrust commanded then; frozen (no sample
         taken) while the last setpoint was not an NMPC solution (fallback, gate, idle)."""
-        if not (self.cfg.vehicle.estimate_hover_thrust and self.mission.engaged and self._hover_ok):
+        if not (
+            self.cfg.vehicle.estimate_hover_thrust
+            and self.mission.engaged
+            and self._hover_ok
+            and not self._pad_contact
+        ):
             self._vz_accel.reset()
             return
         s = self._vz_accel.push(t_px4_s, vz_mps, self._last_thr)
@@ -464,6 +473,19 @@ class GuidanceCore:
                 s.last_dt_s,
                 drag_accel_mps2=-self.params.drag_n_per_mps * vz_mps / self.params.mass_kg,
             )
+
+    def on_setpoint_echo(self, ev: SetpointEcho) -> None:
+        """PX4's ATTITUDE_TARGET: one sample of the setpoint round trip (companion.link_latency)."""
+        self.round_trip.echo(ev.time_s, ev.thrust)
+
+    @property
+    def measured_round_trip_s(self) -> float:
+        """The measured setpoint round trip (s) the state is also predicted over, at most
+        ``MAX_ROUND_TRIP_S``; 0 before it is measured or with ``vehicle.measure_round_trip`` off."""
+        rtt = self.round_trip.round_trip_s
+        if rtt is None or not self.cfg.vehicle.measure_round_trip:
+            return 0.0
+        return min(rtt, MAX_ROUND_TRIP_S)
 
     def on_carrier(self, ev: CarrierState) -> None:
         self.carrier_state = ev
@@ -694,6 +716,9 @@ class GuidanceCore:
                 faults.add(Fault.DESCENT_UNSAFE)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
             self.touchdown.reset()
+        # supported by the pad or the ground, the vertical acceleration says nothing of the thrust:
+        # the hover-thrust estimate learns nothing then (pressed onto the pad it read 0.4 for 0.5)
+        self._pad_contact = px4_on_ground or (contact is not None and contact.phase != ContactPhase.AIRBORNE)
         on_ground = px4_on_ground or (contact is not None and contact.phase == ContactPhase.CONFIRMED)
         supported = False
         if self.mission.state == State.DISARM and rel_p is not None and rel_v is not None:
@@ -1106,7 +1131,7 @@ class GuidanceCore:
             if self.filter.p is not None:
                 xf[0:3], xf[3:6] = self.filter.p, self.filter.v
         bias = self.filter.bias.copy()
-        horizon = max(now - t_meas, 0.0) + self.cfg.vehicle.command_latency_s
+        horizon = max(now - t_meas, 0.0) + self.cfg.vehicle.command_latency_s + self.measured_round_trip_s
         xp = predict_ahead(
             xf,
             horizon,
@@ -1189,6 +1214,7 @@ class GuidanceCore:
         self._hover_ok = nmpc_ok and not g.replaced
         self._last_thr = g.thrust_norm
         self._last_thrust_n = thr_map.newtons_from_normalized(g.thrust_norm)
+        self.round_trip.sent(now, g.thrust_norm)
         return Setpoint(now, g.q_enu_flu_wxyz, g.thrust_norm, g.replaced)
 
     def _hold_floor(

@@ -172,7 +172,7 @@ class GuidanceService:
         self._spawn(link.wait_for(observer, None))
 
     def _on_event(self, ev: Any) -> None:
-        from mav_link.states import CarrierState, StatusText, VehicleState
+        from mav_link.states import CarrierState, SetpointEcho, StatusText, VehicleState
 
         if isinstance(ev, CarrierState):
             self.core.on_carrier(ev)
@@ -184,6 +184,8 @@ class GuidanceService:
         elif isinstance(ev, StatusText):
             self.core.on_status_text(ev)
             self._flush_events()
+        elif isinstance(ev, SetpointEcho):
+            self.core.on_setpoint_echo(ev)
 
     def _spawn(self, coro: Any) -> None:
         task = asyncio.ensure_future(coro)

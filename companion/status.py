@@ -187,6 +187,12 @@ def report_dict(
         "setpoints_replaced_by_gate": rec.setpoints_replaced,
         "closed_form_ticks": rec.closed_form_ticks,
         "hold_floor_ticks": rec.hold_floor_ticks,
+        "round_trip_ms": {  # the setpoint round trip measured from PX4's ATTITUDE_TARGET echo
+            "estimate": None if core.round_trip.round_trip_s is None else core.round_trip.round_trip_s * 1e3,
+            "used": core.measured_round_trip_s * 1e3,
+            "echoes": core.round_trip.echoes,
+            "matched": core.round_trip.matched,
+        },
         "duration_s": duration_s,
         "mission": [
             {"t_s": round(t - t0, 3), "from": tr.old.value, "to": tr.new.value, "why": tr.why}

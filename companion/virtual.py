@@ -37,7 +37,7 @@ from companion.status import report_dict
 from mav_link import px4
 from mav_link.codec import Decoder, DecoderConfig, Encoder
 from mav_link.mock.px4_behaviour import MockWorld, OutMsg
-from mav_link.states import CarrierState, CommandAck, StatusText, VehicleState
+from mav_link.states import CarrierState, CommandAck, SetpointEcho, StatusText, VehicleState
 from planning.model import FloatArray
 
 # the service's timing, modelled (see companion.service)
@@ -224,6 +224,8 @@ class VirtualFlight:
                 self._tick_due = True
         elif isinstance(ev, StatusText):
             core.on_status_text(ev)
+        elif isinstance(ev, SetpointEcho):
+            core.on_setpoint_echo(ev)
         elif isinstance(ev, CommandAck):
             self._on_ack(ev)
 
@@ -507,6 +509,8 @@ class CoreReplay:
             self._tick_due = self._tick_due or ev.source_message in ("ATTITUDE_QUATERNION", "ODOMETRY")
         elif isinstance(ev, StatusText):
             core.on_status_text(ev)
+        elif isinstance(ev, SetpointEcho):
+            core.on_setpoint_echo(ev)
 
     def _request(self, req: PlanRequest | None, t: float) -> None:
         if req is None:

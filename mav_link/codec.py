@@ -35,6 +35,7 @@ from mav_link.states import (
     FrameSource,
     GeoPoint,
     LandedState,
+    SetpointEcho,
     StatusText,
     VehicleState,
     frozen_array,
@@ -252,6 +253,7 @@ class Decoder:
             "EXTENDED_SYS_STATE": self._on_extended_sys_state,
             "COMMAND_ACK": self._on_command_ack,
             "STATUSTEXT": self._on_statustext,
+            "ATTITUDE_TARGET": self._on_attitude_target,
         }
 
     # ------------------------------------------------------------------ bytes in
@@ -525,6 +527,12 @@ class Decoder:
             target_system=int(getattr(m, "target_system", 0)),
             target_component=int(getattr(m, "target_component", 0)),
         )
+
+    def _on_attitude_target(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
+        thrust = float(m.thrust)
+        if not is_vehicle or not math.isfinite(thrust):
+            return None
+        return SetpointEcho(thrust=thrust, time_s=now_s)
 
     def _on_statustext(self, m: Any, kin: _Kin, is_vehicle: bool, now_s: float) -> Event | None:
         text = m.text

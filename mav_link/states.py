@@ -178,4 +178,14 @@ class StatusText:
     time_s: float
 
 
-Event = VehicleState | CarrierState | CommandAck | StatusText
+@dataclass(frozen=True, slots=True)
+class SetpointEcho:
+    """ATTITUDE_TARGET from the vehicle: the setpoint PX4's attitude controller is tracking, as it
+    streams it (``thrust``: normalized collective, frame-free; ``time_s``: receive time). Matched
+    against what the service sent, it measures the round trip of a setpoint."""
+
+    thrust: float
+    time_s: float
+
+
+Event = VehicleState | CarrierState | CommandAck | StatusText | SetpointEcho

@@ -444,6 +444,10 @@ class MockWorld:
         self._stream = _StreamMonitor()
         self._pending: deque[_Setpoint] = deque(maxlen=256)
         self._active_sp: _Setpoint | None = None
+        # what ATTITUDE_TARGET reports in OFFBOARD: PX4's mavlink receiver publishes the attitude
+        # setpoint when the message arrives (after the link's latency), before the module chain
+        # that the sih profile's setpoint_delay_s models acts on it
+        self._published_sp: _Setpoint | None = None
         self._cmd: AttitudeThrustCommand | None = None
         self._next_ctrl_s = 0.0
         self._meas_cache: tuple[float, FloatArray, NedView] | None = None
@@ -966,6 +970,11 @@ class MockWorld:
         lat = self.cfg.disturbances.latency_s
         if self.profile is not None and self.profile.vehicle_model == "sih":
             lat += self.profile.controller.setpoint_delay_s  # PX4's module chain
+        link = self.cfg.disturbances.latency_s
+        for sp in self._pending:
+            if sp.t_rx_s + link > t + 1e-12:
+                break
+            self._published_sp = sp
         while self._pending and self._pending[0].t_rx_s + lat <= t + 1e-12:
             self._active_sp = self._pending.popleft()
         loss_t = self.params["COM_OF_LOSS_T"]
@@ -1196,6 +1205,11 @@ class MockWorld:
 
     def _attitude_target_msg(self, t_ms: int) -> Msg:
         c = self._cmd
+        pub = self._published_sp
+        if self.mode == OFFBOARD and c is not None and pub is not None and pub.kind != "position":
+            q_pub = pub.q_enu_flu_wxyz if pub.q_enu_flu_wxyz is not None else c.q_enu_flu_wxyz
+            thr_pub = pub.thrust_normalized if pub.thrust_normalized is not None else c.thrust_normalized
+            c = AttitudeThrustCommand(q_pub, thr_pub, pub.rate_flu_radps)
         if c is None:
             q = frames.quat_enu_flu_to_ned_frd(self.vehicle.true_state[6:10])
             rates, thr = np.zeros(3), 0.0
