@@ -88,6 +88,7 @@ GO_AROUND_MIN_CLIMB_M = 0.3  # a go-around never ends lower than this above the 
 TERMINAL_REAIM_PERIOD_S = 0.25  # terminal descent re-aimed at the newest carrier prediction
 TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
 TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
+TERMINAL_TILT_MARGIN_DEG = 5.0  # the terminal descent's thrust tilts this much less than a setpoint may
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
@@ -885,6 +886,7 @@ class GuidanceCore:
             touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
             rotor_margin_n=cfg.limits.planning_margin_n,
             hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
+            max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)

@@ -68,6 +68,7 @@ def terminal_descent_plan(
     rel_a0: FloatArray | None = None,
     rotor_margin_n: float = 0.0,
     hold: HoldEnvelope | None = None,
+    max_tilt_deg: float | None = None,
 ) -> tuple[Plan, float]:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
@@ -87,7 +88,13 @@ def terminal_descent_plan(
     to be the last setpoint PX4 holds (:class:`companion.safety.HoldEnvelope`: its relative height,
     sink and acceleration held), else the one least over the envelope's impact speed. A quick
     quintic accelerates down at minimum thrust, then brakes: held there, it drops onto the pad (on
-    paper-4 the hold floor then had to fight it, and it touched down at 0.68 m/s)."""
+    paper-4 the hold floor then had to fight it, and it touched down at 0.68 m/s).
+
+    ``max_tilt_deg``: likewise, preferred are durations whose specific force (carrier acceleration,
+    drag and the quintic's) never tilts the thrust more than this: a quick quintic behind a moving
+    carrier asked for more tilt than a setpoint may have, the vehicle fell 1 m behind, caught up
+    and overshot, and touched down sliding at 0.66 m/s (campaign case, px4-sih, 0.84 m/s carrier).
+    The excess (hold m/s + tilt rad x g) is the second criterion, after the limit violation."""
     from planning.model import quat_from_z_axis
 
     n = DESCENT_NODES
@@ -131,18 +138,21 @@ def terminal_descent_plan(
         over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
         viol = UNDERSHOOT_WEIGHT * undershoot + over_acc + over_thrust
         over_hold = 0.0
+        if max_tilt_deg is not None and viol == 0.0:
+            tilt = np.arctan2(np.linalg.norm(f_abs[:, 0:2], axis=1), f_abs[:, 2])
+            over_hold += max(0.0, float(np.max(tilt)) - np.radians(max_tilt_deg)) * g
         if hold is not None and viol == 0.0:
             hz, hv, ha = prof[0, :-1, 2], prof[1, :-1, 2], prof[2, :-1, 2]
             worst = max(
                 hold_impact_speed_mps(float(a), float(b), float(c), hold)
                 for a, b, c in zip(hz, hv, ha, strict=True)
             )
-            over_hold = max(0.0, worst - hold.impact_mps)
+            over_hold += max(0.0, worst - hold.impact_mps)
         if best is None or viol < best[0] - 1e-9 or (viol <= best[0] + 1e-9 and over_hold < best[1] - 1e-9):
             best = (viol, over_hold, float(T), (t, prof))
         if viol == 0.0 and over_hold == 0.0:
             break  # the shortest that keeps the feet above the pad within the bounds (and the hold)
-        if viol == 0.0 and hold is None:
+        if viol == 0.0 and hold is None and max_tilt_deg is None:
             break
     assert best is not None
     T = best[2]

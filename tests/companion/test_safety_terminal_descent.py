@@ -79,6 +79,25 @@ def test_terminal_descent_aligns_over_the_pad_then_descends_and_keeps_the_hold_e
     assert worst <= env.impact_mps + 0.05
 
 
+def test_terminal_descent_prefers_a_duration_within_the_tilt_bound() -> None:
+    """1 m behind a pad that moves at 0.84 m/s: the quickest flyable quintic tilts the thrust 14
+    deg (paper-4's vehicle); with ``max_tilt_deg`` = 10 the chosen one stays within it (longer)."""
+    from planning.carrier import ConstantVelocityCarrier
+
+    car = ConstantVelocityCarrier((0.0, 0.0, 2.0), (0.84, 0.0, 0.0))
+    rel_p, rel_v = np.array([-1.0, 0.1, 1.2]), np.array([-0.3, 0.0, -0.6])
+
+    def tilt_deg(pl: object) -> float:
+        z = np.array([quat_to_rotmat(q)[:, 2] for q in pl.state[:, 6:10]])  # type: ignore[attr-defined]
+        return float(np.degrees(np.max(np.arccos(np.clip(z[:, 2], -1.0, 1.0)))))
+
+    free, v0 = terminal_descent_plan(P, rel_p, rel_v, car, np.zeros(3), 0.0, 0.0)
+    bound, v1 = terminal_descent_plan(P, rel_p, rel_v, car, np.zeros(3), 0.0, 0.0, max_tilt_deg=10.0)
+    assert v0 == 0.0 and v1 == 0.0
+    assert tilt_deg(free) > 10.0 >= tilt_deg(bound) - 1e-6
+    assert bound.t_f_s > free.t_f_s
+
+
 def test_go_around_climbs_rest_to_rest() -> None:
     x0 = P.hover_state([0.0, 0.0, 1.0])
     x0[3:6] = [0.5, 0.0, -1.0]  # descending when the go-around starts
