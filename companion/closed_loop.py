@@ -307,7 +307,7 @@ def run_closed_loop(
             t_a, v_a, _ = vel_hist[0]
             az = float((x_meas[5] - v_a[2]) / (t - t_a))
             thr_mean = float(np.mean([h[2] for h in vel_hist]))
-            drag_az = -params.drag_n_per_mps * float(x_meas[5]) / params.mass_kg
+            drag_az = float(params.drag_accel(x_meas[3:6])[2])
             estimator.update(thr_mean, az, tilt_rad(x_meas[6:10]), dt, drag_accel_mps2=drag_az)
         # ---- control: filtered state, predicted over the command latency
         x_est = x_filt

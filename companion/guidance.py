@@ -472,7 +472,7 @@ class GuidanceCore:
                 s.accel_z_mps2,
                 tilt_rad(v.q_enu_flu_wxyz),
                 s.last_dt_s,
-                drag_accel_mps2=-self.params.drag_n_per_mps * vz_mps / self.params.mass_kg,
+                drag_accel_mps2=float(self.params.drag_accel(np.array([0.0, 0.0, vz_mps]))[2]),
             )
 
     def on_setpoint_echo(self, ev: SetpointEcho) -> None:
@@ -1251,7 +1251,7 @@ class GuidanceCore:
             self.params.gravity_mps2,
             thrust_max_n,
             self.hold_env,
-            drag_accel_mps2=-self.params.drag_n_per_mps * float(x[5]) / self.params.mass_kg,
+            drag_accel_mps2=float(self.params.drag_accel(x[3:6])[2]),
         )
         if fv <= f_vec[2]:
             return None
