@@ -99,7 +99,7 @@ def terminal_descent_plan(
 
     n = DESCENT_NODES
     g = params.gravity_mps2
-    best: tuple[float, float, float, Any] | None = None  # (violation, hold excess, T, profile)
+    best: tuple[float, float, float, Any] | None = None  # (violation, excess, T, profile)
     h0 = max(float(rel_p0[2]), 0.05)
     vz0 = float(rel_v0[2])
     t_min = max(DESCENT_MIN_DURATION_S, float(rel_p0[2]) / mean_descent_mps)
@@ -124,10 +124,10 @@ def terminal_descent_plan(
             c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, t_axis, float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
+            # past t_axis the horizontal quintic is held at its end: over the pad centre, at rest
+            # relative to it (end velocity and acceleration are zero by construction)
             pwa = pw if i == 2 else np.vander(np.minimum(t, t_axis), 6, increasing=True)
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pwa @ c, pwa @ dc, pwa @ ddc
-            if i != 2:  # aligned over the pad centre: it stays there (at rest relative to the pad)
-                prof[1:, t > t_axis, i] = 0.0
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
         f_abs = np.array([carrier.acceleration_mps2(t0_s + tk) for tk in t]) + prof[2] + g_vec
@@ -137,23 +137,21 @@ def terminal_descent_plan(
         thrust_per_mass = np.linalg.norm(f_abs, axis=1)  # collective thrust / mass (m/s^2)
         over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
         viol = UNDERSHOOT_WEIGHT * undershoot + over_acc + over_thrust
-        over_hold = 0.0
+        excess = 0.0  # the second criterion: over the tilt bound (rad x g) and the hold envelope (m/s)
         if max_tilt_deg is not None and viol == 0.0:
             tilt = np.arctan2(np.linalg.norm(f_abs[:, 0:2], axis=1), f_abs[:, 2])
-            over_hold += max(0.0, float(np.max(tilt)) - np.radians(max_tilt_deg)) * g
+            excess += max(0.0, float(np.max(tilt)) - np.radians(max_tilt_deg)) * g
         if hold is not None and viol == 0.0:
             hz, hv, ha = prof[0, :-1, 2], prof[1, :-1, 2], prof[2, :-1, 2]
             worst = max(
                 hold_impact_speed_mps(float(a), float(b), float(c), hold)
                 for a, b, c in zip(hz, hv, ha, strict=True)
             )
-            over_hold += max(0.0, worst - hold.impact_mps)
-        if best is None or viol < best[0] - 1e-9 or (viol <= best[0] + 1e-9 and over_hold < best[1] - 1e-9):
-            best = (viol, over_hold, float(T), (t, prof))
-        if viol == 0.0 and over_hold == 0.0:
-            break  # the shortest that keeps the feet above the pad within the bounds (and the hold)
-        if viol == 0.0 and hold is None and max_tilt_deg is None:
-            break
+            excess += max(0.0, worst - hold.impact_mps)
+        if best is None or viol < best[0] - 1e-9 or (viol <= best[0] + 1e-9 and excess < best[1] - 1e-9):
+            best = (viol, excess, float(T), (t, prof))
+        if viol == 0.0 and excess == 0.0:
+            break  # the shortest within the limits (and, where asked, the tilt bound and the hold)
     assert best is not None
     T = best[2]
     t, prof = best[3]
