@@ -42,7 +42,7 @@ class RoundTripEstimator:
 
     def __init__(self, config: RoundTripConfig | None = None) -> None:
         self.config = config or RoundTripConfig()
-        self._sent: deque[tuple[float, float]] = deque()  # (send time, thrust as float32 sees it)
+        self._sent: deque[tuple[float, float]] = deque()  # (send time, normalized thrust)
         self._samples: deque[float] = deque(maxlen=self.config.window)  # t_echo - t_sent (s)
         self.echoes = 0
         self.matched = 0
@@ -61,13 +61,10 @@ class RoundTripEstimator:
         setpoint sent before it (repeated values, a setpoint of somebody else, a stale echo)."""
         self.echoes += 1
         c = self.config
-        sent = [(ts, v) for ts, v in self._sent if ts <= t_s]
-        hits = [i for i, (_, v) in enumerate(sent) if abs(v - thrust) <= c.match_tol]
-        if len(hits) != 1:
-            return None
-        if sum(1 for _, v in sent if abs(v - thrust) <= c.unique_tol) != 1:
-            return None
-        upper = t_s - sent[hits[0]][0]
+        near = [(ts, v) for ts, v in self._sent if ts <= t_s and abs(v - thrust) <= c.unique_tol]
+        if len(near) != 1 or abs(near[0][1] - thrust) > c.match_tol:
+            return None  # none, or ambiguous: another value sent this close
+        upper = t_s - near[0][0]
         if not 0.0 <= upper <= c.max_s:
             return None
         self.matched += 1
