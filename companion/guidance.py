@@ -34,7 +34,7 @@ import numpy as np
 
 from companion.config import MAX_TILT_DEG, ServiceConfig, flight_scenario
 from companion.ladder import DegradationLadder, LadderConfig, Rung, TickHealth
-from companion.link_latency import RoundTripEstimator
+from companion.link_latency import RoundTripEstimator, ThrustHistory
 from companion.manoeuvres import quintic_plan, terminal_descent_plan
 from companion.mission import (
     LANDING,
@@ -435,11 +435,17 @@ class GuidanceCore:
         self._filter_t: float | None = None
         self._last_thr = cfg.vehicle.hover_thrust
         self._last_thrust_n = weight_n
+        # what was sent when: the thrust acting at a measurement was sent one round trip earlier
+        self._sent_thrust_n = ThrustHistory(weight_n)
+        self._sent_thr = ThrustHistory(cfg.vehicle.hover_thrust)
         self._ticks = 0
         self._last_tick_s: float | None = None
         self._terminal = False  # flying the terminal descent (no more replans)
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._terminal_refresh_s = 0.0
+        self._gate_hold = False  # hovering at the alignment gate
+        self._gate_passed = False  # aligned at the gate once: below it, looser limits
+        self._aligned_since: float | None = None
         self.crashed = False
         self.landing_started_s: float | None = None
         self.last_setpoint: Setpoint | None = None
@@ -464,8 +470,10 @@ class GuidanceCore:
         ):
             self._vz_accel.reset()
             return
-        s = self._vz_accel.push(t_px4_s, vz_mps, self._last_thr)
         v = self.vehicle
+        t_rx = v.position_time_s if v is not None and v.position_time_s is not None else None
+        thr = self._last_thr if t_rx is None else self._sent_thr.acting_at(t_rx - self.actuation_lag_s)
+        s = self._vz_accel.push(t_px4_s, vz_mps, thr)
         if s is not None and v is not None and v.q_enu_flu_wxyz is not None:
             self.hover_est.update(
                 s.thrust_mean_normalized,
@@ -487,6 +495,12 @@ class GuidanceCore:
         if rtt is None or not self.cfg.vehicle.measure_round_trip:
             return 0.0
         return min(rtt, MAX_ROUND_TRIP_S)
+
+    @property
+    def actuation_lag_s(self) -> float:
+        """From a setpoint's send to its effect as the telemetry shows it: the measured round trip
+        plus ``vehicle.command_latency_s`` (s)."""
+        return self.cfg.vehicle.command_latency_s + self.measured_round_trip_s
 
     def on_carrier(self, ev: CarrierState) -> None:
         self.carrier_state = ev
@@ -1110,7 +1124,7 @@ class GuidanceCore:
         """(state predicted to when the command acts, external-acceleration estimate, that time):
         the filter fuses each new position sample at its receive time, then the state is rolled
         over its age plus ``vehicle.command_latency_s`` with the thrust last commanded."""
-        from tracking.estimator import StateFilter, predict_ahead
+        from tracking.estimator import StateFilter, predict_ahead_schedule
 
         if not self.mission.engaged:
             # PX4 is not flying our setpoints (not OFFBOARD yet): the filter's model, driven by the
@@ -1122,28 +1136,33 @@ class GuidanceCore:
                     self.params.mass_kg, self.params.gravity_mps2, drag_n_per_mps=self.params.drag_n_per_mps
                 )
                 self._filter_t = None
+            self._sent_thrust_n.clear(self.params.mass_kg * self.params.gravity_mps2)
             return x.copy(), np.zeros(3), now
         v = self.vehicle
         t_meas = v.position_time_s if v is not None and v.position_time_s is not None else now
+        lag = self.actuation_lag_s
         if self._filter_t is None or t_meas > self._filter_t:
-            xf = self.filter.update(t_meas, x, self._last_thrust_n)
+            # the thrust that acted over the filter's step (the middle of it), one lag before
+            t_mid = 0.5 * (self._filter_t + t_meas) if self._filter_t is not None else t_meas
+            xf = self.filter.update(t_meas, x, self._sent_thrust_n.acting_at(t_mid - lag))
             self._filter_t = t_meas
         else:
             xf = x.copy()
             if self.filter.p is not None:
                 xf[0:3], xf[3:6] = self.filter.p, self.filter.v
         bias = self.filter.bias.copy()
-        horizon = max(now - t_meas, 0.0) + self.cfg.vehicle.command_latency_s + self.measured_round_trip_s
-        xp = predict_ahead(
+        # from the measurement to when the next setpoint acts: the thrusts sent over the last lag
+        # act first (the schedule spans [t_meas - lag, now], i.e. horizon = now - t_meas + lag)
+        t_from = min(t_meas, now) - lag
+        xp = predict_ahead_schedule(
             xf,
-            horizon,
-            self._last_thrust_n,
+            self._sent_thrust_n.schedule(t_from, now),
             self.params.mass_kg,
             self.params.gravity_mps2,
             bias,
             drag_n_per_mps=self.params.drag_n_per_mps,
         )
-        return xp, bias, t_meas + horizon
+        return xp, bias, now + lag  # = t_meas + its age + lag
 
     def _stream(self, now: float, x: FloatArray | None, vehicle_fresh: bool, in_air: bool) -> Setpoint | None:
         """The setpoint for the mission's stream (gated), or None when not streaming."""
@@ -1217,6 +1236,8 @@ class GuidanceCore:
         self._last_thr = g.thrust_norm
         self._last_thrust_n = thr_map.newtons_from_normalized(g.thrust_norm)
         self.round_trip.sent(now, g.thrust_norm)
+        self._sent_thrust_n.sent(now, self._last_thrust_n)
+        self._sent_thr.sent(now, g.thrust_norm)
         return Setpoint(now, g.q_enu_flu_wxyz, g.thrust_norm, g.replaced)
 
     def _hold_floor(

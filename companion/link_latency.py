@@ -87,3 +87,55 @@ class RoundTripEstimator:
         if len(self._samples) < self.config.min_samples:
             return None
         return max(min(self._samples) - 0.5 * self.send_period_s, 0.0)
+
+
+class ThrustHistory:
+    """The collective thrusts sent (N), to know which one was acting when a measurement was taken.
+
+    A measurement received at ``t`` was taken about one downlink earlier, and the thrust acting
+    then had been sent one uplink before that: the one sent at ``t - lag`` with ``lag`` the round
+    trip (plus any configured actuation delay). With the last sent thrust instead, the state
+    filter explained the delay's mismatch as an external acceleration: its vertical estimate swung
+    -2.6 .. +1.6 m/s^2 in half a second whenever the thrust changed (campaign, px4-sih, 51 ms of
+    latency) and the NMPC chased it. Times: the driver's clock, seconds."""
+
+    def __init__(self, initial_n: float, keep_s: float = 1.0) -> None:
+        self._sent: deque[tuple[float, float]] = deque()
+        self._initial_n = float(initial_n)
+        self.keep_s = keep_s
+
+    def sent(self, t_s: float, thrust_n: float) -> None:
+        if not math.isfinite(thrust_n):
+            return
+        self._sent.append((t_s, float(thrust_n)))
+        while len(self._sent) > 1 and self._sent[1][0] < t_s - self.keep_s:
+            self._sent.popleft()
+
+    def clear(self, thrust_n: float) -> None:
+        """Forget the history (the stream restarts): ``thrust_n`` acts until the next send."""
+        self._sent.clear()
+        self._initial_n = float(thrust_n)
+
+    def acting_at(self, t_s: float) -> float:
+        """The thrust sent last at or before ``t_s`` (N); the oldest kept, or the initial one."""
+        for ts, f in reversed(self._sent):
+            if ts <= t_s:
+                return f
+        return self._sent[0][1] if self._sent else self._initial_n
+
+    def schedule(self, t0_s: float, t1_s: float) -> list[tuple[float, float]]:
+        """``[(duration_s, thrust_n), ...]`` covering send times [t0, t1]: the thrusts that act
+        over that window one lag later (the window's part after the last send: the last thrust)."""
+        if t1_s <= t0_s:
+            return []
+        out: list[tuple[float, float]] = []
+        t, f = t0_s, self.acting_at(t0_s)
+        for ts, fs in self._sent:
+            if ts <= t0_s:
+                continue
+            if ts >= t1_s:
+                break
+            out.append((ts - t, f))
+            t, f = ts, fs
+        out.append((t1_s - t, f))
+        return out

@@ -138,3 +138,19 @@ def predict_ahead(
     out[3:6] = out[3:6] + a * horizon_s
     out[6:10] = q_end / np.linalg.norm(q_end)
     return out
+
+
+def predict_ahead_schedule(
+    x: FloatArray,
+    schedule: list[tuple[float, float]],
+    mass_kg: float,
+    gravity_mps2: float,
+    accel_bias_mps2: FloatArray | None = None,
+    drag_n_per_mps: float = 0.0,
+) -> FloatArray:
+    """:func:`predict_ahead` over consecutive ``(duration_s, thrust_n)`` segments: the thrusts
+    already sent but not yet acting when the state was measured, then the newest."""
+    out = np.asarray(x, dtype=float).copy()
+    for dur, thrust in schedule:
+        out = predict_ahead(out, dur, thrust, mass_kg, gravity_mps2, accel_bias_mps2, drag_n_per_mps)
+    return out

@@ -82,3 +82,56 @@ def test_in_a_flight_the_core_measures_the_mocks_command_latency() -> None:
     assert rt["matched"] >= 20, rt
     assert rt["estimate"] is not None and 40.0 - 5.0 <= rt["estimate"] <= 40.0 + 25.0, rt
     assert rt["used"] == pytest.approx(rt["estimate"])
+
+
+def test_thrust_history_gives_the_thrust_sent_one_lag_before() -> None:
+    from companion.link_latency import ThrustHistory
+
+    h = ThrustHistory(9.8)
+    assert h.acting_at(1.0) == 9.8  # nothing sent: the initial thrust
+    for k in range(10):
+        h.sent(0.02 * k, 10.0 + k)
+    assert h.acting_at(0.05) == 12.0  # sent at 0.04
+    assert h.acting_at(-1.0) == 10.0  # before the oldest kept: the oldest
+    sched = h.schedule(0.05, 0.12)
+    assert [f for _, f in sched] == [12.0, 13.0, 14.0, 15.0]
+    assert sum(d for d, _ in sched) == pytest.approx(0.07)
+    assert h.schedule(0.2, 0.1) == []
+    h.clear(5.0)
+    assert h.acting_at(1.0) == 5.0
+
+
+def test_the_filter_fed_the_thrust_that_acted_sees_no_phantom_disturbance() -> None:
+    """A vertical point mass whose thrust acts ``lag`` after it was commanded, thrust steps every
+    0.3 s: fed the last commanded thrust, the state filter explains the delay as an external
+    acceleration (what swung -2.6 .. +1.6 m/s^2 on the campaign); fed the thrust sent one lag
+    earlier (ThrustHistory), it sees next to none."""
+    from companion.link_latency import ThrustHistory
+    from tracking.estimator import StateFilter
+
+    m, g, lag, dt = 1.0, 9.8077, 0.06, 0.02
+    hist = ThrustHistory(m * g)
+    naive, aligned = StateFilter(m, g), StateFilter(m, g)
+    z = vz = 0.0
+    cmd_log: list[tuple[float, float]] = []
+    worst = {"naive": 0.0, "aligned": 0.0}
+    x = np.zeros(13)
+    x[6] = 1.0
+    for k in range(300):
+        t = k * dt
+        if k > 0:  # the step that ends now, flown with the thrust sent one lag before it began
+            acting = next((f for ts, f in reversed(cmd_log) if ts <= t - dt - lag + 1e-9), m * g)
+            az = acting / m - g
+            z += vz * dt + 0.5 * az * dt * dt
+            vz += az * dt
+        x[2], x[5] = z, vz
+        naive.update(t, x, cmd_log[-1][1] if cmd_log else m * g)  # the last thrust commanded
+        aligned.update(t, x, hist.acting_at(t - dt / 2 - lag))
+        cmd = m * g * (1.3 if (k // 15) % 2 == 0 else 0.7)
+        cmd_log.append((t, cmd))
+        hist.sent(t, cmd)
+        if t > 1.0:
+            worst["naive"] = max(worst["naive"], abs(float(naive.bias[2])))
+            worst["aligned"] = max(worst["aligned"], abs(float(aligned.bias[2])))
+    assert worst["naive"] > 0.5  # measured 0.69 m/s^2 (the true disturbance is 0)
+    assert worst["aligned"] < 0.05  # measured 0.011
