@@ -128,6 +128,12 @@ class MissionConfig:
     # the terminal descent is refused (ABORT -> go-around) when its best duration still breaks the
     # pad clearance, acceleration or rotor-thrust limits by more than this (10 x m + m/s^2)
     terminal_violation_max: float = 0.5
+    # the alignment gate: the terminal descent goes below align_height_m above the pad only with
+    # the vehicle within align_offset_m of the pad centre and slower than align_speed_mps across
+    # it; otherwise it hovers at the gate until it is (a gust near the pad: touchdown sliding)
+    align_height_m: float = 0.2
+    align_offset_m: float = 0.12
+    align_speed_mps: float = 0.35
     commit_s: float = 1.0  # descent this close to the planned touchdown: replan faults do not abort
     commit_height_m: float = 0.3
     hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end

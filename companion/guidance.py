@@ -89,6 +89,16 @@ TERMINAL_REAIM_PERIOD_S = 0.25  # terminal descent re-aimed at the newest carrie
 TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
 TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
 TERMINAL_TILT_MARGIN_DEG = 5.0  # the terminal descent's thrust tilts this much less than a setpoint may
+# the alignment gate (mission.align_*): a gate plan hovers this long at the gate, re-aimed every
+# TERMINAL_REAIM_PERIOD_S; aligned this long there, the descent goes on; the gate is checked
+# from when the reference is this far above it; once past it, only this x its limits send the
+# vehicle back up to it (no flapping on noise)
+ALIGN_DWELL_S = 2.0
+ALIGN_CONFIRM_S = 0.1
+ALIGN_LOOKAHEAD_M = 0.1
+ALIGN_BACKUP_FACTOR = 2.0
+ALIGN_BACKUP_MIN_M = 0.1  # below this above the pad the descent is committed: no backing up
+ALIGN_DESCENT_MPS = 0.25  # mean sink from the gate to touchdown (0.5 from 0.2 m: 0.53-0.65 m/s)
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
@@ -808,7 +818,7 @@ class GuidanceCore:
                 and float(rel_p[2]) <= cfg.mission.terminal_height_m
             ):
                 self._enter_terminal(now, x, pred, rel_p, rel_v)
-            elif self._terminal:
+            elif self._terminal and not self._align_gate(now, pred, x, rel_p, rel_v):
                 self._refresh_terminal(now, pred, x)
         if st not in LANDING:
             self._terminal = False
@@ -901,6 +911,7 @@ class GuidanceCore:
             rotor_margin_n=cfg.limits.planning_margin_n,
             hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
             max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
+            external_accel_mps2=self.filter.bias if self.mission.engaged else None,
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
@@ -926,6 +937,8 @@ class GuidanceCore:
             )
             return
         self._terminal = True
+        self._gate_hold = self._gate_passed = False
+        self._aligned_since = None
         self.plans.landing = plan
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
@@ -937,16 +950,68 @@ class GuidanceCore:
             f"predicted pad; limit violation {violation:.2f})",
         )
 
-    def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:
-        """Every 0.25 s re-aim the terminal descent at the newest carrier prediction, continuing
-        the current reference (relative position, velocity and acceleration) to touchdown at the
-        same time: the prediction made at the cone entry drifts over seconds on a turning carrier."""
+    def _align_gate(self, now: float, pred: Any, x: FloatArray, rel_p: FloatArray, rel_v: FloatArray) -> bool:
+        """The alignment gate (``mission.align_*``): below ``align_height_m`` above the pad only
+        within ``align_offset_m`` of its centre and ``align_speed_mps`` across it; otherwise the
+        terminal descent hovers at the gate (relative to the predicted pad) until aligned for
+        ``ALIGN_CONFIRM_S``, bounded by the touchdown detector's ``max_descent_s``. Why: in gusts
+        the vehicle drifted 0.27 m off the centre in the last 0.2 m and touched down sliding at
+        0.46 m/s, or on the carrier's edge (campaign, px4-sih, 1.3 m/s wind, 0.8 m/s gusts).
+        Returns True when it handled the tick's re-aim (the plan it flies is its own)."""
+        m = self.cfg.mission
         tp = self.plans.landing
-        if tp is None:
-            return
-        t_rem = tp.t0_s + tp.t_f_s - now
-        if now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S or t_rem < TERMINAL_REAIM_MIN_LEFT_S:
-            return
+        if m.align_height_m <= 0.0 or tp is None or self._pad_contact:
+            return False
+        off = float(np.linalg.norm(rel_p[0:2]))
+        spd = float(np.linalg.norm(rel_v[0:2]))
+        aligned = off <= m.align_offset_m and spd <= m.align_speed_mps
+        if self._gate_hold:
+            self._aligned_since = (self._aligned_since or now) if aligned else None
+            if self._aligned_since is not None and now - self._aligned_since >= ALIGN_CONFIRM_S:
+                self._gate_hold = False
+                self._gate_passed = True
+                self._aligned_since = None
+                self._terminal_from_reference(now, pred, x, gate=False)
+                self.event(
+                    now,
+                    EventKind.TERMINAL_DESCENT,
+                    f"aligned over the pad ({off:.2f} m, {spd:.2f} m/s): descending from the gate",
+                )
+            elif now - self._terminal_refresh_s >= TERMINAL_REAIM_PERIOD_S:
+                self._terminal_from_reference(now, pred, x, gate=True)
+            return True
+        ref_h = float(tp.sample(now - tp.t0_s).state[2] - (pred.position_m(now)[2] + self.pad_offset[2]))
+        if ref_h > m.align_height_m + ALIGN_LOOKAHEAD_M:
+            return False
+        k = ALIGN_BACKUP_FACTOR if self._gate_passed else 1.0
+        if self._gate_passed and float(rel_p[2]) < ALIGN_BACKUP_MIN_M:
+            return False
+        if off <= k * m.align_offset_m and spd <= k * m.align_speed_mps:
+            self._gate_passed = True
+            return False
+        self._gate_hold = True
+        self._aligned_since = None
+        self.rec.align_holds += 1
+        self._terminal_from_reference(now, pred, x, gate=True)
+        self.event(
+            now,
+            EventKind.TERMINAL_DESCENT,
+            f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it (within "
+            f"{k * m.align_offset_m:.2f} m, {k * m.align_speed_mps:.2f} m/s): hovering "
+            f"{m.align_height_m:.2f} m above the pad until aligned",
+        )
+        return True
+
+    def _terminal_from_reference(
+        self, now: float, pred: Any, x: FloatArray, gate: bool, duration_s: float | None = None
+    ) -> None:
+        """A new terminal plan that continues the current reference (relative position, velocity,
+        acceleration) with the newest carrier prediction: to the alignment gate and hover there
+        (``gate``), or to touchdown, in ``duration_s`` or the duration searched as at the terminal
+        descent's start."""
+        cfg = self.cfg
+        tp = self.plans.landing
+        assert tp is not None
         tr = now - tp.t0_s
         s0, s1 = tp.sample(tr - 0.01).state, tp.sample(tr + 0.01).state
         ref = tp.sample(tr).state
@@ -959,14 +1024,32 @@ class GuidanceCore:
             self.pad_offset,
             now,
             yaw_of(x[6:10]),
-            touchdown_speed_mps=self.cfg.mission.terminal_touchdown_speed_mps,
-            duration_s=t_rem,
+            touchdown_speed_mps=cfg.mission.terminal_touchdown_speed_mps,
             rel_a0=acc_abs - pred.acceleration_mps2(now),
-            rotor_margin_n=self.cfg.limits.planning_margin_n,
+            rotor_margin_n=cfg.limits.planning_margin_n,
+            hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
+            max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
+            external_accel_mps2=self.filter.bias,
+            end_height_m=cfg.mission.align_height_m if gate else 0.0,
+            dwell_s=ALIGN_DWELL_S if gate else 0.0,
+            mean_descent_mps=ALIGN_DESCENT_MPS,
+            duration_s=duration_s,
         )
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
         self.rec.terminal_reaims += 1
+
+    def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:
+        """Every 0.25 s re-aim the terminal descent at the newest carrier prediction, continuing
+        the current reference (relative position, velocity and acceleration) to touchdown at the
+        same time: the prediction made at the cone entry drifts over seconds on a turning carrier."""
+        tp = self.plans.landing
+        if tp is None:
+            return
+        t_rem = tp.t0_s + tp.t_f_s - now
+        if now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S or t_rem < TERMINAL_REAIM_MIN_LEFT_S:
+            return
+        self._terminal_from_reference(now, pred, x, gate=False, duration_s=t_rem)
 
     def pad_uncertainty(self) -> Any:
         """1-sigma of the pad relative to the vehicle (:func:`companion.relative.pad_uncertainty`)

@@ -69,6 +69,9 @@ def terminal_descent_plan(
     rotor_margin_n: float = 0.0,
     hold: HoldEnvelope | None = None,
     max_tilt_deg: float | None = None,
+    external_accel_mps2: FloatArray | None = None,
+    end_height_m: float = 0.0,
+    dwell_s: float = 0.0,
 ) -> tuple[Plan, float]:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
@@ -94,16 +97,31 @@ def terminal_descent_plan(
     drag and the quintic's) never tilts the thrust more than this: a quick quintic behind a moving
     carrier asked for more tilt than a setpoint may have, the vehicle fell 1 m behind, caught up
     and overshot, and touched down sliding at 0.66 m/s (campaign case, px4-sih, 0.84 m/s carrier).
-    The excess (hold m/s + tilt rad x g) is the second criterion, after the limit violation."""
+    The excess (hold m/s + tilt rad x g) is the second criterion, after the limit violation.
+
+    ``external_accel_mps2`` (3,): the state filter's estimate of what the model lacks (wind, mostly:
+    3 m/s of wind on SIH's drag is 3 m/s^2, 17 deg of tilt before any manoeuvre); the thrust must
+    also cancel it, so it counts in the thrust and tilt checks (not in the plan's attitude: the
+    NMPC gets the same estimate and resolves it).
+
+    ``end_height_m`` > 0 with ``dwell_s`` > 0: the alignment gate instead of the touchdown: the
+    quintic ends at rest ``end_height_m`` above the pad centre and the plan then holds there,
+    relative to the predicted pad, for ``dwell_s`` (the gate's hover while the vehicle aligns)."""
     from planning.model import quat_from_z_axis
 
     n = DESCENT_NODES
     g = params.gravity_mps2
     best: tuple[float, float, float, Any] | None = None  # (violation, excess, T, profile)
-    h0 = max(float(rel_p0[2]), 0.05)
+    gate = dwell_s > 0.0
+    if gate and not end_height_m > 0.0:
+        raise ValueError(f"end_height_m = {end_height_m}: a dwell needs a gate above the pad")
+    end_vz = 0.0 if gate else -touchdown_speed_mps
+    h0 = max(float(rel_p0[2]) - end_height_m, 0.05)
     vz0 = float(rel_v0[2])
-    t_min = max(DESCENT_MIN_DURATION_S, float(rel_p0[2]) / mean_descent_mps)
+    t_min = max(DESCENT_MIN_DURATION_S, abs(float(rel_p0[2]) - end_height_m) / mean_descent_mps)
     g_vec = np.array([0.0, 0.0, g])
+    if external_accel_mps2 is not None and np.all(np.isfinite(external_accel_mps2)):
+        g_vec = g_vec - np.asarray(external_accel_mps2, dtype=float)
     f_min = 4.0 * (params.rotor_thrust_min_n + rotor_margin_n) / params.mass_kg
     f_max = 4.0 * (params.rotor_thrust_max_n - rotor_margin_n) / params.mass_kg
     # coming in fast: start braking at once (the deceleration that stops the sink within the height)
@@ -115,18 +133,18 @@ def terminal_descent_plan(
         else list(np.arange(t_min, t_min + DESCENT_SEARCH_SPAN_S + 0.01, DESCENT_STEP_S))
     )
     for T in durations:
-        t = np.linspace(0.0, T, n)
-        pw = np.vander(t, 6, increasing=True)
+        t = np.linspace(0.0, T + dwell_s, n)
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
         for i in range(3):
-            end_v = -touchdown_speed_mps if i == 2 else 0.0
+            end_v = end_vz if i == 2 else 0.0
+            end_p = end_height_m if i == 2 else 0.0
             t_axis = float(T) if i == 2 else ALIGN_FRACTION * float(T)
-            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), 0.0, end_v, t_axis, float(acc0[i]))
+            c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), end_p, end_v, t_axis, float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
-            # past t_axis the horizontal quintic is held at its end: over the pad centre, at rest
-            # relative to it (end velocity and acceleration are zero by construction)
-            pwa = pw if i == 2 else np.vander(np.minimum(t, t_axis), 6, increasing=True)
+            # past t_axis the quintic is held at its end (the horizontal one over the pad centre,
+            # the gate's vertical one at its height), at rest relative to the pad
+            pwa = np.vander(np.minimum(t, t_axis), 6, increasing=True)
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pwa @ c, pwa @ dc, pwa @ ddc
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
@@ -167,5 +185,6 @@ def terminal_descent_plan(
         x[k, 6:10] = quat_from_z_axis(f, yaw_rad)
         thrust = params.mass_kg * float(np.linalg.norm(f))
         u[k, :] = np.clip(thrust / 4.0, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
-    plan = Plan(t, x, u, t_l_s=T / 2, t_f_s=T, status="converged", params=params, t0_s=t0_s)
+    t_end = T + dwell_s
+    plan = Plan(t, x, u, t_l_s=t_end / 2, t_f_s=t_end, status="converged", params=params, t0_s=t0_s)
     return plan, best[0]

@@ -121,6 +121,7 @@ class FlightRecord:
     landing_time_s: float = 0.0
     replan_active_s: float = 0.0  # time the SCP replanner was running (landing, before the terminal descent)
     terminal_reaims: int = 0
+    align_holds: int = 0  # times the terminal descent stopped at the alignment gate (mission.align_*)
     terminal_time_s: float = 0.0
     max_tilt_deg: float = 0.0
     thrust_violation_n: float = 0.0
@@ -187,6 +188,7 @@ def report_dict(
         "setpoints_replaced_by_gate": rec.setpoints_replaced,
         "closed_form_ticks": rec.closed_form_ticks,
         "hold_floor_ticks": rec.hold_floor_ticks,
+        "align_holds": rec.align_holds,
         "round_trip_ms": {  # the setpoint round trip measured from PX4's ATTITUDE_TARGET echo
             "estimate": None if core.round_trip.round_trip_s is None else core.round_trip.round_trip_s * 1e3,
             "used": core.measured_round_trip_s * 1e3,

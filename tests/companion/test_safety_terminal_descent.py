@@ -155,3 +155,49 @@ def test_terminal_descent_coming_in_too_fast_reports_the_violation() -> None:
         rotor_margin_n=0.3,
     )
     assert bad > 0.5 and good == 0.0
+
+
+def test_the_alignment_gate_plan_ends_at_rest_above_the_pad_and_holds_there() -> None:
+    """``end_height_m`` + ``dwell_s``: the quintic ends at rest at the gate over the pad centre and
+    the plan then follows the (moving) pad there for the dwell, never below the pad."""
+    rel_p, rel_v = np.array([0.3, -0.2, 0.5]), np.array([0.4, 0.1, -0.6])
+    t0, gate, dwell = 2.0, 0.2, 2.0
+    pl, violation = terminal_descent_plan(
+        P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3, end_height_m=gate, dwell_s=dwell
+    )
+    assert violation == 0.0
+    rel = pl.state[:, 0:3] - np.array([CIRCLE.position_m(t0 + t) for t in pl.t_s])
+    rel_vel = pl.state[:, 3:6] - np.array([CIRCLE.velocity_mps(t0 + t) for t in pl.t_s])
+    np.testing.assert_allclose(rel[0], rel_p, atol=1e-9)
+    np.testing.assert_allclose(rel_vel[0], rel_v, atol=1e-9)
+    in_dwell = pl.t_s >= pl.t_f_s - dwell + 1e-9
+    assert np.count_nonzero(in_dwell) >= 5
+    np.testing.assert_allclose(
+        rel[in_dwell], np.tile([0.0, 0.0, gate], (int(np.sum(in_dwell)), 1)), atol=1e-9
+    )
+    np.testing.assert_allclose(rel_vel[in_dwell], 0.0, atol=1e-9)
+    assert float(np.min(rel[:, 2])) > 0.0
+    with pytest.raises(ValueError, match="end_height_m"):
+        terminal_descent_plan(P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3, dwell_s=1.0)
+
+
+def test_the_wind_estimate_counts_in_the_tilt_the_descent_may_ask_for() -> None:
+    """3 m/s^2 of external acceleration (wind on SIH's drag) costs 17 deg of tilt before any
+    manoeuvre: with it in the check the search takes a gentler (longer) descent."""
+    from planning.carrier import StaticCarrier
+
+    car = StaticCarrier((0.0, 0.0, 2.0))
+    rel_p, rel_v = np.array([-0.6, 0.0, 1.2]), np.array([-0.8, 0.0, -0.6])
+    calm, _ = terminal_descent_plan(P, rel_p, rel_v, car, np.zeros(3), 0.0, 0.0, max_tilt_deg=25.0)
+    windy, _ = terminal_descent_plan(
+        P,
+        rel_p,
+        rel_v,
+        car,
+        np.zeros(3),
+        0.0,
+        0.0,
+        max_tilt_deg=25.0,
+        external_accel_mps2=np.array([3.0, 0, 0]),
+    )
+    assert windy.t_f_s > calm.t_f_s
