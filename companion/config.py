@@ -129,10 +129,11 @@ class MissionConfig:
     # pad clearance, acceleration or rotor-thrust limits by more than this (10 x m + m/s^2)
     terminal_violation_max: float = 0.5
     # the alignment gate: the terminal descent goes below align_height_m above the pad only with
-    # the vehicle within align_offset_m of the pad centre and slower than align_speed_mps across
-    # it; otherwise it hovers at the gate until it is (a gust near the pad: touchdown sliding)
+    # the vehicle's position 0.4 s ahead (at its velocity across the pad) within align_offset_m of
+    # the pad centre and slower than align_speed_mps across it; otherwise it hovers at the gate
+    # until it is (a gust near the pad: touchdown sliding); past the gate it is committed
     align_height_m: float = 0.2
-    align_offset_m: float = 0.12
+    align_offset_m: float = 0.1
     align_speed_mps: float = 0.35
     commit_s: float = 1.0  # descent this close to the planned touchdown: replan faults do not abort
     commit_height_m: float = 0.3

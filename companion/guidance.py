@@ -90,14 +90,12 @@ TERMINAL_REAIM_MIN_LEFT_S = 0.6  # ... unless touchdown is this close
 TOUCHDOWN_PLANE_M = 0.02  # touchdown figures: last tick with the feet this far above the pad
 TERMINAL_TILT_MARGIN_DEG = 5.0  # the terminal descent's thrust tilts this much less than a setpoint may
 # the alignment gate (mission.align_*): a gate plan hovers this long at the gate, re-aimed every
-# TERMINAL_REAIM_PERIOD_S; aligned this long there, the descent goes on; the gate is checked
-# from when the reference is this far above it; once past it, only this x its limits send the
-# vehicle back up to it (no flapping on noise)
+# TERMINAL_REAIM_PERIOD_S; aligned this long there, the descent goes on (committed: no backing up);
+# the gate is checked from when the reference is this far above it
 ALIGN_DWELL_S = 2.0
 ALIGN_CONFIRM_S = 0.1
 ALIGN_LOOKAHEAD_M = 0.1
-ALIGN_BACKUP_FACTOR = 2.0
-ALIGN_BACKUP_MIN_M = 0.1  # below this above the pad the descent is committed: no backing up
+ALIGN_PREDICT_S = 0.4  # the offset checked is where the drift across the pad takes it this much later
 ALIGN_DESCENT_MPS = 0.25  # mean sink from the gate to touchdown (0.5 from 0.2 m: 0.53-0.65 m/s)
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
@@ -962,7 +960,9 @@ class GuidanceCore:
         tp = self.plans.landing
         if m.align_height_m <= 0.0 or tp is None or self._pad_contact:
             return False
-        off = float(np.linalg.norm(rel_p[0:2]))
+        # where the drift across the pad takes the vehicle in the next ALIGN_PREDICT_S (on genuine
+        # PX4 it was "aligned" 0.05 m off at 0.27 m/s and touched down 0.17 m off the centre)
+        off = float(np.linalg.norm(rel_p[0:2] + ALIGN_PREDICT_S * rel_v[0:2]))
         spd = float(np.linalg.norm(rel_v[0:2]))
         aligned = off <= m.align_offset_m and spd <= m.align_speed_mps
         if self._gate_hold:
@@ -980,13 +980,12 @@ class GuidanceCore:
             elif now - self._terminal_refresh_s >= TERMINAL_REAIM_PERIOD_S:
                 self._terminal_from_reference(now, pred, x, gate=True)
             return True
+        if self._gate_passed:
+            return False  # past the gate the descent is committed (backing up flapped on PX4)
         ref_h = float(tp.sample(now - tp.t0_s).state[2] - (pred.position_m(now)[2] + self.pad_offset[2]))
         if ref_h > m.align_height_m + ALIGN_LOOKAHEAD_M:
             return False
-        k = ALIGN_BACKUP_FACTOR if self._gate_passed else 1.0
-        if self._gate_passed and float(rel_p[2]) < ALIGN_BACKUP_MIN_M:
-            return False
-        if off <= k * m.align_offset_m and spd <= k * m.align_speed_mps:
+        if aligned:
             self._gate_passed = True
             return False
         self._gate_hold = True
@@ -997,7 +996,7 @@ class GuidanceCore:
             now,
             EventKind.TERMINAL_DESCENT,
             f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it (within "
-            f"{k * m.align_offset_m:.2f} m, {k * m.align_speed_mps:.2f} m/s): hovering "
+            f"{m.align_offset_m:.2f} m, {m.align_speed_mps:.2f} m/s): hovering "
             f"{m.align_height_m:.2f} m above the pad until aligned",
         )
         return True
