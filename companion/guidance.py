@@ -96,6 +96,11 @@ ALIGN_DWELL_S = 2.0
 ALIGN_CONFIRM_S = 0.1
 ALIGN_LOOKAHEAD_M = 0.1
 ALIGN_PREDICT_S = 0.4  # the offset checked is where the drift across the pad takes it this much later
+# ... and the vehicle itself must be on its reference vertically: this close, this slow relative
+# to it (two busy processes beside the demo: the vehicle lagged 3.6 m above its reference, was
+# judged aligned over the pad 1.1 m above the gate, sank at 1.7 m/s, touched down at 0.69 m/s)
+ALIGN_HEIGHT_TOL_M = 0.1
+ALIGN_VSPEED_MPS = 0.2
 ALIGN_DESCENT_MPS = 0.25  # mean sink from the gate to touchdown (0.5 from 0.2 m: 0.53-0.65 m/s)
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
@@ -950,21 +955,40 @@ class GuidanceCore:
 
     def _align_gate(self, now: float, pred: Any, x: FloatArray, rel_p: FloatArray, rel_v: FloatArray) -> bool:
         """The alignment gate (``mission.align_*``): below ``align_height_m`` above the pad only
-        within ``align_offset_m`` of its centre and ``align_speed_mps`` across it; otherwise the
-        terminal descent hovers at the gate (relative to the predicted pad) until aligned for
-        ``ALIGN_CONFIRM_S``, bounded by the touchdown detector's ``max_descent_s``. Why: in gusts
-        the vehicle drifted 0.27 m off the centre in the last 0.2 m and touched down sliding at
-        0.46 m/s, or on the carrier's edge (campaign, px4-sih, 1.3 m/s wind, 0.8 m/s gusts).
-        Returns True when it handled the tick's re-aim (the plan it flies is its own)."""
+        within ``align_offset_m`` of its centre and ``align_speed_mps`` across it, and on the
+        reference vertically; otherwise the terminal descent hovers at the gate (relative to the
+        predicted pad) until aligned for ``ALIGN_CONFIRM_S``, bounded by the touchdown detector's
+        ``max_descent_s``. Why: in gusts the vehicle drifted 0.27 m off the centre in the last
+        0.2 m and touched down sliding at 0.46 m/s, or on the carrier's edge (campaign, px4-sih,
+        1.3 m/s wind, 0.8 m/s gusts). Returns True when it handled the tick's re-aim (the plan it
+        flies is its own)."""
         m = self.cfg.mission
         tp = self.plans.landing
-        if m.align_height_m <= 0.0 or tp is None or self._pad_contact:
+        if (
+            m.align_height_m <= 0.0
+            or tp is None
+            or self._pad_contact
+            or (self._gate_passed and not self._gate_hold)
+        ):
+            return False  # (past the gate the descent is committed: backing up flapped on PX4)
+        ref = tp.sample(now - tp.t0_s).state
+        pad = pred.position_m(now) + self.pad_offset
+        ref_h = float(ref[2] - pad[2])
+        if not self._gate_hold and ref_h > m.align_height_m + ALIGN_LOOKAHEAD_M:
             return False
         # where the drift across the pad takes the vehicle in the next ALIGN_PREDICT_S (on genuine
-        # PX4 it was "aligned" 0.05 m off at 0.27 m/s and touched down 0.17 m off the centre)
+        # PX4 it was "aligned" 0.05 m off at 0.27 m/s and touched down 0.17 m off the centre); and
+        # vertically on its reference (at the gate while hovering there)
         off = float(np.linalg.norm(rel_p[0:2] + ALIGN_PREDICT_S * rel_v[0:2]))
         spd = float(np.linalg.norm(rel_v[0:2]))
-        aligned = off <= m.align_offset_m and spd <= m.align_speed_mps
+        dh = float(rel_p[2]) - ref_h
+        dvz = float(rel_v[2] - (ref[5] - pred.velocity_mps(now)[2]))
+        aligned = (
+            off <= m.align_offset_m
+            and spd <= m.align_speed_mps
+            and abs(dh) <= ALIGN_HEIGHT_TOL_M
+            and abs(dvz) <= ALIGN_VSPEED_MPS
+        )
         if self._gate_hold:
             self._aligned_since = (self._aligned_since or now) if aligned else None
             if self._aligned_since is not None and now - self._aligned_since >= ALIGN_CONFIRM_S:
@@ -975,16 +999,12 @@ class GuidanceCore:
                 self.event(
                     now,
                     EventKind.TERMINAL_DESCENT,
-                    f"aligned over the pad ({off:.2f} m, {spd:.2f} m/s): descending from the gate",
+                    f"aligned over the pad ({off:.2f} m, {spd:.2f} m/s, {dh:+.2f} m from the gate): "
+                    "descending from the gate",
                 )
             elif now - self._terminal_refresh_s >= TERMINAL_REAIM_PERIOD_S:
                 self._terminal_from_reference(now, pred, x, gate=True)
             return True
-        if self._gate_passed:
-            return False  # past the gate the descent is committed (backing up flapped on PX4)
-        ref_h = float(tp.sample(now - tp.t0_s).state[2] - (pred.position_m(now)[2] + self.pad_offset[2]))
-        if ref_h > m.align_height_m + ALIGN_LOOKAHEAD_M:
-            return False
         if aligned:
             self._gate_passed = True
             return False
@@ -995,9 +1015,10 @@ class GuidanceCore:
         self.event(
             now,
             EventKind.TERMINAL_DESCENT,
-            f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it (within "
-            f"{m.align_offset_m:.2f} m, {m.align_speed_mps:.2f} m/s): hovering "
-            f"{m.align_height_m:.2f} m above the pad until aligned",
+            f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it, {dh:+.2f} m "
+            f"and {dvz:+.2f} m/s off the reference vertically (within {m.align_offset_m:.2f} m, "
+            f"{m.align_speed_mps:.2f} m/s, {ALIGN_HEIGHT_TOL_M:.2f} m, {ALIGN_VSPEED_MPS:.2f} m/s): "
+            f"hovering {m.align_height_m:.2f} m above the pad until aligned",
         )
         return True
 
