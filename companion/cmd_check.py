@@ -218,6 +218,20 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
     return rows
 
 
+UNIT_PATH = "/etc/systemd/system/avc-lander.service"
+
+
+def _host_rows() -> list[Any]:
+    import os
+    from pathlib import Path
+
+    from companion import preflight as pf
+
+    unit = Path(UNIT_PATH)
+    text = unit.read_text(errors="replace") if unit.is_file() else None
+    return pf.check_host(os.getloadavg()[0], os.cpu_count() or 1, text, UNIT_PATH)
+
+
 def _time_planner(scenario: Any, exp: Any) -> list[Any]:
     import time
 
@@ -293,6 +307,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     rows = pf.check_config(exp)
+    rows += _host_rows()
     rows += asyncio.run(_observe(args, exp, cfg.carrier.frame, key))
     if args.skip_planner:
         rows.append(pf.CheckRow("planner", "planner", pf.Status.INFO, "skipped (--skip-planner)", "-", ""))

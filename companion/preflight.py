@@ -1261,3 +1261,61 @@ def check_planner(t: PlannerTiming | None, exp: Expectations, error: str | None 
         )
     )
     return rows
+
+
+# --------------------------------------------------------------------------- host
+# the unit's scheduling keys the service wants (deploy/systemd/avc-lander.service): the control
+# loop above ordinary work, the planner worker 5 below it (it calls nice(5) itself), never a
+# real-time policy (a busy loop there would starve PX4's link)
+UNIT_NICE_MAX = 0
+
+
+def check_host(load_1min: float, cores: int, unit_text: str | None, unit_path: str) -> list[CheckRow]:
+    """The companion computer: its CPU load now (``os.getloadavg()[0]`` over ``cores``) and the
+    installed service unit's priorities (``unit_text`` None: no unit installed at ``unit_path``).
+
+    Why: a landing's compute competes with everything else on the board; with a busy process
+    beside it the demo still landed (bench/bench_cpu_budget.py), but a load above the core count
+    means the control loop waits for a core, and every wait is latency the NMPC must predict over."""
+    g = "host"
+    rows: list[CheckRow] = []
+    per_core = load_1min / max(cores, 1)
+    st = Status.OK if per_core <= 1.0 else Status.WARN
+    rows.append(
+        CheckRow(
+            g,
+            "CPU load",
+            st,
+            f"{load_1min:.2f} over the last minute on {cores} cores ({per_core:.2f} per core)",
+            "<= 1 per core",
+            "" if st is Status.OK else "stop what else runs on the companion computer before a landing",
+        )
+    )
+    if unit_text is None:
+        rows.append(CheckRow(g, "service unit priority", Status.INFO, f"no unit at {unit_path}", "-", ""))
+        return rows
+    keys: dict[str, str] = {}
+    for line in unit_text.splitlines():
+        s = line.strip()
+        if s and not s.startswith(("#", ";", "[")) and "=" in s:
+            k, v = s.split("=", 1)
+            keys[k.strip()] = v.strip()
+    try:
+        nice = int(keys.get("Nice", "0"))
+    except ValueError:
+        nice = None
+    policy = keys.get("CPUSchedulingPolicy", "other").lower()
+    found = f"Nice={keys.get('Nice', '0 (unset)')}, CPUSchedulingPolicy={policy}"
+    if "CPUAffinity" in keys:
+        found += f", CPUAffinity={keys['CPUAffinity']}"
+    if nice is None or policy in ("fifo", "rr"):
+        st = Status.FAIL
+        fix = "Nice must be an integer; no real-time policy (fifo/rr): a busy loop there starves the link"
+    elif nice > UNIT_NICE_MAX:
+        st, fix = Status.WARN, "set Nice=-5 (deploy/systemd/avc-lander.service): the control loop first"
+    else:
+        st, fix = Status.OK, ""
+    rows.append(
+        CheckRow(g, "service unit priority", st, found, f"Nice <= {UNIT_NICE_MAX}, policy other/batch", fix)
+    )
+    return rows

@@ -456,3 +456,22 @@ def test_sequence_rows() -> None:
     assert r.status is pf.Status.FAIL and "two senders use system id 1" in r.fix
     few = _seq_monitor([0, 100, 200])  # too few packets to judge: no row
     assert not [x for x in pf.check_link(few, FACTS, EXP, 4.0) if "packet sequence" in x.name]
+
+
+def test_host_rows_warn_on_a_busy_board_and_judge_the_units_priorities() -> None:
+    unit = "[Service]\nExecStart=/opt/avc-lander/venv/bin/avc-lander run\nNice=-5\n"
+    rows = pf.check_host(0.6, 2, unit, "/etc/systemd/system/avc-lander.service")
+    assert row(rows, "CPU load").status is pf.Status.OK
+    r = row(rows, "service unit priority")
+    assert r.status is pf.Status.OK and "Nice=-5" in r.found
+    assert row(pf.check_host(3.1, 2, unit, "u"), "CPU load").status is pf.Status.WARN
+    assert row(pf.check_host(0.1, 2, "[Service]\nNice=5\n", "u"), "service unit priority").status is pf.Status.WARN
+    rt = "[Service]\nNice=-5\nCPUSchedulingPolicy=fifo\n"
+    assert row(pf.check_host(0.1, 2, rt, "u"), "service unit priority").status is pf.Status.FAIL
+    missing = row(pf.check_host(0.1, 2, None, "/nowhere"), "service unit priority")
+    assert missing.status is pf.Status.INFO and "/nowhere" in missing.found
+    # the shipped unit passes its own check
+    from pathlib import Path
+
+    shipped = (Path(__file__).resolve().parents[2] / "deploy/systemd/avc-lander.service").read_text()
+    assert row(pf.check_host(0.1, 2, shipped, "u"), "service unit priority").status is pf.Status.OK
