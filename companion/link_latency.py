@@ -90,7 +90,9 @@ class RoundTripEstimator:
 
 
 class ThrustHistory:
-    """The collective thrusts sent (N), to know which one was acting when a measurement was taken.
+    """The collective thrusts sent, to know which one was acting when a measurement was taken (any
+    unit: the core keeps one history in newtons, for its state filter, and one normalized, for the
+    hover-thrust estimate).
 
     A measurement received at ``t`` was taken about one downlink earlier, and the thrust acting
     then had been sent one uplink before that: the one sent at ``t - lag`` with ``lag`` the round
