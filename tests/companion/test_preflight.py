@@ -465,7 +465,8 @@ def test_host_rows_warn_on_a_busy_board_and_judge_the_units_priorities() -> None
     r = row(rows, "service unit priority")
     assert r.status is pf.Status.OK and "Nice=-5" in r.found
     assert row(pf.check_host(3.1, 2, unit, "u"), "CPU load").status is pf.Status.WARN
-    assert row(pf.check_host(0.1, 2, "[Service]\nNice=5\n", "u"), "service unit priority").status is pf.Status.WARN
+    low = "[Service]\nNice=5\n"
+    assert row(pf.check_host(0.1, 2, low, "u"), "service unit priority").status is pf.Status.WARN
     rt = "[Service]\nNice=-5\nCPUSchedulingPolicy=fifo\n"
     assert row(pf.check_host(0.1, 2, rt, "u"), "service unit priority").status is pf.Status.FAIL
     missing = row(pf.check_host(0.1, 2, None, "/nowhere"), "service unit priority")
