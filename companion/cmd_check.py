@@ -85,7 +85,17 @@ def _make_tap_decoder(base: Any, config: Any, signing_key: bytes | None, monitor
                 pass
             return super()._dispatch(m, now_s)
 
-    return TapDecoder(config, signing_key=signing_key)
+    from mav_link.codec import frame_header
+
+    def unknown(m: Any) -> None:
+        # PX4's frames the dialect does not define still advance its sequence: counted, not lost
+        h = frame_header(bytes(m.data))
+        if h is not None:
+            monitor.on_sequence(*h)
+
+    dec = TapDecoder(config, signing_key=signing_key)
+    dec.on_unknown = unknown
+    return dec
 
 
 class _Probe:

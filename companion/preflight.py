@@ -203,9 +203,9 @@ class TimesyncSample:
 @dataclass(slots=True)
 class SeqStats:
     """MAVLink packet sequence of one (system, component): each sender counts 0..255 per packet.
-    A forward gap of d > 1 is d - 1 lost packets (an estimate: packets the decoder does not know,
-    e.g. PX4's EVENT, also leave gaps, ~0.6 % in the recorded PX4 SITL logs); d == 0 is a
-    duplicate (the same packet by two routes); a backward jump (d >= 128) is out of order, which
+    A forward gap of d > 1 is d - 1 lost packets (frames of ids the dialect does not define, e.g.
+    PX4's EVENT, are counted too: they left ~0.6 % gaps in the recorded PX4 SITL logs); d == 0 is
+    a duplicate (the same packet by two routes); a backward jump (d >= 128) is out of order, which
     in bulk means two senders share the system id."""
 
     received: int = 0
@@ -251,6 +251,10 @@ class LinkMonitor:
         self.status_texts: list[tuple[int, int, str]] = []
         self.end_s: float | None = None
         self.seq: dict[tuple[int, int], SeqStats] = {}
+
+    def on_sequence(self, system_id: int, component_id: int, seq: int) -> None:
+        """A frame's sequence number alone (a frame the dialect does not define)."""
+        self.seq.setdefault((system_id, component_id), SeqStats()).add(seq)
 
     def on_message(
         self,

@@ -212,6 +212,16 @@ class _Kin:
     heartbeat_time_s: float | None = None
 
 
+def frame_header(frame: bytes | bytearray) -> tuple[int, int, int] | None:
+    """(system id, component id, sequence) from a raw MAVLink v1/v2 frame's header (pymavlink
+    keeps no header for a message of an unknown id, only its bytes); None if it is no frame."""
+    if len(frame) >= 7 and frame[0] == 0xFD:
+        return frame[5], frame[6], frame[4]
+    if len(frame) >= 5 and frame[0] == 0xFE:
+        return frame[3], frame[4], frame[2]
+    return None
+
+
 class Decoder:
     """Feed raw bytes, get typed events; latest states kept in ``vehicle`` / ``carrier``.
 
@@ -230,6 +240,9 @@ class Decoder:
         self.config = config or DecoderConfig()
         self.counters = DecoderCounters()
         self.on_message = on_message
+        # ``on_unknown(msg)``: optional tap shown every frame of an id this dialect does not define
+        # (its header: system, component, sequence; PX4's EVENT, CURRENT_MODE, ...), not decoded
+        self.on_unknown: Callable[[MAVLinkMessage], None] | None = None
         self._mav = mavlink2.MAVLink(None, 0, 0)
         self._mav.robust_parsing = True
         if signing_key is not None:
@@ -283,7 +296,9 @@ class Decoder:
         self._mav.buf_index = 0
         self._mav.expected_length = _HEADER_LEN_V1 + 2
 
-    def _parse(self, data: bytes, out: list[MAVLinkMessage]) -> None:
+    def _parse(self, data: bytes, out: list[MAVLinkMessage], keep_unknown: bool = False) -> None:
+        """Valid known messages of ``data`` into ``out`` in order (and those of unknown ids too,
+        with ``keep_unknown``, for the ``on_unknown`` tap); everything else counted."""
         c = self.counters
         c.bytes_in += len(data)
         try:
@@ -308,16 +323,25 @@ class Decoder:
                 continue
             if isinstance(m, mavlink2.MAVLink_unknown):
                 c.unknown_msgid += 1
+                if keep_unknown:
+                    out.append(m)
                 continue
             c.decoded += 1
             out.append(m)
 
     def _feed(self, data: bytes, now_s: float) -> list[Event]:
         msgs: list[MAVLinkMessage] = []
-        self._parse(data, msgs)
+        unknown_tap = self.on_unknown
+        self._parse(data, msgs, keep_unknown=unknown_tap is not None)
         events: list[Event] = []
         tap = self.on_message
         for m in msgs:
+            if unknown_tap is not None and isinstance(m, mavlink2.MAVLink_unknown):
+                try:
+                    unknown_tap(m)
+                except Exception:  # a tap must never break the receive path
+                    self.counters.internal_errors += 1
+                continue
             if tap is not None:
                 try:
                     tap(m, now_s)

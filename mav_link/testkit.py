@@ -115,10 +115,12 @@ class Px4Packer:
         return self.pack(self.mav.statustext_encode(severity, text.encode()))
 
 
-def raw_v2_frame(msgid: int, payload: bytes, sysid: int = 1, compid: int = 1, crc: int = 0) -> bytes:
+def raw_v2_frame(
+    msgid: int, payload: bytes, sysid: int = 1, compid: int = 1, crc: int = 0, seq: int = 0
+) -> bytes:
     """A MAVLink 2 frame with an arbitrary message id and CRC (for ids pymavlink does not know)."""
     header = struct.pack(
-        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, sysid, compid, msgid & 0xFFFF, msgid >> 16
+        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq & 0xFF, sysid, compid, msgid & 0xFFFF, msgid >> 16
     )
     return header + payload + struct.pack("<H", crc)
 

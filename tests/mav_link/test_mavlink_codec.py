@@ -18,6 +18,7 @@ from mav_link.codec import (
     DecoderConfig,
     Encoder,
     SetpointError,
+    frame_header,
 )
 from mav_link.px4 import (
     Px4AutoSubMode,
@@ -257,6 +258,35 @@ def test_unknown_msgid_counted_and_parsing_continues() -> None:
     data = event_410 + Px4Packer().local_position_ned(1, 2, 3)
     st = one(d.feed_datagram(data, 0.0), VehicleState)
     assert d.counters.unknown_msgid == 1 and np.allclose(arr(st.pos_enu_m), [2, 1, -3])
+
+
+def test_unknown_msgid_frames_show_their_header_to_the_tap() -> None:
+    """pymavlink keeps no header for an id it does not know; ``on_unknown`` + ``frame_header``
+    still give its sender and sequence (PX4's EVENT, CURRENT_MODE: the check counts them, so they
+    are not taken for lost packets)."""
+    d = decoder()
+    seen: list[tuple[int, int, int] | None] = []
+    d.on_unknown = lambda m: seen.append(frame_header(bytes(m.data)))
+    d.feed_datagram(raw_v2_frame(436, bytes(10), sysid=2, compid=1, seq=77), 0.0)
+    assert seen == [(2, 1, 77)] and d.counters.unknown_msgid == 1
+    v1 = bytes([0xFE, 9, 33, 5, 6, 0]) + bytes(11)
+    assert frame_header(v1) == (5, 6, 33)
+    assert frame_header(b"\x00\x01") is None
+
+
+def test_check_counts_unknown_frames_in_the_packet_sequence() -> None:
+    from companion.cmd_check import _make_tap_decoder
+    from companion.preflight import LinkMonitor
+
+    mon = LinkMonitor()
+    dec = _make_tap_decoder(Decoder, DecoderConfig(), None, mon, lambda m, t: None)
+    pk = Px4Packer()
+    a = pk.local_position_ned(1, 2, 3)  # seq 0
+    pk.mav.seq = 2  # the frame PX4 sent in between (seq 1) is one this dialect does not define
+    b = pk.local_position_ned(1, 2, 3)  # seq 2
+    dec.feed_datagram(a + raw_v2_frame(410, bytes(20), seq=1) + b, 0.0)
+    st = mon.seq[(1, 1)]
+    assert (st.received, st.lost, st.duplicates, st.backwards) == (3, 0, 0, 0)
 
 
 def test_bad_crc_truncated_and_junk() -> None:
