@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+from mav_link.mock.defaults import DEFAULT_ESTIMATOR, DEFAULT_PROFILE, ESTIMATOR_CHOICES
 
 __all__ = ["add_arguments", "free_udp_port", "plot_flight", "run", "stop_process"]
 
@@ -35,16 +36,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="mock seed (gusts, sensor noise)")
     parser.add_argument(
         "--profile",
-        default="ideal",
+        default=DEFAULT_PROFILE,
         metavar="NAME|PATH",
-        help="mock profile (default ideal; px4-sih: PX4 SIH's physics, EKF errors, land detector)",
+        help=f"mock profile (default {DEFAULT_PROFILE}: PX4 SIH's physics, PX4's loops, EKF errors and "
+        "land detector; ideal: the v0.1 mock), as for mock",
     )
     parser.add_argument(
         "--estimator",
-        default="profile",
-        choices=("profile", "truth", "gps", "vision"),
-        help="the mock's state estimate (default: the profile's; gps: independent EKFs per vehicle, "
-        "vision: mocap-grade, one shared frame)",
+        default=DEFAULT_ESTIMATOR,
+        choices=ESTIMATOR_CHOICES,
+        help="the mock's state estimate, as for mock (default auto: mocap-grade vision, one shared "
+        "frame, for px4-sih; gps: independent EKFs per vehicle, with which the service refuses the "
+        "terminal descent)",
     )
     parser.add_argument(
         "--airframe",

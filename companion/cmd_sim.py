@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mav_link.mock.defaults import DEFAULT_ESTIMATOR, DEFAULT_PROFILE, ESTIMATOR_CHOICES
 from planning.errors import InputError
 
 
@@ -52,13 +53,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--config", default=None, metavar="FILE", help="service config (TOML), as for run")
     parser.add_argument(
-        "--profile", default="ideal", metavar="NAME|PATH", help="mock profile, as for mock (default ideal)"
+        "--profile",
+        default=DEFAULT_PROFILE,
+        metavar="NAME|PATH",
+        help=f"mock profile, as for mock (default {DEFAULT_PROFILE}; ideal: the v0.1 mock)",
     )
     parser.add_argument(
         "--estimator",
-        default="profile",
-        choices=("profile", "truth", "gps", "vision"),
-        help="the mock's state estimate, as for mock (default: the profile's)",
+        default=DEFAULT_ESTIMATOR,
+        choices=ESTIMATOR_CHOICES,
+        help="the mock's state estimate, as for mock (default auto: vision for px4-sih)",
     )
     parser.add_argument(
         "--airframe",

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 
@@ -58,6 +59,29 @@ def service_argv(scenario: str, listen_port: int, report: str, timeout_s: float,
         str(timeout_s),
         *extra,
     )
+
+
+def mock_profile_of(mock_args: Sequence[str]) -> str:
+    """The ``--profile`` in ``avc-lander mock`` arguments, else the mock's default."""
+    from mav_link.mock.defaults import DEFAULT_PROFILE
+
+    args = list(mock_args)
+    for i, a in enumerate(args):
+        if a == "--profile" and i + 1 < len(args):
+            return args[i + 1]
+        if a.startswith("--profile="):
+            return a.split("=", 1)[1]
+    return DEFAULT_PROFILE
+
+
+def service_airframe_for(mock_args: Sequence[str]) -> str:
+    """The airframe (``planning/airframes/``) the service models to fly the mock started with
+    ``mock_args``: its profile's ``service_airframe`` ("" = the scenario's own vehicle). Modelling
+    paper-4's drag-free 0.661 kg vehicle on SIH's 1 kg, dragged one does not land well (README,
+    "Profiles")."""
+    from mav_link.mock.profile import load_profile
+
+    return load_profile(mock_profile_of(mock_args)).service_airframe
 
 
 def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:

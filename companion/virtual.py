@@ -23,7 +23,7 @@ import dataclasses
 import heapq
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -463,6 +463,19 @@ class VirtualFlight:
         d["compute_s"] = self.compute_s
         d["wall_s"] = time.perf_counter() - self._wall0
         return d
+
+
+def with_airframe(config: dict[str, Any], mock_argv: Sequence[str]) -> dict[str, Any]:
+    """A service config document (as ``config_from_dict`` takes) that models the vehicle the mock
+    of ``avc-lander mock`` arguments ``mock_argv`` flies (its profile's ``service_airframe``),
+    unless it names an airframe itself."""
+    from companion.launcher import service_airframe_for
+
+    vehicle = dict(config.get("vehicle", {}))
+    airframe = service_airframe_for(mock_argv)
+    if "airframe" in vehicle or not airframe:
+        return config
+    return {**config, "vehicle": {**vehicle, "airframe": airframe}}
 
 
 def mock_world(argv: list[str], log: Callable[[str], None] | None = None) -> MockWorld:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.launcher import free_udp_port
+from companion.launcher import free_udp_port, service_airframe_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -90,11 +90,12 @@ def write_config(tmp_path: Path, text: str) -> Path:
 @pytest.mark.sitl
 @pytest.mark.timeout(240)
 def test_check_passes_on_the_mock(tmp_path: Path) -> None:
-    """Full check, planner included; a consistent vehicle (hover thrust 0.3 on both sides, so the
-    full thrust covers the plan)."""
+    """Full check, planner included; a consistent vehicle: the service models the airframe the
+    mock's default profile flies (px4-sih: SIH's 1 kg on four 5 N rotors, so it hovers at
+    9.81 / 20 = 0.49 and the full thrust covers the plan; PX4's MPC_THR_HOVER says 0.5)."""
     port = free_udp_port()
-    cfg = write_config(tmp_path, "[vehicle]\nhover_thrust = 0.3\n")
-    with mock(port, tmp_path / "mock.log", "--hover-thrust", "0.3"):
+    cfg = write_config(tmp_path, f'[vehicle]\nairframe = "{service_airframe_for(())}"\nhover_thrust = 0.49\n')
+    with mock(port, tmp_path / "mock.log"):
         rc, out, data = run_check(port, tmp_path, "--config", str(cfg))
     assert rc == 0, out
     assert data["ok"] is True
@@ -102,7 +103,7 @@ def test_check_passes_on_the_mock(tmp_path: Path) -> None:
     statuses = {r["name"]: r["status"] for r in data["rows"]}
     assert not [n for n, s in statuses.items() if s == "FAIL"]
     # what must really have been measured over the link, not defaulted
-    assert rows_named(data, "MPC_THR_HOVER")[0]["found"] == "0.300 (config 0.300)"
+    assert rows_named(data, "MPC_THR_HOVER")[0]["found"] == "0.500 (config 0.490)"
     assert rows_named(data, "onboard link")[0]["found"] == "MAV_1: TELEM2/Onboard"
     assert rows_named(data, "COM_OF_LOSS_T")[0]["found"] == "1.00 s"
     att = rows_named(data, "vehicle attitude rate")[0]
@@ -125,7 +126,9 @@ def test_check_fails_on_hover_thrust_mismatch(
     tmp_path: Path, config_hover: float, mock_hover: float | None
 ) -> None:
     port = free_udp_port()
-    cfg = write_config(tmp_path, f"[vehicle]\nhover_thrust = {config_hover}\n")
+    cfg = write_config(
+        tmp_path, f'[vehicle]\nhover_thrust = {config_hover}\nairframe = "{service_airframe_for(())}"\n'
+    )
     extra = ("--hover-thrust", str(mock_hover)) if mock_hover is not None else ()
     with mock(port, tmp_path / "mock.log", *extra):
         rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner")

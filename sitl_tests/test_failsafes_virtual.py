@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from companion.config import config_from_dict
-from companion.virtual import Faults, SentSetpoint, VirtualFlight, mock_world
+from companion.virtual import Faults, SentSetpoint, VirtualFlight, mock_world, with_airframe
 
 pytestmark = pytest.mark.slow
 
@@ -85,7 +85,7 @@ def fly() -> Callable[..., Flight]:
         max_time_s: float = 40.0,
         compute_s: float = COMPUTE_S,
     ) -> Flight:
-        cfg = config_from_dict({"scenario": scenario, **(config or {})})
+        cfg = config_from_dict(with_airframe({"scenario": scenario, **(config or {})}, mock_args))
         world = mock_world(["--scenario", scenario, *mock_args])
         vf = VirtualFlight(cfg, world, compute_s=compute_s, faults=faults, planner=_planner(cfg))
         rep = vf.run(max_time_s)
@@ -232,7 +232,8 @@ def test_a_long_wait_before_offboard_does_not_wind_up_the_state_filter() -> None
     """While PX4 flies its own HOLD (READY, 8 s here) the thrust we command does not act: the
     filter must not learn an external acceleration from it (it wound up to 0.59 m/s^2 in 20 s and
     steered the NMPC at engagement)."""
-    cfg = config_from_dict({"scenario": "paper-2", "mission": {"stream_before_offboard_s": 8.0}})
+    doc = {"scenario": "paper-2", "mission": {"stream_before_offboard_s": 8.0}}
+    cfg = config_from_dict(with_airframe(doc, ()))
     vf = VirtualFlight(cfg, mock_world(["--scenario", "paper-2"]), compute_s=COMPUTE_S, planner=_planner(cfg))
     vf.run(8.6)  # just past the engagement
     assert vf.core.mission.engaged
@@ -273,7 +274,11 @@ def test_px4_sih_with_vision_lands_on_the_moving_carrier_modelling_sihs_airframe
 def test_without_the_airframe_the_dragged_vehicle_is_not_landed_well(fly) -> None:
     """The same flight, the service modelling paper-4's drag-free 0.66 kg vehicle: it lags its
     reference on the pad (what made every px4-sih landing fail before the airframe existed)."""
-    f = fly("paper-4", mock_args=("--profile", "px4-sih", "--estimator", "vision", "--seed", "1"))
+    f = fly(
+        "paper-4",
+        mock_args=("--profile", "px4-sih", "--estimator", "vision", "--seed", "1"),
+        config={"vehicle": {"airframe": ""}},  # "": the scenario's own vehicle
+    )
     r = f.report
     good = (
         r["final_state"] == "landed" and r["touchdown_error_m"] is not None and r["touchdown_error_m"] < 0.1

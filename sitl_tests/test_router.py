@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.launcher import service_airframe_for
 from mav_link.codec import Decoder, DecoderConfig
 from sitl_tests.test_check import REPO, free_udp_port, mock, rows_named, run_check, stop
 
@@ -99,7 +100,8 @@ def test_service_lands_through_mavproxy(tmp_path: Path) -> None:
 
     master, service, gcs = free_udp_port(), free_udp_port(), free_udp_port()
     cfg = tmp_path / "config.toml"
-    cfg.write_text('scenario = "paper-1"\n')
+    # the vehicle the mock's default profile flies (px4-sih: SIH's airframe)
+    cfg.write_text(f'scenario = "paper-1"\n[vehicle]\nairframe = "{service_airframe_for(())}"\n')
     report = tmp_path / "REPORT.json"
     router = None
     try:

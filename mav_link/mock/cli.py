@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from mav_link.mock.defaults import DEFAULT_ESTIMATOR, DEFAULT_PROFILE, ESTIMATOR_CHOICES
 from planning.errors import InputError
 
 if TYPE_CHECKING:
@@ -57,18 +58,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--profile",
-        default="ideal",
+        default=DEFAULT_PROFILE,
         metavar="NAME|PATH",
-        help="vehicle and PX4 profile: 'ideal' (default: the v0.1 mock), 'px4-sih' (PX4 SITL's SIH "
-        "quadx: its physics, PX4's loops, EKF-like errors, PX4's land detector and traffic) or a TOML file",
+        help=f"vehicle and PX4 profile: 'px4-sih' (default {DEFAULT_PROFILE}: PX4 SITL's SIH quadx, its "
+        "physics, PX4's loops, EKF-like errors, PX4's land detector and traffic), 'ideal' (the v0.1 "
+        "mock, for unit tests of the method) or a TOML file",
     )
     parser.add_argument(
         "--estimator",
-        choices=("profile", "truth", "gps", "vision"),
-        default="profile",
-        help="position/velocity estimate: the profile's (default), 'truth' (+ white noise), 'gps' "
-        "(EKF2 with GPS: origin off the ground, drifting bias, independent per vehicle) or 'vision' "
-        "(mocap-grade external vision: one shared frame, mm-cm errors)",
+        choices=ESTIMATOR_CHOICES,
+        default=DEFAULT_ESTIMATOR,
+        help="position/velocity estimate: 'auto' (default: 'vision' where the profile's own is EKF2 "
+        "on GPS, as px4-sih's, else the profile's), 'profile' (the profile's own), 'truth' (+ white "
+        "noise), 'gps' (EKF2 with GPS: origin off the ground, drifting bias, independent per "
+        "vehicle: the service then refuses the terminal descent) or 'vision' (mocap-grade external "
+        "vision: one shared frame, mm-cm errors)",
     )
     parser.add_argument(
         "--target",
@@ -211,9 +215,7 @@ def build_world(args: argparse.Namespace, log: Callable[[str], None]) -> MockWor
     from mav_link.mock.px4_behaviour import MockConfig, MockWorld
     from mav_link.mock.vehicle import Disturbances
 
-    prof = load_profile(args.profile)
-    if args.estimator != "profile":
-        prof = prof.with_estimator(args.estimator)
+    prof = load_profile(args.profile).resolve_estimator(args.estimator)
     if args.hover_thrust is None:
         args.hover_thrust = prof.hover_thrust if prof.hover_thrust is not None else 0.5
     for name in ("wind", "drag", "mass_error", "latency_ms", "noise", "hover_thrust", "speed"):

@@ -24,6 +24,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
+from mav_link.mock.defaults import ESTIMATOR_CHOICES
 from planning.errors import InputError
 from planning.scenario import _Section
 
@@ -139,6 +140,20 @@ class MockProfile:
         if kind == "truth":
             return replace(self, estimator=EstimatorSpec())
         raise InputError(f"--estimator = {kind!r}: profile {self.name!r} has no [estimator] of kind gps")
+
+    def resolve_estimator(self, choice: str) -> MockProfile:
+        """The profile flown with the estimate ``choice`` (one of ESTIMATOR_CHOICES): ``profile``
+        is its own [estimator]; ``auto`` (the CLIs' default) is its [vision] where its own is EKF2
+        on GPS, else its own. A carrier landing needs both vehicles' estimates in one frame: with
+        two independent GPS EKFs the pad's height is known to tenths of a metre and the service
+        refuses the terminal descent (``--estimator gps`` shows that)."""
+        if choice == "profile":
+            return self
+        if choice == "auto":
+            return self.with_estimator("vision") if self.estimator.kind == "gps" else self
+        if choice not in ESTIMATOR_CHOICES:
+            raise InputError(f"--estimator = {choice!r}: must be one of {', '.join(ESTIMATOR_CHOICES)}")
+        return self.with_estimator(choice)  # type: ignore[arg-type]
 
 
 def list_profiles() -> list[str]:

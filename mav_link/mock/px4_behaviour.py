@@ -390,6 +390,9 @@ class MockWorld:
             )
             for name, value in _px4_param_values(prof).items():
                 self.params._values[name] = value
+            # MPC_THR_HOVER is a parameter PX4 reports (--hover-thrust, default the profile's);
+            # SIH's true hover follows from its mass and rotors, whatever it says
+            self.params._values["MPC_THR_HOVER"] = float(cfg.hover_thrust_normalized)
         else:
             self.vehicle = VehicleSim(
                 cfg.params, x0, rng, cfg.disturbances, cfg.hover_thrust_normalized, cfg.physics_dt_s
