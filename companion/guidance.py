@@ -130,7 +130,8 @@ UNFLYABLE_RATE_FACTOR = 1.5  # plan body rates (from node 3) beyond this x the v
 UNFLYABLE_TILT_DEG = MAX_TILT_DEG  # plan tilt beyond this at any node
 PAD_FLOOR_MARGIN_M = 0.05  # a plan may dip this far below its own pad (FOH overshoot at touchdown)
 PLAN_MAX_DELAY_S = 0.5  # a replan landing later than the current plan by more is rejected ...
-PLAN_MAX_TOTAL_DELAY_S = 0.75  # ... or later than this approach's first plan by more
+PLAN_MAX_TOTAL_DELAY_S = 0.75  # ... or later than this approach's first plan by more, plus
+PLAN_SLIP_PER_S = 0.25  # ... this much per second flown since it (time-to-go still shrinks)
 
 
 class Px4Command(Enum):
@@ -239,14 +240,23 @@ class AcceptancePolicy:
     max_tilt_deg: float = UNFLYABLE_TILT_DEG
     max_delay_s: float = PLAN_MAX_DELAY_S
     max_total_delay_s: float = PLAN_MAX_TOTAL_DELAY_S
+    max_slip_per_s: float = PLAN_SLIP_PER_S
 
 
 def judge_plan(
-    reply: PlanReply, current: Plan | None, first_end_s: float | None, policy: AcceptancePolicy
+    reply: PlanReply,
+    current: Plan | None,
+    first_end_s: float | None,
+    policy: AcceptancePolicy,
+    first_t0_s: float | None = None,
 ) -> tuple[Rejection | None, str]:
     """(None, "") when the reply's plan may be flown, else why not. ``current``: the plan being
-    flown; ``first_end_s``: touchdown time of this approach's first plan (a receding horizon that
-    keeps postponing the touchdown never lands)."""
+    flown; ``first_end_s`` / ``first_t0_s``: touchdown and start times of this approach's first
+    plan. A receding horizon that keeps postponing the touchdown never lands, so a plan may land
+    at most ``max_total_delay_s`` after the first plan's touchdown plus ``max_slip_per_s`` per
+    second since its start: the time to go then shrinks by at least 1 - 0.25 s per second flown
+    and the approach ends, while a vehicle that lags its plans (PX4 SIH: drag, slower attitude
+    loop; paper-2 slipped 0.8-0.9 s in 4 s and went around twice) is given the time it needs."""
     plan = reply.plan
     if not reply.ok or plan is None or not bool(np.all(np.isfinite(plan.state))):
         return Rejection.FAILED, f"{reply.status} {reply.message[:80]}"
@@ -263,11 +273,15 @@ def judge_plan(
             Rejection.POSTPONES_TOUCHDOWN,
             f"touchdown {end_new - current.t0_s - current.t_f_s:.2f} s later",
         )
-    if first_end_s is not None and end_new > first_end_s + policy.max_total_delay_s:
-        return (
-            Rejection.POSTPONES_TOUCHDOWN,
-            f"touchdown {end_new - first_end_s:.2f} s after the first plan's",
-        )
+    if first_end_s is not None:
+        flown_s = 0.0 if first_t0_s is None else max(0.0, plan.t0_s - first_t0_s)
+        allowed_s = policy.max_total_delay_s + policy.max_slip_per_s * flown_s
+        if end_new > first_end_s + allowed_s:
+            return (
+                Rejection.POSTPONES_TOUCHDOWN,
+                f"touchdown {end_new - first_end_s:.2f} s after the first plan's "
+                f"(> {allowed_s:.2f} s after {flown_s:.1f} s)",
+            )
     why = plan_unflyable(plan, policy)
     if why:
         return Rejection.UNFLYABLE, why
@@ -305,6 +319,7 @@ class _PlanState:
     landing: Plan | None = None
     landing_carrier: Any = None  # the carrier prediction the landing plan was made for
     first_end_s: float | None = None  # touchdown time of this approach's first accepted plan
+    first_t0_s: float | None = None  # and its start time
     hold: Plan | None = None
     hold_pos: FloatArray | None = None
     go_around: Plan | None = None
@@ -579,7 +594,9 @@ class GuidanceCore:
             return
         if self.mission.state not in LANDING or self._terminal:
             return  # e.g. aborted meanwhile, or already in the terminal descent
-        why, text = judge_plan(rep, self.plans.landing, self.plans.first_end_s, self.policy)
+        why, text = judge_plan(
+            rep, self.plans.landing, self.plans.first_end_s, self.policy, self.plans.first_t0_s
+        )
         if why is not None:
             self.rec.replans_failed += 1
             self.replan_watch.record("failed")
@@ -597,6 +614,7 @@ class GuidanceCore:
         self.plans.landing_carrier = carrier
         if self.plans.first_end_s is None:
             self.plans.first_end_s = rep.plan.t0_s + rep.plan.t_f_s
+            self.plans.first_t0_s = rep.plan.t0_s
 
     # ================================================================== events
     def event(self, t_s: float, kind: EventKind, message: str, **fields: Any) -> GuidanceEvent:
@@ -1140,7 +1158,7 @@ class GuidanceCore:
             self._descent_fault = None
             pl.landing = None
             pl.landing_carrier = None
-            pl.first_end_s = None
+            pl.first_end_s = pl.first_t0_s = None
             self._rp.fresh_needed = True
             self._rp.next_s = now
             self.replan_watch.reset()

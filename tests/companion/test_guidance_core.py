@@ -27,6 +27,25 @@ def _plan(z_m: float = 1.0, t_f_s: float = 2.0, t0_s: float = 0.0):
     return p
 
 
+def test_the_touchdown_slip_allowance_still_ends_every_approach() -> None:
+    """A replan each 0.1 s that lands as late as the policy allows: the time to go shrinks by
+    1 - max_slip_per_s per second flown, so the approach ends (a receding horizon never would)."""
+    pol = AcceptancePolicy()
+    t0, first_end = 0.0, 8.0
+    t = 0.0
+    while True:
+        t += 0.1
+        end = first_end + pol.max_total_delay_s + pol.max_slip_per_s * (t - t0) - 1e-9
+        if end - t <= 0.1:
+            break
+        assert judge_plan(_reply(_plan(t0_s=t, t_f_s=end - t)), None, first_end, pol, t0) == (None, "")
+        late = _plan(t0_s=t, t_f_s=end - t + 0.01)
+        assert judge_plan(_reply(late), None, first_end, pol, t0)[0] == Rejection.POSTPONES_TOUCHDOWN
+        assert t < 60.0, "the time to go never reached zero"
+    bound = (first_end - t0 + pol.max_total_delay_s) / (1.0 - pol.max_slip_per_s)
+    assert t <= bound + 0.1
+
+
 def test_one_policy_rejects_failed_low_postponing_and_unflyable_plans() -> None:
     pol = AcceptancePolicy(min_plan_height_m=0.15, max_rate_radps=1.5, max_tilt_deg=35.0)
     cur = _plan(t_f_s=2.0)
@@ -45,6 +64,11 @@ def test_one_policy_rejects_failed_low_postponing_and_unflyable_plans() -> None:
     assert judge_plan(_reply(_plan(t_f_s=2.6)), cur, None, pol)[0] == Rejection.POSTPONES_TOUCHDOWN
     # 0.4 s later than the current plan but 0.8 s after the approach's first plan (> 0.75 s)
     assert judge_plan(_reply(_plan(t_f_s=2.4)), cur, 1.6, pol)[0] == Rejection.POSTPONES_TOUCHDOWN
+    # a vehicle that lags its plans: 0.9 s after the first plan's touchdown is too much 0.2 s
+    # into the approach, and allowed 4 s into it (0.75 + 0.25 * 4 = 1.75 s)
+    lagging = _plan(t0_s=4.0, t_f_s=2.0)
+    assert judge_plan(_reply(lagging), None, 5.1, pol, 3.8)[0] == Rejection.POSTPONES_TOUCHDOWN
+    assert judge_plan(_reply(lagging), None, 5.1, pol, 0.0) == (None, "")
     spin = _plan()
     spin.state[3:, 10] = 2.0  # 2 rad/s roll rate from node 3 on (limit 1.5)
     assert judge_plan(_reply(spin), cur, 2.0, pol)[0] == Rejection.UNFLYABLE
