@@ -101,7 +101,14 @@ ALIGN_PREDICT_S = 0.4  # the offset checked is where the drift across the pad ta
 # judged aligned over the pad 1.1 m above the gate, sank at 1.7 m/s, touched down at 0.69 m/s)
 ALIGN_HEIGHT_TOL_M = 0.1
 ALIGN_VSPEED_MPS = 0.2
-ALIGN_DESCENT_MPS = 0.25  # mean sink from the gate to touchdown (0.5 from 0.2 m: 0.53-0.65 m/s)
+# mean sink from the gate to touchdown: the contact speed adds the drift across the pad (up to
+# align_speed_mps) to the sink (campaign, 40 runs: at 0.25, 5 touched down at 0.53-0.69 m/s, at
+# 0.15, 2; at 0.5 the paper-2 demo touched down at 0.53-0.65 m/s)
+ALIGN_DESCENT_MPS = 0.15
+# ... and the vehicle tilted at most this (the mock's contact model, like a vehicle on its legs,
+# tips over above 20 deg): holding station in wind on SIH's drag (1 N per m/s of airspeed, 3 m/s
+# of wind plus a 1.4 m/s carrier: 24 deg) it would touch down tilted; it holds at the gate instead
+ALIGN_TILT_DEG = 15.0
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
@@ -1001,11 +1008,13 @@ class GuidanceCore:
         spd = float(np.linalg.norm(rel_v[0:2]))
         dh = float(rel_p[2]) - ref_h
         dvz = float(rel_v[2] - (ref[5] - pred.velocity_mps(now)[2]))
+        tilt = math.degrees(tilt_rad(x[6:10]))
         aligned = (
             off <= m.align_offset_m
             and spd <= m.align_speed_mps
             and abs(dh) <= ALIGN_HEIGHT_TOL_M
             and abs(dvz) <= ALIGN_VSPEED_MPS
+            and tilt <= ALIGN_TILT_DEG
         )
         if self._gate_hold:
             self._aligned_since = (self._aligned_since or now) if aligned else None
@@ -1013,11 +1022,16 @@ class GuidanceCore:
                 self._gate_hold = False
                 self._gate_passed = True
                 self._aligned_since = None
+                # the descent from the gate gets the detector's whole bound: a hover that used
+                # most of it timed out 0.0-0.3 s before touchdown, and the go-around then ordered
+                # met the pad (campaign: three crashes, 0.62 m/s, 24 and 27 deg)
+                self.touchdown.start(now)
                 self._terminal_from_reference(now, pred, x, gate=False)
                 self.event(
                     now,
                     EventKind.TERMINAL_DESCENT,
-                    f"aligned over the pad ({off:.2f} m, {spd:.2f} m/s, {dh:+.2f} m from the gate): "
+                    f"aligned over the pad ({off:.2f} m, {spd:.2f} m/s, {dh:+.2f} m from the gate, "
+                    f"tilt {tilt:.0f} deg): "
                     "descending from the gate",
                 )
             elif now - self._terminal_refresh_s >= TERMINAL_REAIM_PERIOD_S:
@@ -1034,8 +1048,9 @@ class GuidanceCore:
             now,
             EventKind.TERMINAL_DESCENT,
             f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it, {dh:+.2f} m "
-            f"and {dvz:+.2f} m/s off the reference vertically (within {m.align_offset_m:.2f} m, "
-            f"{m.align_speed_mps:.2f} m/s, {ALIGN_HEIGHT_TOL_M:.2f} m, {ALIGN_VSPEED_MPS:.2f} m/s): "
+            f"and {dvz:+.2f} m/s off the reference vertically, tilted {tilt:.0f} deg (within "
+            f"{m.align_offset_m:.2f} m, {m.align_speed_mps:.2f} m/s, {ALIGN_HEIGHT_TOL_M:.2f} m, "
+            f"{ALIGN_VSPEED_MPS:.2f} m/s, {ALIGN_TILT_DEG:.0f} deg): "
             f"hovering {m.align_height_m:.2f} m above the pad until aligned",
         )
         return True

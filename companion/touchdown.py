@@ -31,7 +31,8 @@ class TouchdownConfig:
     of hover thrust means the pad carries part of the weight; ``confirm_s``: contact must hold this
     long; ``settle_thrust_norm``: normalized thrust during the settle (below PX4's MPC_MANTHR_MIN +
     0.01 = 0.09 so its land detector can confirm too); ``max_descent_s``: from the start of the
-    terminal descent to a confirmed contact at most this long, else the landing has failed."""
+    terminal descent (or of the descent from the alignment gate) to a confirmed contact at most
+    this long, else the landing has failed (never while resting on the pad, confirming)."""
 
     contact_height_m: float = 0.08
     sigma_factor: float = 2.0
@@ -124,7 +125,9 @@ class TouchdownDetector:
         if t_s - self._contact_since >= c.confirm_s:
             self._confirmed = True
             return ContactStatus(ContactPhase.CONFIRMED, False, f"resting on the pad for {c.confirm_s:.1f} s")
-        return ContactStatus(ContactPhase.CONTACT, timed_out, "resting on the pad, confirming")
+        # resting on the pad: never timed out (a go-around from here lifts off tilting on the pad:
+        # campaign, two crashes "touchdown too tilted" 1 s after a go-around ordered on contact)
+        return ContactStatus(ContactPhase.CONTACT, False, "resting on the pad, confirming")
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,20 @@ def test_the_descent_has_a_time_bound_and_garbage_is_never_contact() -> None:
         assert st.phase == ContactPhase.AIRBORNE and "not finite" in st.reason
 
 
+def test_resting_on_the_pad_past_the_bound_is_not_a_timeout() -> None:
+    """A go-around ordered while the feet rest on the pad lifts off tilting on it (campaign: two
+    crashes 1 s later, 24 and 27 deg): contact that is still confirming is never timed out."""
+    det = TouchdownDetector(TouchdownConfig(max_descent_s=8.0, confirm_s=0.3))
+    det.start(10.0)
+    st = det.update(18.05, 0.02, -0.02, 0.5, 0.01, False)
+    assert st.phase == ContactPhase.CONTACT and not st.timed_out
+    assert det.update(18.2, 0.02, 0.0, 0.5, 0.01, False).phase == ContactPhase.CONTACT
+    assert det.update(18.4, 0.02, 0.0, 0.5, 0.01, False).phase == ContactPhase.CONFIRMED
+    det.start(20.0)  # a new clock (the descent from the alignment gate): its own bound
+    assert not det.update(27.9, 0.5, -0.1, 0.9, 0.01, False).timed_out
+    assert det.update(28.1, 0.5, -0.1, 0.9, 0.01, False).timed_out
+
+
 def test_config_is_validated_naming_the_field() -> None:
     with pytest.raises(ValueError, match=r"touchdown\.max_thrust_ratio"):
         TouchdownConfig(max_thrust_ratio=1.2)
