@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
 
 CONDITIONS = {"idle": (0, False), "busy1": (1, False), "busy2": (2, False), "pinned": (0, True)}
 FLYAWAY_M = 15.0
@@ -103,7 +103,9 @@ def one_run(scenario: str, seed: int, hogs: int, pinned: bool, workdir: Path) ->
         t0 = time.monotonic()
         try:
             svc = subprocess.run(
-                pin + service_argv(scenario, svc_port, str(report), 90, "--quiet", "--trace", str(trace)),
+                pin
+                + service_argv(scenario, svc_port, str(report), 90, "--quiet", "--trace", str(trace))
+                + airframe_argv(()),  # the vehicle the mock's default profile flies
                 env=env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,

@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
 
 
 def _cpu_children() -> float:
@@ -43,7 +43,7 @@ def one_run(scenario: str, seed: int, workdir: Path) -> dict:
     cpu0 = _cpu_children()
     t0 = time.monotonic()
     svc = subprocess.run(
-        service_argv(scenario, svc_port, str(report), 90, "--quiet"),
+        service_argv(scenario, svc_port, str(report), 90, "--quiet") + airframe_argv(()),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

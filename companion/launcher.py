@@ -84,6 +84,13 @@ def service_airframe_for(mock_args: Sequence[str]) -> str:
     return load_profile(mock_profile_of(mock_args)).service_airframe
 
 
+def airframe_argv(mock_args: Sequence[str]) -> list[str]:
+    """``["--airframe", NAME]`` for ``avc-lander run`` to model the mock of ``mock_args`` (none
+    when its profile flies the scenario's own vehicle)."""
+    airframe = service_airframe_for(mock_args)
+    return ["--airframe", airframe] if airframe else []
+
+
 def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:
     """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):

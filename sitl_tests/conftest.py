@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 
-from companion.launcher import free_udp_port, mock_argv, service_airframe_for, service_argv, stop_process
+from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
 
 REPO = Path(__file__).resolve().parent.parent
 PROXY = REPO / "sitl_tests" / "faultproxy.py"
@@ -127,9 +127,8 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
             )
         )
         cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
-        airframe = service_airframe_for(mock_args)
-        if airframe and "--airframe" not in service_args:  # the vehicle the mock's profile flies
-            cmd += ["--airframe", airframe]
+        if "--airframe" not in service_args:  # the vehicle the mock's profile flies
+            cmd += airframe_argv(mock_args)
         if config is not None:
             cfg = tmp_path / "service.toml"
             cfg.write_text(config)
