@@ -102,8 +102,9 @@ ALIGN_PREDICT_S = 0.4  # the offset checked is where the drift across the pad ta
 ALIGN_HEIGHT_TOL_M = 0.1
 ALIGN_VSPEED_MPS = 0.2
 # mean sink from the gate to touchdown: the contact speed adds the drift across the pad (up to
-# align_speed_mps) to the sink (campaign, 40 runs: at 0.25, 5 touched down at 0.53-0.69 m/s, at
-# 0.15, 2; at 0.5 the paper-2 demo touched down at 0.53-0.65 m/s)
+# align_speed_mps) to the sink (campaign, 40 runs: 0.25 m/s: 5 touched down at 0.53-0.69 m/s;
+# 0.2: 6; 0.15: 2-3; at 0.5 the paper-2 demo touched down at 0.53-0.65 m/s). On genuine PX4 SIH
+# the static case touched down 10-19 cm off the centre at all three (the gate hover's drift)
 ALIGN_DESCENT_MPS = 0.15
 # ... and the vehicle tilted at most this (the mock's contact model, like a vehicle on its legs,
 # tips over above 20 deg): holding station in wind on SIH's drag (1 N per m/s of airspeed, 3 m/s
