@@ -28,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"PX4 link, as for `avc-lander run` (default {DEFAULT_CONNECT})",
     )
     parser.add_argument(
+        "--carrier-connect",
+        default=None,
+        metavar="URL",
+        help="the carrier's own link, as for `avc-lander run` (PX4 SITL's second instance: "
+        "udpin://0.0.0.0:14541); default: the carrier comes on --connect",
+    )
+    parser.add_argument(
         "--carrier-sysid",
         type=int,
         default=None,
@@ -162,6 +169,20 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
         decoder=decoder,
     )
     replay = isinstance(link, TlogReplayLink)
+    carrier_link = None
+    if args.carrier_connect and not replay:  # the same decoder: one monitor, one carrier state
+        try:
+            carrier_link = await open_link(
+                args.carrier_connect,
+                dcfg,
+                system_id=exp.vehicle_system_id,
+                component_id=191,
+                signing_key=key,
+                decoder=decoder,
+            )
+        except BaseException:
+            await link.close()
+            raise
     hb_task = None if replay else start_heartbeat(link, 1.0)
     vid = exp.vehicle_system_id
     mav = link.encoder.mav
@@ -208,6 +229,8 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
         veh, car = link.vehicle, link.carrier
         counters = link.counters().decoder
         await link.close()
+        if carrier_link is not None:
+            await carrier_link.close()
     facts = pf.StateFacts(
         vehicle_has_kinematics=bool(veh is not None and veh.has_kinematics),
         vehicle_armed=bool(veh is not None and veh.armed),
@@ -300,6 +323,10 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.listen) and args.listen > 0):
         raise InputError(f"--listen {args.listen}: must be > 0 s")
     parse_connection(args.connect)  # bad URL -> InputError before anything opens
+    if args.carrier_connect is not None:
+        parse_connection(args.carrier_connect)
+        if args.carrier_connect == args.connect:
+            raise InputError(f"--carrier-connect {args.carrier_connect}: the same link as --connect")
     cfg = load_config(args.config)
     scenario = flight_scenario(cfg)
     exp = pf.expectations_from_config(cfg, scenario.params)
@@ -313,7 +340,9 @@ def run(args: argparse.Namespace) -> int:
 
     print(
         f"avc-lander check: {args.connect}, vehicle {exp.vehicle_system_id}, carrier "
-        f"{exp.carrier_system_id}, scenario {exp.scenario}",
+        f"{exp.carrier_system_id}"
+        + (f" on {args.carrier_connect}" if args.carrier_connect else "")
+        + f", scenario {exp.scenario}",
         flush=True,
     )
     rows = pf.check_config(exp)

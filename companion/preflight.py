@@ -510,7 +510,10 @@ def _carrier_rows(mon: LinkMonitor, facts: StateFacts, exp: Expectations, window
             Status.OK if hb_n > 0 else Status.FAIL,
             _hz(mon.rate_hz(cid, "HEARTBEAT")) if hb_n else f"none in {window_s:.1f} s",
             f"heartbeat from system {cid}",
-            "" if hb_n else "is the carrier's telemetry routed to this link? is --carrier-sysid right?",
+            ""
+            if hb_n
+            else "is the carrier's telemetry routed to this link (or on a link of its own: "
+            "--carrier-connect URL)? is --carrier-sysid right?",
         )
     )
     if hb_n == 0:

@@ -143,6 +143,41 @@ def test_check_fails_on_hover_thrust_mismatch(
 
 
 @pytest.mark.sitl
+@pytest.mark.timeout(120)
+def test_check_reads_the_carrier_on_a_link_of_its_own(tmp_path: Path) -> None:
+    """PX4 SITL's two-instance layout (issue "Land on genuine PX4"): the carrier on a port of its
+    own. With --carrier-connect its rows are measured there (and pass); without, the check says
+    the carrier is missing and how to give it its link."""
+    port, carrier_port = free_udp_port(), free_udp_port()
+    cfg = write_config(tmp_path, f'[vehicle]\nairframe = "{service_airframe_for(())}"\nhover_thrust = 0.49\n')
+    own = ("--carrier-target", f"127.0.0.1:{carrier_port}")
+    with mock(port, tmp_path / "mock.log", *own):
+        rc, out, data = run_check(
+            port,
+            tmp_path,
+            "--config",
+            str(cfg),
+            "--skip-planner",
+            "--carrier-connect",
+            f"udpin://127.0.0.1:{carrier_port}",
+        )
+    assert rc == 0, out
+    assert f"carrier 2 on udpin://127.0.0.1:{carrier_port}" in out
+    assert rows_named(data, "carrier HEARTBEAT")[0]["status"] == "OK"
+    assert rows_named(data, "carrier in vehicle frame")[0]["status"] == "OK"
+    assert float(rows_named(data, "carrier position rate")[0]["found"].split()[0]) > 20.0
+    seq = rows_named(data, "packet sequence (system 2)")[0]
+    assert seq["status"] == "OK" and seq["found"].startswith("0.0% lost"), out
+    with mock(port, tmp_path / "mock2.log", *own):
+        rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner")
+    assert rc == 1, out
+    hb = rows_named(data, "carrier HEARTBEAT")[0]
+    assert hb["status"] == "FAIL" and "--carrier-connect" in hb["fix"]
+    rc, out, _ = run_check(port, tmp_path, "--carrier-connect", f"udpin://127.0.0.1:{port}")
+    assert rc == 2 and "the same link as --connect" in out
+
+
+@pytest.mark.sitl
 @pytest.mark.timeout(60)
 def test_check_fails_without_px4(tmp_path: Path) -> None:
     port = free_udp_port()
