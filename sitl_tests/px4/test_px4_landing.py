@@ -63,3 +63,44 @@ def test_fault_ends_with_px4_holding_in_the_air(
     assert res.lander_armed, why
     assert res.impact_speed_mps is None, why  # never within 0.3 m of the ground
     assert res.max_tilt_deg < 40.0, why
+
+
+def test_check_passes_against_the_two_sih_instances(px4: ModuleType, px4_build: Path, tmp_path: Path) -> None:
+    """Issue "Land on genuine PX4": `avc-lander check --connect ... --carrier-connect ...` against
+    PX4's standard two-instance layout (lander on 14540, carrier on 14541, both on the ground) exits
+    0, the carrier's rows measured on its own link."""
+    import subprocess
+    import sys
+
+    work = tmp_path / "run"
+    _scen, cfg = px4.write_inputs(work)
+    out_json = work / "CHECK.json"
+    with px4.px4_pair(px4_build, work, vision=True):
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "check",
+                "--connect",
+                "udpin://127.0.0.1:14540",
+                "--carrier-connect",
+                "udpin://127.0.0.1:14541",
+                "--carrier-sysid",
+                "2",
+                "--config",
+                str(cfg),
+                "--skip-planner",
+                "--json",
+                str(out_json),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=px4.REPO,
+        )
+    (tmp_path / "CHECK.txt").write_text(r.stdout + r.stderr)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = {row["name"]: row for row in json.loads(out_json.read_text())["rows"]}
+    assert rows["carrier HEARTBEAT (system 2)"]["status"] == "OK", r.stdout
+    assert rows["autopilot HEARTBEAT (system 1)"]["status"] == "OK", r.stdout
