@@ -160,26 +160,18 @@ async def _observe(args: argparse.Namespace, exp: Any, carrier_frame: Any, key: 
         carrier_frame=carrier_frame,
     )
     decoder = _make_tap_decoder(Decoder, dcfg, key, mon, probe)
-    link = await open_link(
-        args.connect,
-        dcfg,
-        system_id=exp.vehicle_system_id,
-        component_id=191,
-        signing_key=key,
-        decoder=decoder,
-    )
+
+    async def open_(url: str) -> Any:  # every link shares the decoder: one monitor, one carrier state
+        return await open_link(
+            url, dcfg, system_id=exp.vehicle_system_id, component_id=191, signing_key=key, decoder=decoder
+        )
+
+    link = await open_(args.connect)
     replay = isinstance(link, TlogReplayLink)
     carrier_link = None
-    if args.carrier_connect and not replay:  # the same decoder: one monitor, one carrier state
+    if args.carrier_connect and not replay:
         try:
-            carrier_link = await open_link(
-                args.carrier_connect,
-                dcfg,
-                system_id=exp.vehicle_system_id,
-                component_id=191,
-                signing_key=key,
-                decoder=decoder,
-            )
+            carrier_link = await open_(args.carrier_connect)
         except BaseException:
             await link.close()
             raise
