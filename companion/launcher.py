@@ -62,16 +62,15 @@ def service_argv(scenario: str, listen_port: int, report: str, timeout_s: float,
 
 
 def mock_profile_of(mock_args: Sequence[str]) -> str:
-    """The ``--profile`` in ``avc-lander mock`` arguments, else the mock's default."""
-    from mav_link.mock.defaults import DEFAULT_PROFILE
+    """The ``--profile`` of ``avc-lander mock`` arguments (the mock's own parser: same default,
+    same spellings)."""
+    import argparse
 
-    args = list(mock_args)
-    for i, a in enumerate(args):
-        if a == "--profile" and i + 1 < len(args):
-            return args[i + 1]
-        if a.startswith("--profile="):
-            return a.split("=", 1)[1]
-    return DEFAULT_PROFILE
+    from mav_link.mock.cli import add_arguments
+
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    return str(parser.parse_known_args(list(mock_args))[0].profile)
 
 
 def service_airframe_for(mock_args: Sequence[str]) -> str:
