@@ -62,3 +62,39 @@ def test_replay_counts_bad_packets_of_a_foreign_autopilot_log(tmp_path: Path) ->
     assert rc == 0, out
     assert r["rejected"]["bad_crc"] == 1314  # ArduPilot-dialect message 142 (see the data README)
     assert r["carrier_present"] is False
+
+
+def test_replay_of_a_genuine_px4_landing_runs_the_service_core_to_the_same_touchdown(tmp_path: Path) -> None:
+    """A landing the service flew on genuine PX4 SIH (both links in one tlog, sitl_tests/data/ORIGIN.md):
+    replayed, the same guidance core walks the same mission states and measures the touchdown the
+    service reported in flight; and that touchdown agrees with SIH's ground truth of the run."""
+    import csv
+    import math
+
+    name = "px4_sih_static_landing"
+    rc, out, r = replay(
+        f"{name}.tlog", tmp_path, "--config", str(DATA / f"{name}.service.toml"), "--max-plans", "4"
+    )
+    assert rc == 0, out
+    assert r["carrier_present"] is True
+    # both EKFs on external vision in one frame: the carrier's own local position is used as is
+    assert set(r["carrier_frame_sources"]) == {"LOCAL_NED"}
+    assert r["plans"] == 4 and r["plan_status"].get("converged", 0) >= 3
+    flown = json.loads((DATA / f"{name}.report.json").read_text())
+    g = r["guidance"]
+    flown_path = [e["state"] for e in flown["event_log"] if e["kind"] == "transition"]
+    replay_path = [e["state"] for e in g["event_log"] if e["kind"] == "transition"]
+    assert replay_path == flown_path, (replay_path, flown_path)
+    assert flown_path[-4:] == ["DESCEND", "TOUCHDOWN", "DISARM", "LANDED"]
+    assert g["final_state"] == flown["final_state"] == "landed"
+    assert g["setpoints_computed_not_sent"] > 300
+    assert abs(g["touchdown_error_m"] - flown["touchdown_error_m"]) < 0.01
+    assert abs(g["touchdown_relative_speed_mps"] - flown["touchdown_relative_speed_mps"]) < 0.05
+    # independent: SIH's truth at the end (NED, lander's home) puts the lander this far from the pad
+    last: dict[str, list[float]] = {}
+    with (DATA / f"{name}_truth.csv").open() as f:
+        for row in csv.DictReader(f):
+            last[row["vehicle"]] = [float(row["n_m"]), float(row["e_m"]), float(row["d_m"])]
+    truth_err = math.hypot(last["lander"][0] - last["carrier"][0], last["lander"][1] - last["carrier"][1])
+    assert abs(truth_err - g["touchdown_error_m"]) < 0.06, (truth_err, g["touchdown_error_m"])
+    assert abs(last["lander"][2] - last["carrier"][2]) < 0.1  # on the carrier's ground

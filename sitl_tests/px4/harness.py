@@ -596,6 +596,7 @@ def judge(
 ) -> LandingResult:
     """The end state on truth: lander vs carrier pad (the carrier's truth position + pad height)."""
     g = pair.gcs
+    write_truth(g, pair.workdir / "truth.csv")
     lt, ct = g.latest(LANDER), g.latest(CARRIER)
     err = hgt = None
     if lt is not None and ct is not None:
@@ -618,6 +619,19 @@ def judge(
         tlog,
         [mo for mo in v.modes if mo[0] >= since_s - 5.0],
     )
+
+
+def write_truth(gcs: Gcs, path: Path) -> None:
+    """SIH's ground truth of both vehicles as CSV (harness clock and unix s; NED m, m/s relative to the
+    lander's home; q NED->FRD wxyz), for reading a flight after the test."""
+    unix_minus_harness_s = time.time() - gcs.now()  # to line the rows up with a tlog's unix stamps
+    rows = ["t_s,t_unix_s,vehicle,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,qw,qx,qy,qz"]
+    for inst, name in ((LANDER, "lander"), (CARRIER, "carrier")):
+        for tr in list(gcs.truth[inst]):
+            vals = (*tr.pos_ned_m, *tr.vel_ned_mps, *tr.q_wxyz)
+            t_unix = tr.t_s + unix_minus_harness_s
+            rows.append(f"{tr.t_s:.3f},{t_unix:.3f},{name}," + ",".join(f"{v:.4f}" for v in vals))
+    path.write_text("\n".join(rows) + "\n")
 
 
 def write_inputs(workdir: Path, carrier_height_m: float = 0.0) -> tuple[Path, Path]:
