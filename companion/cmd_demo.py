@@ -76,6 +76,10 @@ def run(args: argparse.Namespace) -> int:
         from planning.scenario import load_airframe
 
         load_airframe(airframe)
+    from companion.cmd_run import check_output_path
+
+    for option, path in (("--report", args.report), ("--plot", args.plot), ("--tlog", args.tlog)):
+        check_output_path(option, path)
     svc_port = free_udp_port()
     mock_port = free_udp_port()
     workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))

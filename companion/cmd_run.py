@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
 
 from planning.errors import InputError
 
@@ -109,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
                 f"--carrier-sysid {args.carrier_sysid}: must differ from the vehicle's system id"
             )
         cfg = dataclasses.replace(cfg, carrier=dataclasses.replace(cfg.carrier, system_id=args.carrier_sysid))
+    for option, path in (("--report", args.report), ("--tlog", args.tlog), ("--trace", args.trace)):
+        check_output_path(option, path)
     opts = RunOptions(
         connect=args.connect,
         carrier_connect=args.carrier_connect,
@@ -143,3 +147,18 @@ def summary_line(r: dict) -> str:
         f"{f(lat.get('p50'), '.1f')}/{f(lat.get('p99'), '.1f')} ms; failsafes {len(r.get('failsafes', []))}; "
         f"malformed {r.get('malformed_messages')}"
     )
+
+
+def check_output_path(option: str, path: str | None) -> None:
+    """An output file's folder must exist and be writable before the flight, not at its end (a
+    report that cannot be written loses the flight's record). InputError names the option."""
+    if path is None:
+        return
+    p = Path(path)
+    folder = p.parent
+    if p.is_dir():
+        raise InputError(f"{option} {path}: is a folder, not a file")
+    if not folder.is_dir():
+        raise InputError(f"{option} {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"{option} {path}: folder {folder} is not writable")

@@ -1,0 +1,34 @@
+"""Output files are checked before a flight: a report that cannot be written would lose its record."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.cmd_run import check_output_path
+from planning.errors import InputError
+
+
+def test_a_missing_folder_is_named_with_its_option(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"--tlog .*: folder .*nope does not exist"):
+        check_output_path("--tlog", str(tmp_path / "nope" / "x.tlog"))
+    with pytest.raises(InputError, match=r"--report .*: is a folder"):
+        check_output_path("--report", str(tmp_path))
+    check_output_path("--report", str(tmp_path / "R.json"))  # a new file in a folder that exists
+    check_output_path("--report", "R.json")  # the working folder
+    check_output_path("--trace", None)
+    assert not (tmp_path / "R.json").exists()  # checking writes nothing
+
+
+@pytest.mark.parametrize("command", ["run", "demo"])
+def test_run_and_demo_refuse_before_flying(tmp_path: Path, command: str) -> None:
+    argv = [sys.executable, "-m", "companion.cli", command, "--tlog", str(tmp_path / "no" / "x.tlog")]
+    if command == "run":
+        argv += ["--connect", "udpin://127.0.0.1:1"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert f"--tlog {tmp_path / 'no' / 'x.tlog'}: folder {tmp_path / 'no'} does not exist" in p.stderr
+    assert "Traceback" not in p.stderr
