@@ -704,6 +704,7 @@ OPTIONAL_PARAMS = (
     "MC_YAWRATE_MAX",
     "COM_RCL_EXCEPT",
     "COM_DISARM_LAND",
+    "SYS_HITL",
 )
 ALL_PARAMS = REQUIRED_PARAMS + OPTIONAL_PARAMS
 
@@ -925,8 +926,29 @@ def check_params(params: Mapping[str, float], exp: Expectations) -> list[CheckRo
     return rows
 
 
+def px4_sitl(params: Mapping[str, float]) -> bool:
+    """PX4 SITL: it answers SYS_HITL (so parameters are readable) but has no MAV_x_CONFIG, a
+    serial port's parameter (measured on SIH, PX4 main 02e73e3b: MAV_x_MODE and MAV_x_FORWARD
+    exist and are unused; its UDP links come from the start-up script, forwarding on)."""
+    return "SYS_HITL" in params and not any(f"MAV_{i}_CONFIG" in params for i in range(3))
+
+
+SITL_LINKS = "PX4 SITL: no serial ports; its UDP links come from the start-up script (forwarding on)"
+
+
 def _onboard_link_rows(params: Mapping[str, float]) -> list[CheckRow]:
     g = "px4"
+    if px4_sitl(params):
+        return [
+            CheckRow(
+                g,
+                "onboard link (MAV_x_MODE/CONFIG)",
+                Status.INFO,
+                SITL_LINKS,
+                "an instance with MODE Onboard",
+                "",
+            )
+        ]
     instances = []
     for i in range(3):
         mode = params.get(f"MAV_{i}_MODE")
@@ -988,6 +1010,8 @@ def forwarding_rows(params: Mapping[str, float]) -> list[CheckRow]:
             inst.append((i, int(mode), int(cfg), None if fwd is None else int(fwd)))
     onboard = [x for x in inst if x[1] == MAV_MODE_ONBOARD]
     expected = "1 on the companion's link and on the GCS link"
+    if px4_sitl(params):
+        return [CheckRow(g, FORWARD_ROW, Status.INFO, SITL_LINKS, expected, "")]
     if not any(params.get(f"MAV_{i}_MODE") is not None for i in range(3)):
         # PX4 SITL: its UDP links come from the start-up script (all with -f: forwarding on)
         return [

@@ -104,3 +104,7 @@ def test_check_passes_against_the_two_sih_instances(px4: ModuleType, px4_build: 
     rows = {row["name"]: row for row in json.loads(out_json.read_text())["rows"]}
     assert rows["carrier HEARTBEAT (system 2)"]["status"] == "OK", r.stdout
     assert rows["autopilot HEARTBEAT (system 1)"]["status"] == "OK", r.stdout
+    # nothing false: no warning, no fix for hardware SITL does not have (MAV_x_CONFIG, TELEM ports)
+    assert [n for n, row in rows.items() if row["status"] not in ("OK", "INFO")] == [], r.stdout
+    for name in ("onboard link (MAV_x_MODE/CONFIG)", "companion messages to the GCS (MAV_x_FORWARD)"):
+        assert "PX4 SITL" in rows[name]["found"] and not rows[name]["fix"], rows[name]

@@ -72,3 +72,25 @@ def test_unreadable_forwarding_parameter_is_only_information() -> None:
 def test_the_check_reads_the_forwarding_parameters() -> None:
     for i in range(3):
         assert f"MAV_{i}_FORWARD" in pf.ALL_PARAMS
+
+
+def test_px4_sitl_as_measured_is_information_not_a_hardware_fix() -> None:
+    """PX4 SITL (SIH, PX4 main 02e73e3b) answered MAV_x_MODE and MAV_x_FORWARD but no MAV_x_CONFIG
+    (measured with PARAM_REQUEST_READ): its links are the start-up script's, so neither row may
+    tell the user to set a TELEM port."""
+    params = {
+        **{k: v for k, v in BASE.items() if "CONFIG" not in k},
+        "MAV_1_MODE": 2,
+        "MAV_1_FORWARD": 0,
+        "SYS_HITL": 0,
+    }
+    assert pf.px4_sitl(params)
+    rows = {r.name: r for r in pf.check_params(params, pf.Expectations())}
+    for name in (pf.FORWARD_ROW, "onboard link (MAV_x_MODE/CONFIG)"):
+        assert rows[name].status is pf.Status.INFO and rows[name].fix == "", rows[name]
+        assert "PX4 SITL" in rows[name].found
+    # hardware answers MAV_x_CONFIG: the rows judge it as before
+    assert not pf.px4_sitl({**BASE, "SYS_HITL": 0})
+    assert fwd_row({**BASE, "SYS_HITL": 0}).status is pf.Status.WARN
+    # parameters not readable at all: not taken for SITL
+    assert not pf.px4_sitl({k: v for k, v in BASE.items() if "CONFIG" not in k})
