@@ -126,7 +126,12 @@ def run(args: argparse.Namespace) -> int:
     )
     report = asyncio.run(run_service(cfg, opts))
     print(summary_line(report), file=sys.stderr if args.quiet else sys.stdout)
-    return 0 if report["final_state"] == "landed" else 1
+    return 0 if succeeded(report) else 1
+
+
+def succeeded(r: dict) -> bool:
+    """The run did what was asked: landed, or (``mission.rehearsal_clearance_m`` > 0) rehearsed."""
+    return r.get("final_state") == ("rehearsed" if r.get("rehearsal") else "landed")
 
 
 def summary_line(r: dict) -> str:
@@ -136,8 +141,15 @@ def summary_line(r: dict) -> str:
     lat = r.get("latency_ms", {})
     rp = r.get("replan_ms", {})
     nm = r.get("nmpc_ms", {})
+    rh = r.get("rehearsal")
+    held = (
+        f"station keeping RMS {f(rh.get('rms_m'), '.3f')} m over {rh.get('samples')} ticks "
+        f"{rh.get('clearance_m')} m above the pad; "
+        if rh
+        else ""
+    )
     return (
-        f"final state: {r['final_state']}; touchdown error {f(r.get('touchdown_error_m'), '.3f')} m, "
+        f"final state: {r['final_state']}; {held}touchdown error {f(r.get('touchdown_error_m'), '.3f')} m, "
         f"relative speed {f(r.get('touchdown_relative_speed_mps'), '.2f')} m/s; tracking RMSE "
         f"{f(r.get('tracking_rmse_m'), '.3f')} m; replans {r.get('replans')} "
         f"({f(r.get('replan_rate_hz'), '.1f')} Hz over {f(r.get('replan_active_s'), '.1f')} s, p50 "

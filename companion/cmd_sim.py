@@ -105,7 +105,7 @@ def _check_args(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from companion.cmd_run import summary_line
+    from companion.cmd_run import succeeded, summary_line
     from companion.config import load_config
     from companion.status import write_json
     from companion.virtual import VirtualFlight, mock_world
@@ -180,4 +180,4 @@ def run(args: argparse.Namespace) -> int:
         }
         plot_flight(trace, rep, args.plot, sc.name)
         print(f"wrote {args.plot}")
-    return 0 if rep["final_state"] == "landed" else 1
+    return 0 if succeeded(rep) else 1

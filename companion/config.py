@@ -139,6 +139,13 @@ class MissionConfig:
     commit_height_m: float = 0.3
     hold_hover_s: float = 3.0  # hold-here plans are this long and refreshed before they end
     final_linger_s: float = 1.0  # keep running this long after a final state (report the aftermath)
+    # rehearsal (0 = off: a real touchdown): the whole landing is flown to a point this far above
+    # the pad centre, which is then held relative to the moving pad for rehearsal_hold_s; then
+    # the vehicle climbs away (as a go-around) and PX4 is asked to HOLD; final state "rehearsed".
+    # The field step before a first real touchdown on a moving carrier (deploy/README.md), and
+    # the only landing two simulated PX4 (SIH) vehicles can fly: they never touch
+    rehearsal_clearance_m: float = 0.0
+    rehearsal_hold_s: float = 8.0
     # in DISARM this long with PX4 refusing ("not landed") while the pad is shown to carry the
     # vehicle (companion.touchdown.SupportWitness) -> disarm with force (21196); 0 = never force
     force_disarm_after_s: float = 2.0
@@ -199,6 +206,11 @@ _RULES: dict[tuple[str, str], _Rule] = {
         lambda v: v == 0.0 or 1.0 <= v <= 60.0,
         "must be 0 (never) or in [1, 60]",
     ),
+    ("mission", "rehearsal_clearance_m"): (
+        lambda v: v == 0.0 or 0.3 <= v <= 1.0,
+        "must be 0 (off: a real touchdown) or in [0.3, 1.0]",
+    ),
+    ("mission", "rehearsal_hold_s"): (lambda v: 1.0 <= v <= 120.0, "must be in [1, 120]"),
     ("faults", "planner_fail_after"): (lambda v: v >= -1, "must be >= -1 (-1 = off)"),
 }
 _POSITIVE_SECTIONS = ("timeouts", "mission")  # every float there must be > 0 (unless ruled above)
@@ -269,6 +281,13 @@ def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
         else:
             raise InputError(f"{k}: unknown key (known: scenario, {', '.join(_SECTIONS)})")
     cfg = ServiceConfig(**kw)
+    m = cfg.mission
+    if m.rehearsal_clearance_m > 0.0 and m.rehearsal_clearance_m > m.terminal_height_m - 0.3:
+        raise InputError(
+            f"mission.rehearsal_clearance_m = {m.rehearsal_clearance_m}: must be at least 0.3 m below "
+            f"mission.terminal_height_m ({m.terminal_height_m}): the rehearsal point is reached by "
+            "the terminal descent"
+        )
     if cfg.vehicle.system_id == cfg.carrier.system_id:
         raise InputError(f"carrier.system_id = {cfg.carrier.system_id}: must differ from vehicle.system_id")
     if cfg.vehicle.airframe:

@@ -47,6 +47,7 @@ from companion.mission import (
     RequestDisarm,
     RequestHold,
     RequestOffboard,
+    StartClimbAway,
     StartGoAround,
     StartLanding,
     State,
@@ -69,7 +70,7 @@ from companion.safety import (
     vehicle_stale,
     yaw_of,
 )
-from companion.status import FlightRecord
+from companion.status import FlightRecord, rehearsal_summary
 from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, TouchdownDetector
 from mav_link.px4 import Px4MainMode
 from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText, VehicleState
@@ -123,6 +124,10 @@ POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto
 # explicit q (x) exp(omega / P) gave the same 3.8 cm). tracking/nmpc.py's "must be 0" holds for a
 # vehicle that receives the rate feed-forward (the old in-process sim), not for what PX4 is sent.
 ATTITUDE_LOOKAHEAD_S = 0.15
+# rehearsal (mission.rehearsal_clearance_m): the point above the pad counts as reached with the
+# reference at rest there and the vehicle this close to it, this slow relative to the pad
+REHEARSAL_REACHED_M = 0.15
+REHEARSAL_REACHED_MPS = 0.2
 HOVER_WINDOW = 6  # velocity samples differentiated for the hover-thrust estimate
 HOVER_MAX_GAP_S = 0.2  # velocity samples further apart (PX4 time) restart the window
 LEAD_S_COLD = 0.6  # a cold plan starts this far ahead of its request (until compute is measured)
@@ -440,6 +445,7 @@ class GuidanceCore:
                 first_plan_s=cfg.timeouts.first_plan_s,
                 command_retry_s=max(cfg.timeouts.command_ack_s, 0.5),
                 force_disarm_after_s=m.force_disarm_after_s,
+                rehearsal_hold_s=m.rehearsal_hold_s if m.rehearsal_clearance_m > 0.0 else 0.0,
             )
         )
         self.policy = AcceptancePolicy(
@@ -477,6 +483,8 @@ class GuidanceCore:
         self._ticks = 0
         self._last_tick_s: float | None = None
         self._terminal = False  # flying the terminal descent (no more replans)
+        # rehearsal: the terminal descent ends this far above the pad and holds there (0 = land)
+        self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._terminal_refresh_s = 0.0
         self._gate_hold = False  # hovering at the alignment gate
@@ -749,7 +757,12 @@ class GuidanceCore:
         # contact with the pad by our own detector (PX4 may never say ON_GROUND under OFFBOARD
         # attitude control while tilt or thrust is still commanded: measured 26-35 s without)
         contact = None
-        if self.mission.state in (State.DESCEND, State.TOUCHDOWN) and rel_p is not None and rel_v is not None:
+        if (
+            self.mission.state in (State.DESCEND, State.TOUCHDOWN)
+            and rel_p is not None
+            and rel_v is not None
+            and self.rehearsal_clearance_m == 0.0  # a rehearsal never meets the pad
+        ):
             hover = self.hover_est.hover_thrust_normalized
             contact = self.touchdown.update(
                 now,
@@ -804,6 +817,7 @@ class GuidanceCore:
             and float(np.linalg.norm(rel_p[0:2])) <= cfg.mission.touchdown_max_offset_m + ON_PAD_MARGIN_M
             and abs(float(rel_p[2])) <= ON_PAD_HEIGHT_M
         )
+        at_point = self._at_rehearsal_point(now, pred, rel_p, rel_v)
         cone = rel_p is not None and inside_cone(
             rel_p, self.scenario.cone_angle_deg, self.scenario.safe_height_m + CONE_HEIGHT_MARGIN_M
         )
@@ -827,6 +841,7 @@ class GuidanceCore:
             faults=frozenset(faults),
             rel_pos_m=rel_p,
             supported=supported,
+            at_rehearsal_point=at_point,
         )
         prev_state = self.mission.state
         for act in self.mission.step(obs):
@@ -847,9 +862,27 @@ class GuidanceCore:
                 and float(rel_p[2]) <= cfg.mission.terminal_height_m
             ):
                 self._enter_terminal(now, x, pred, rel_p, rel_v)
+            elif self._terminal and self.rehearsal_clearance_m > 0.0:
+                self._refresh_rehearsal(now, pred, x)
             elif self._terminal and not self._align_gate(now, pred, x, rel_p, rel_v):
                 self._refresh_terminal(now, pred, x)
-        if st not in LANDING:
+        if st == State.REHEARSE and pred is not None and x is not None and rel_p is not None:
+            self._refresh_rehearsal(now, pred, x)
+            self.rec.rehearsal_err_m.append(
+                (rel_p - np.array([0.0, 0.0, self.rehearsal_clearance_m])).tolist()
+            )
+        if st == State.CLIMB_AWAY and prev_state == State.REHEARSE:
+            rs = rehearsal_summary(self.rec, self.rehearsal_clearance_m)
+            assert rs is not None
+            self.event(
+                now,
+                EventKind.NOTICE,
+                f"rehearsal: held {self.rehearsal_clearance_m:.2f} m above the pad for "
+                f"{self.cfg.mission.rehearsal_hold_s:.1f} s, station keeping RMS {rs['rms_m']:.3f} m "
+                f"(horizontal {rs['horizontal_rms_m']:.3f}, vertical {rs['vertical_rms_m']:.3f}, worst "
+                f"{rs['max_m']:.3f})",
+            )
+        if st not in LANDING and st != State.REHEARSE:
             self._terminal = False
         # touchdown figures: horizontal offset and relative speed at the last tick before the
         # feet reached the pad plane (PX4 reports ON_GROUND up to 200 ms later)
@@ -941,6 +974,8 @@ class GuidanceCore:
             hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
             max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
             external_accel_mps2=self.filter.bias if self.mission.engaged else None,
+            end_height_m=self._rehearsal_end()[0],
+            dwell_s=self._rehearsal_end()[1],
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
@@ -1057,7 +1092,14 @@ class GuidanceCore:
         return True
 
     def _terminal_from_reference(
-        self, now: float, pred: Any, x: FloatArray, gate: bool, duration_s: float | None = None
+        self,
+        now: float,
+        pred: Any,
+        x: FloatArray,
+        gate: bool,
+        duration_s: float | None = None,
+        end_height_m: float | None = None,
+        dwell_s: float | None = None,
     ) -> None:
         """A new terminal plan that continues the current reference (relative position, velocity,
         acceleration) with the newest carrier prediction: to the alignment gate and hover there
@@ -1084,14 +1126,56 @@ class GuidanceCore:
             hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
             max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
             external_accel_mps2=self.filter.bias,
-            end_height_m=cfg.mission.align_height_m if gate else 0.0,
-            dwell_s=ALIGN_DWELL_S if gate else 0.0,
+            end_height_m=end_height_m
+            if end_height_m is not None
+            else (cfg.mission.align_height_m if gate else 0.0),
+            dwell_s=dwell_s if dwell_s is not None else (ALIGN_DWELL_S if gate else 0.0),
             mean_descent_mps=ALIGN_DESCENT_MPS,
             duration_s=duration_s,
         )
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
         self.rec.terminal_reaims += 1
+
+    def _rehearsal_end(self) -> tuple[float, float]:
+        """terminal_descent_plan's (end_height_m, dwell_s): for a rehearsal at rest
+        ``rehearsal_clearance_m`` above the pad centre, held there (relative to the predicted pad)
+        for ALIGN_DWELL_S, as the gate's hover (re-aimed every TERMINAL_REAIM_PERIOD_S: a plan
+        of DESCENT_NODES nodes over a long hover cut the corners of a turning carrier's path,
+        and the vehicle fell behind it into the ground); (0, 0) to land."""
+        if self.rehearsal_clearance_m <= 0.0:
+            return 0.0, 0.0
+        return self.rehearsal_clearance_m, ALIGN_DWELL_S
+
+    def _refresh_rehearsal(self, now: float, pred: Any, x: FloatArray) -> None:
+        """Every TERMINAL_REAIM_PERIOD_S the rehearsal's plan is re-aimed at the newest carrier
+        prediction, continuing the current reference to the point above the pad (as the gate's
+        hover is): on a turning carrier the prediction made at the cone entry drifts over seconds."""
+        if self.plans.landing is None or now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S:
+            return
+        end_h, dwell = self._rehearsal_end()
+        self._terminal_from_reference(now, pred, x, gate=True, end_height_m=end_h, dwell_s=dwell)
+
+    def _at_rehearsal_point(
+        self, now: float, pred: Any, rel_p: FloatArray | None, rel_v: FloatArray | None
+    ) -> bool:
+        """Rehearsal: the reference is at rest at the point above the pad and the vehicle within
+        REHEARSAL_REACHED_M of it, slower than REHEARSAL_REACHED_MPS relative to the pad."""
+        tp = self.plans.landing
+        if self.rehearsal_clearance_m <= 0.0 or not self._terminal or tp is None or pred is None:
+            return False
+        if rel_p is None or rel_v is None:
+            return False
+        point = np.array([0.0, 0.0, self.rehearsal_clearance_m])
+        ref = tp.sample(now - tp.t0_s).state
+        ref_rel = ref[0:3] - (pred.position_m(now) + self.pad_offset) - point
+        ref_rel_v = ref[3:6] - pred.velocity_mps(now)
+        return bool(
+            np.linalg.norm(ref_rel) < 0.03
+            and np.linalg.norm(ref_rel_v) < 0.05
+            and np.linalg.norm(rel_p - point) < REHEARSAL_REACHED_M
+            and np.linalg.norm(rel_v) < REHEARSAL_REACHED_MPS
+        )
 
     def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:
         """Every 0.25 s re-aim the terminal descent at the newest carrier prediction, continuing
@@ -1155,7 +1239,7 @@ class GuidanceCore:
                 old_state=act.old,
                 detail=act.why,
             )
-            if act.new in (State.HOLD, State.PILOT, State.LANDED):
+            if act.new in (State.HOLD, State.PILOT, State.LANDED, State.REHEARSED):
                 pl.landing = None
                 pl.landing_carrier = None
         elif isinstance(act, Failsafe):
@@ -1178,6 +1262,11 @@ class GuidanceCore:
             self._rp.fresh_needed = True
             self._rp.next_s = now
             self.replan_watch.reset()
+        elif isinstance(act, StartClimbAway):
+            pl.landing = None
+            pl.landing_carrier = None
+            if x is not None:
+                self._start_go_around(now, x, pred)
         elif isinstance(act, StartGoAround):
             self._descent_fault = None
             pl.landing = None

@@ -5,10 +5,12 @@
     WAIT_VEHICLE -> WAIT_CARRIER -> READY -(engaged: OFFBOARD)-> APPROACH -> DESCEND -> TOUCHDOWN
         -> DISARM -> LANDED
     faults while landing -> ABORT -> GO_AROUND (bounded attempts) -> APPROACH ...   or   -> HOLD
+    rehearsal (``rehearsal_hold_s`` > 0): ... DESCEND -> REHEARSE (station keeping above the pad)
+        -> CLIMB_AWAY -> REHEARSED (PX4 asked to HOLD)
     vehicle telemetry lost -> HOLD (request PX4 hold, stop streaming)
     PX4 leaves OFFBOARD while engaged -> PILOT (stop commanding at once, never re-engage)
 
-Final states: LANDED ("landed"), HOLD ("holding"), PILOT ("aborted").
+Final states: LANDED ("landed"), HOLD ("holding"), PILOT ("aborted"), REHEARSED ("rehearsed").
 
 The service calls :meth:`Mission.step` once per control tick with an :class:`Observation` (facts it
 measured: ages, modes, relative state, watchdog results) and executes the returned actions; what to
@@ -43,6 +45,9 @@ class State(Enum):
     PILOT = "PILOT"
     OFF_PAD = "OFF_PAD"
     DISARMED = "DISARMED"  # disarmed while engaged, not on the pad (crash, kill switch)
+    REHEARSE = "REHEARSE"  # rehearsal: holding the point above the pad
+    CLIMB_AWAY = "CLIMB_AWAY"  # rehearsal done: climbing to the go-around point
+    REHEARSED = "REHEARSED"  # rehearsal done, PX4 asked to HOLD
 
 
 FINAL_STATE_NAMES = {
@@ -51,8 +56,19 @@ FINAL_STATE_NAMES = {
     State.PILOT: "aborted",
     State.OFF_PAD: "aborted",
     State.DISARMED: "aborted",
+    State.REHEARSED: "rehearsed",
 }
-ENGAGED = frozenset({State.APPROACH, State.DESCEND, State.TOUCHDOWN, State.GO_AROUND, State.ABORT})
+ENGAGED = frozenset(
+    {
+        State.APPROACH,
+        State.DESCEND,
+        State.TOUCHDOWN,
+        State.GO_AROUND,
+        State.ABORT,
+        State.REHEARSE,
+        State.CLIMB_AWAY,
+    }
+)
 LANDING = frozenset({State.APPROACH, State.DESCEND})
 
 
@@ -89,6 +105,7 @@ class Observation:
     faults: frozenset[Fault] = frozenset()
     rel_pos_m: FloatArray | None = None
     supported: bool = False  # the pad carries the vehicle (companion.touchdown.SupportWitness)
+    at_rehearsal_point: bool = False  # rehearsal: the vehicle holds the point above the pad
 
 
 # ----------------------------------------------------------------------------- actions
@@ -127,6 +144,11 @@ class StartGoAround:
 
 
 @dataclass(frozen=True)
+class StartClimbAway:
+    """Rehearsal done: climb to the go-around point above the carrier (then HOLD)."""
+
+
+@dataclass(frozen=True)
 class Failsafe:
     """A failsafe decision (reported in ``failsafes``)."""
 
@@ -155,6 +177,7 @@ Action = (
     | RequestDisarm
     | StartLanding
     | StartGoAround
+    | StartClimbAway
     | Failsafe
     | Transition
     | Notice
@@ -173,6 +196,7 @@ class MissionSettings:
     max_command_tries: int = 5
     touchdown_unsafe_s: float = 5.0  # on the pad but unsafe to disarm this long -> HOLD
     force_disarm_after_s: float = 2.0  # see companion.config.MissionConfig (0 = never)
+    rehearsal_hold_s: float = 0.0  # > 0: a rehearsal, the point above the pad held this long
 
 
 @dataclass
@@ -267,7 +291,7 @@ class Mission:
             if obs.vehicle_fresh and obs.armed and obs.on_ground:
                 self._command("disarm", RequestDisarm(), t, out)
             return out
-        if s == State.HOLD:
+        if s in (State.HOLD, State.REHEARSED):
             if obs.vehicle_fresh and obs.offboard:
                 self._command("hold", RequestHold(), t, out)  # our HOLD request not taken yet
             return out
@@ -305,15 +329,15 @@ class Mission:
                 out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))
                 self._go(State.PILOT, t, "PX4 left OFFBOARD", out)
                 return out
-        if s in LANDING:
+        if s in LANDING or s == State.REHEARSE:
             for f in (Fault.CARRIER_STALE, Fault.REPLAN_FAILURES):
-                if f == Fault.REPLAN_FAILURES and obs.committed:
+                if f == Fault.REPLAN_FAILURES and (obs.committed or s == State.REHEARSE):
                     continue  # too close to touchdown for a go-around: the last plan is flown out
                 if f in obs.faults:
                     self._abort(f, t, out)
                     return out
             for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE, Fault.PAD_UNCERTAIN):
-                if s == State.DESCEND and f in obs.faults:
+                if s in (State.DESCEND, State.REHEARSE) and f in obs.faults:
                     self._abort(f, t, out)
                     return out
             if s == State.APPROACH and not obs.has_landing_plan and t - self.entered_s > c.first_plan_s:
@@ -341,6 +365,19 @@ class Mission:
         elif s == State.APPROACH:
             if obs.inside_cone and obs.has_landing_plan:
                 self._go(State.DESCEND, t, "inside the landing cone", out)
+        elif s == State.DESCEND:
+            if c.rehearsal_hold_s > 0.0 and obs.at_rehearsal_point:
+                self._go(State.REHEARSE, t, "at the rehearsal point above the pad", out)
+        elif s == State.REHEARSE:
+            if t - self.entered_s >= c.rehearsal_hold_s:
+                self._go(State.CLIMB_AWAY, t, f"rehearsal held {c.rehearsal_hold_s:.1f} s", out)
+                out.append(StartClimbAway())
+        elif s == State.CLIMB_AWAY:
+            if obs.near_go_around_target and t - self.entered_s >= c.go_around_min_s:
+                self._go(State.REHEARSED, t, "climbed away: rehearsal complete", out)
+                out.append(RequestHold())
+                self._last_cmd_s["hold"] = t
+                self._cmd_tries["hold"] = 1
         elif s == State.TOUCHDOWN:
             if obs.vehicle_fresh and not obs.armed and obs.on_ground:
                 self._go(State.LANDED, t, "disarmed by PX4 on the pad", out)
@@ -426,4 +463,7 @@ _STREAM = {
     State.PILOT: Stream.NONE,
     State.OFF_PAD: Stream.IDLE,
     State.DISARMED: Stream.NONE,
+    State.REHEARSE: Stream.PLAN,
+    State.CLIMB_AWAY: Stream.GO_AROUND,
+    State.REHEARSED: Stream.NONE,
 }

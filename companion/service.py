@@ -81,6 +81,7 @@ class GuidanceService:
         self.opts = options
         self.status = StatusLine(quiet=options.quiet, tty=options.tty)
         self._t_start = time.monotonic()
+        self._t_start_unix_s = time.time()  # the report's t = 0 on the wall clock (tlog stamps)
         self._stop = asyncio.Event()
         self._stop_reason = ""
         self._tick_evt = asyncio.Event()
@@ -579,6 +580,7 @@ class GuidanceService:
                 "bad_signature": dec.bad_signature if dec is not None else 0,
                 "planner_setup_ms": self.replanner.setup_ms,
                 "planner_warm_up_ms": self.replanner.warm_up_ms,
+                "t0_unix_s": self._t_start_unix_s,
             },
         )
 

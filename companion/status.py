@@ -127,6 +127,8 @@ class FlightRecord:
     thrust_violation_n: float = 0.0
     touchdown_error_m: float = math.nan
     touchdown_relative_speed_mps: float = math.nan
+    # rehearsal (mission.rehearsal_clearance_m): vehicle minus the rehearsal point while held (ENU m)
+    rehearsal_err_m: list[list[float]] = field(default_factory=list)
     # trace for plots: t, flown position, reference position, carrier position (ENU m)
     trace_t: list[float] = field(default_factory=list)
     trace_pos: list[list[float]] = field(default_factory=list)
@@ -134,6 +136,31 @@ class FlightRecord:
     trace_carrier: list[list[float]] = field(default_factory=list)
     trace_state: list[str] = field(default_factory=list)
     trace_cmd: list[list[float]] = field(default_factory=list)  # sent q (wxyz) + normalized thrust
+
+
+def rehearsal_summary(rec: FlightRecord, clearance_m: float) -> dict[str, Any] | None:
+    """Station keeping at the rehearsal point (None when no rehearsal was asked): samples (control
+    ticks) held, RMS of the 3-D, horizontal and vertical offset from the point (m), worst offset."""
+    if clearance_m <= 0.0:
+        return None
+    e = np.asarray(rec.rehearsal_err_m, dtype=float).reshape(-1, 3)
+    if len(e) == 0:
+        return {
+            "clearance_m": clearance_m,
+            "samples": 0,
+            "rms_m": None,
+            "horizontal_rms_m": None,
+            "vertical_rms_m": None,
+            "max_m": None,
+        }
+    return {
+        "clearance_m": clearance_m,
+        "samples": len(e),
+        "rms_m": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
+        "horizontal_rms_m": float(np.sqrt(np.mean(np.sum(e[:, 0:2] ** 2, axis=1)))),
+        "vertical_rms_m": float(np.sqrt(np.mean(e[:, 2] ** 2))),
+        "max_m": float(np.max(np.linalg.norm(e, axis=1))),
+    }
 
 
 def report_dict(
@@ -189,6 +216,7 @@ def report_dict(
         "closed_form_ticks": rec.closed_form_ticks,
         "hold_floor_ticks": rec.hold_floor_ticks,
         "align_holds": rec.align_holds,
+        "rehearsal": rehearsal_summary(rec, core.cfg.mission.rehearsal_clearance_m),
         "round_trip_ms": {  # the setpoint round trip measured from PX4's ATTITUDE_TARGET echo
             "estimate": None if core.round_trip.round_trip_s is None else core.round_trip.round_trip_s * 1e3,
             "used": core.measured_round_trip_s * 1e3,

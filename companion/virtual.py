@@ -186,6 +186,8 @@ class VirtualFlight:
         self.setpoints: list[SentSetpoint] = []
         self.sq_err_true: list[float] = []
         self.err_t: list[tuple[float, str, bool]] = []  # (t, mission state, terminal) per sample
+        self.rehearsal_err_true: list[FloatArray] = []  # true lander - (true pad + clearance), ENU m
+        self.closest_above_pad_m = math.inf  # lowest true height above the pad while engaged near it
         self._lander_pos: FloatArray | None = None
         self._carrier_pos: FloatArray | None = None
         self._wall0 = time.perf_counter()
@@ -346,6 +348,15 @@ class VirtualFlight:
             ref = core.tracker.reference_at(t_meas)[0:3]
             self.sq_err_true.append(float(np.sum((self.world.vehicle.true_state[0:3] - ref) ** 2)))
             self.err_t.append((self.t, core.mission.state.value, core.terminal))
+        if core.mission.engaged:  # how close above the pad it came (within 1 m of its centre)
+            pad = self.world.carrier.pad_position_m(self.t)
+            p_true = self.world.vehicle.true_state[0:3]
+            if float(np.linalg.norm(p_true[0:2] - pad[0:2])) < 1.0:
+                self.closest_above_pad_m = min(self.closest_above_pad_m, float(p_true[2] - pad[2]))
+        if core.mission.state == State.REHEARSE:  # station keeping on the mock's truth
+            point = self.world.carrier.pad_position_m(self.t)
+            point[2] += core.rehearsal_clearance_m
+            self.rehearsal_err_true.append(self.world.vehicle.true_state[0:3] - point)
         for cmd in out.commands:
             self._command(cmd)
         self._submit(out.plan_request)
@@ -457,6 +468,12 @@ class VirtualFlight:
             "touchdown": bool(w.touchdown),
             "max_ground_impact_mps": float(w.max_ground_impact_mps),
             "tracking_rmse_m": float(math.sqrt(np.mean(self.sq_err_true))) if self.sq_err_true else None,
+            "closest_above_pad_m": None if math.isinf(self.closest_above_pad_m) else self.closest_above_pad_m,
+            "rehearsal_rms_m": (
+                float(np.sqrt(np.mean(np.sum(np.square(self.rehearsal_err_true), axis=1))))
+                if self.rehearsal_err_true
+                else None
+            ),
         }
         d["faults"] = {k: v for k, v in vars(self.flog).items()}
         d["compute_factor"] = self.compute_factor

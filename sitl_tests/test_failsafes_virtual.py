@@ -123,6 +123,25 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     assert f.kinds("terminal_descent"), "the last metres are the terminal descent"
 
 
+def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_and_holds(fly) -> None:
+    """Issue "Land on genuine PX4": mission.rehearsal_clearance_m flies the whole landing to a point
+    that far above the moving pad, holds it there (station keeping judged on the mock's truth),
+    climbs away and leaves the vehicle in PX4's HOLD; it never comes near the pad."""
+    f = fly("paper-4", config={"mission": {"rehearsal_clearance_m": 0.5, "rehearsal_hold_s": 6.0}})
+    r = f.report
+    assert r["final_state"] == "rehearsed", (f.transitions, r["events"][-12:])
+    assert f.transitions[-4:] == ["DESCEND", "REHEARSE", "CLIMB_AWAY", "REHEARSED"], f.transitions
+    assert not r["truth"]["touchdown"] and not r["truth"]["crashed"], r["truth"]
+    assert r["truth"]["rehearsal_rms_m"] is not None and r["truth"]["rehearsal_rms_m"] <= 0.10, r["truth"]
+    assert r["truth"]["closest_above_pad_m"] > 0.3, r["truth"]  # the clearance (0.5 m) less 0.2
+    rh = r["rehearsal"]
+    assert rh["clearance_m"] == 0.5 and rh["samples"] >= 6.0 * 45  # 6 s at the 50 Hz control rate
+    assert rh["rms_m"] <= 0.10 and rh["max_m"] < 0.3
+    assert _commanded(f, "hold") and r["failsafes"] == []
+    assert [e for e in f.kinds("notice") if e["message"].startswith("rehearsal: held 0.50 m")]
+    assert r["touchdown_error_m"] is None  # nothing was touched
+
+
 def test_paper1_static_carrier_lands(fly) -> None:
     _landed_well(fly("paper-1"))
 

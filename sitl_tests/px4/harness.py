@@ -305,6 +305,33 @@ class Gcs:
             ),
         )
 
+    def position_velocity_target(
+        self,
+        inst: int,
+        pos_ned_local_m: tuple[float, float, float],
+        vel_ned_mps: tuple[float, float, float],
+        yaw_rad: float,
+    ) -> None:
+        # type_mask: position, velocity and yaw (ignore acceleration, force, yaw rate)
+        mask = 0b0000_1001_1100_0000
+        self.send(
+            inst,
+            mavlink2.MAVLink_set_position_target_local_ned_message(
+                0,
+                inst + 1,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                mask,
+                *pos_ned_local_m,
+                *vel_ned_mps,
+                0,
+                0,
+                0,
+                yaw_rad,
+                0,
+            ),
+        )
+
     def latest(self, inst: int) -> Truth | None:
         tr = self.truth[inst]
         return tr[-1] if tr else None
@@ -403,10 +430,16 @@ def px4_pair(
 
 
 def take_off_to(
-    pair: Pair, inst: int, target_ned_m: tuple[float, float, float], settle_s: float = 3.0
-) -> None:
+    pair: Pair,
+    inst: int,
+    target_ned_m: tuple[float, float, float],
+    settle_s: float = 3.0,
+    hold: bool = True,
+) -> tuple[float, float, float]:
     """Arm and fly ``inst`` to a truth-frame NED point in OFFBOARD position mode (GCS link), then
-    hand it to PX4's HOLD (AUTO.LOITER), as a pilot would before starting the service."""
+    hand it to PX4's HOLD (AUTO.LOITER), as a pilot would before starting the service (``hold``;
+    else it is left in OFFBOARD, for a setpoint stream to take over within PX4's 1 s). Returns the
+    EKF's local frame minus the truth frame (NED m) at rest, to place further setpoints."""
     g = pair.gcs
     # the local frame of each EKF is not the truth frame: offset by (local - truth) at rest
     g.wait(lambda: g.latest(inst) is not None, 10.0, "truth")
@@ -466,6 +499,8 @@ def take_off_to(
         raise TimeoutError(f"{exc} ({at}; {g.view[inst].statustexts[-3:]})") from None
     t_end = g.now() + settle_s
     g.wait(lambda: g.now() > t_end, settle_s + 1.0, "settle", tick=stream)
+    if not hold:
+        return off  # type: ignore[return-value]
     assert g.set_mode(inst, PX4_MAIN_AUTO, PX4_SUB_LOITER) == 0, "HOLD refused"
     # wait until the heartbeat says so: a case that waits for the service's OFFBOARD must not
     # mistake the take-off's OFFBOARD, still in the last heartbeat, for it (it killed the service
@@ -474,6 +509,7 @@ def take_off_to(
     g.wait(
         lambda: v.main_mode == PX4_MAIN_AUTO and v.sub_mode == PX4_SUB_LOITER, 5.0, "HOLD in the heartbeat"
     )
+    return off  # type: ignore[return-value]
 
 
 def _local_position(pair: Pair, inst: int) -> tuple[float, float, float]:
@@ -507,6 +543,11 @@ class LandingResult:
     lander_modes: list[tuple[float, int, int, bool]] = field(default_factory=list)  # from takeoff on
     fault_s: float | None = None  # when the case's fault was injected (harness clock)
     fault_result: int | None = None  # its MAV_RESULT, where it was a command
+    # rehearsal: RMS of lander - (carrier + clearance up) on truth over the judged window (m),
+    # that window (s), and the lowest truth height above the carrier within 1 m of it (m)
+    rehearsal_truth_rms_m: float | None = None
+    rehearsal_window_s: float | None = None
+    closest_above_carrier_m: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -524,6 +565,10 @@ class LandingResult:
             "lander_modes": [[round(t, 2), a, b, c] for t, a, b, c in self.lander_modes],
             "fault_s": self.fault_s,
             "fault_result": self.fault_result,
+            "rehearsal_truth_rms_m": self.rehearsal_truth_rms_m,
+            "rehearsal_window_s": self.rehearsal_window_s,
+            "closest_above_carrier_m": self.closest_above_carrier_m,
+            "rehearsal": self.report.get("rehearsal"),
         }
 
 
@@ -782,9 +827,141 @@ def fly_static(build: Path, workdir: Path, timeout_s: float = 60.0) -> LandingRe
     return fly(build, workdir, "static", timeout_s)
 
 
+# the rehearsal case (issue "Land on genuine PX4"): SIH vehicles never touch, so on a moving
+# carrier the landing is flown to a point this far above its pad and held there
+REHEARSAL_CLEARANCE_M = 0.5
+REHEARSAL_HOLD_S = 6.0
+REHEARSAL_SETTLE_S = 1.0  # the first second at the point is not judged (the arrival)
+CIRCLE_RADIUS_M, CIRCLE_SPEED_MPS, CIRCLE_HEIGHT_M = 1.5, 1.0, 2.0
+
+
+class CircleStream:
+    """Streams the carrier's OFFBOARD setpoints (position, velocity, yaw 0) along a horizontal
+    circle in the truth frame at 20 Hz with a 1 Hz GCS heartbeat, from a thread, from ``start``
+    on; before it holds the circle's first point."""
+
+    def __init__(
+        self, pair: Pair, centre_ned_m: tuple[float, float, float], local_minus_truth: tuple[float, ...]
+    ):
+        self.g, self.centre, self.off = pair.gcs, centre_ned_m, local_minus_truth
+        self.omega = CIRCLE_SPEED_MPS / CIRCLE_RADIUS_M
+        self.t_start: float | None = None
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+
+    def point(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        a = 0.0 if self.t_start is None else self.omega * max(t - self.t_start, 0.0)
+        r, w = CIRCLE_RADIUS_M, 0.0 if self.t_start is None else self.omega
+        n, e, d = self.centre
+        pos = (n + r * math.cos(a), e + r * math.sin(a), d)
+        vel = (-r * w * math.sin(a), r * w * math.cos(a), 0.0)
+        return pos, vel
+
+    def run_in_background(self) -> None:
+        self._th.start()
+
+    def start(self) -> None:
+        self.t_start = self.g.now()
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            t = self.g.now()
+            if t >= next_hb:
+                self.g.heartbeat(CARRIER)
+                next_hb = t + 1.0
+            pos, vel = self.point(t)
+            local = tuple(p + o for p, o in zip(pos, self.off, strict=True))
+            self.g.position_velocity_target(CARRIER, local, vel, 0.0)  # type: ignore[arg-type]
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(1.0)
+
+
+def fly_rehearsal(build: Path, workdir: Path, timeout_s: float = 90.0) -> LandingResult:
+    """A rehearsal on a carrier flying a 1 m/s circle (radius 1.5 m, 2 m up, centred on its home
+    3 m east of the lander's): the service (``mission.rehearsal_clearance_m`` 0.5 m) flies the
+    landing to 0.5 m above the carrier, holds there ``REHEARSAL_HOLD_S``, climbs away and leaves
+    the lander in PX4's HOLD. Judged on SIH's truth: station keeping RMS (3-D, lander minus the
+    carrier raised by the clearance) over the hold less its first second."""
+    scen, cfg = write_inputs(workdir)
+    mission = f"rehearsal_clearance_m = {REHEARSAL_CLEARANCE_M}\nrehearsal_hold_s = {REHEARSAL_HOLD_S}\n"
+    cfg.write_text(cfg.read_text() + "\n[mission]\n" + mission)
+    with px4_pair(build, workdir, carrier_offset_en_m=(3.0, 0.0), vision=True) as pair:
+        g = pair.gcs
+        c0 = g.latest(CARRIER)
+        assert c0 is not None
+        centre = (c0.pos_ned_m[0], c0.pos_ned_m[1], -CIRCLE_HEIGHT_M)
+        first = (centre[0] + CIRCLE_RADIUS_M, centre[1], centre[2])
+        off = take_off_to(pair, CARRIER, first, hold=False)
+        circle = CircleStream(pair, centre, off)
+        circle.run_in_background()
+        try:
+            circle.start()
+            take_off_to(pair, LANDER, (0.0, 0.0, -3.0))
+            t0 = g.now()
+            rep, rc, out, tlog = run_service(pair, scen, cfg, timeout_s)
+            end = g.now() + 2.0
+            g.wait(lambda: g.now() > end, 3.0, "settle")
+            res = judge(pair, rep, rc, out, tlog, since_s=t0)
+        finally:
+            circle.close()
+        res.rehearsal_truth_rms_m, res.rehearsal_window_s = _rehearsal_on_truth(g, rep)
+        res.closest_above_carrier_m = _closest_above_carrier(g, t0)
+        return res
+
+
+def _truth_arrays(g: Gcs, inst: int) -> tuple[Any, Any]:
+    import numpy as np
+
+    tr = list(g.truth[inst])
+    return np.array([x.t_s for x in tr]), np.array([x.pos_ned_m for x in tr])
+
+
+def _rehearsal_on_truth(g: Gcs, report: dict[str, Any]) -> tuple[float | None, float | None]:
+    """RMS of lander - (carrier + clearance up) on truth between the service's REHEARSE (plus
+    REHEARSAL_SETTLE_S) and CLIMB_AWAY, placed on the harness clock by the report's t0_unix_s."""
+    import numpy as np
+
+    t0u = report.get("t0_unix_s")
+    marks = {m["to"]: m["t_s"] for m in report.get("mission", [])}
+    if t0u is None or "REHEARSE" not in marks or "CLIMB_AWAY" not in marks:
+        return None, None
+    harness_minus_unix = g.now() - time.time()
+    a = t0u + marks["REHEARSE"] + REHEARSAL_SETTLE_S + harness_minus_unix
+    b = t0u + marks["CLIMB_AWAY"] + harness_minus_unix
+    tl, pl = _truth_arrays(g, LANDER)
+    tc, pc = _truth_arrays(g, CARRIER)
+    sel = (tl >= a) & (tl <= b)
+    if sel.sum() < 10:
+        return None, b - a
+    carrier = np.stack([np.interp(tl[sel], tc, pc[:, k]) for k in range(3)], axis=1)
+    point = carrier + np.array([0.0, 0.0, -REHEARSAL_CLEARANCE_M])  # NED: up is -d
+    err = pl[sel] - point
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), b - a
+
+
+def _closest_above_carrier(g: Gcs, since_s: float) -> float | None:
+    """The lowest truth height of the lander above the carrier while within 1 m of it horizontally."""
+    import numpy as np
+
+    tl, pl = _truth_arrays(g, LANDER)
+    tc, pc = _truth_arrays(g, CARRIER)
+    sel = tl >= since_s
+    if not sel.any():
+        return None
+    carrier = np.stack([np.interp(tl[sel], tc, pc[:, k]) for k in range(3)], axis=1)
+    d_xy = np.linalg.norm(pl[sel, 0:2] - carrier[:, 0:2], axis=1)
+    h = carrier[:, 2] - pl[sel, 2]  # NED: the lander's height above the carrier
+    near = d_xy < 1.0
+    return float(np.min(h[near])) if near.any() else None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    ap.add_argument("case", choices=CASES)
+    ap.add_argument("case", choices=(*CASES, "rehearsal"))
     ap.add_argument("--build", default=os.environ.get("AVC_PX4_BUILD"), help="px4_sitl_default folder")
     ap.add_argument("--workdir", default="/tmp/avc-px4")
     ap.add_argument("--timeout", type=float, default=60.0)
@@ -793,7 +970,10 @@ def main(argv: list[str] | None = None) -> int:
     if not a.build or not (Path(a.build) / "bin" / "px4").is_file():
         print("--build (or AVC_PX4_BUILD) must name a px4_sitl_default build folder", file=sys.stderr)
         return 2
-    res = fly(Path(a.build).resolve(), Path(a.workdir), a.case, a.timeout, vision=not a.gps)
+    if a.case == "rehearsal":
+        res = fly_rehearsal(Path(a.build).resolve(), Path(a.workdir), max(a.timeout, 90.0))
+    else:
+        res = fly(Path(a.build).resolve(), Path(a.workdir), a.case, a.timeout, vision=not a.gps)
     print(json.dumps(res.to_json(), indent=1))
     return 0
 

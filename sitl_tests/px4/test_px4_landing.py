@@ -32,6 +32,23 @@ def test_static_carrier_on_the_ground_lands_on_the_pad(
     assert res.max_tilt_deg < 40.0, why
 
 
+def test_rehearsal_on_a_circling_carrier_holds_above_its_pad(
+    px4: ModuleType, px4_build: Path, tmp_path: Path
+) -> None:
+    """SIH vehicles never touch: on the carrier flying a 1 m/s circle the landing is a rehearsal
+    (mission.rehearsal_clearance_m 0.5 m): station keeping on SIH's truth <= 0.10 m RMS over 5 s,
+    never near the carrier, and the lander ends in PX4's HOLD in the air."""
+    res = px4.fly_rehearsal(px4_build, tmp_path / "run")
+    why = _say(res, tmp_path)
+    assert res.report.get("final_state") == "rehearsed", why
+    assert res.rehearsal_window_s is not None and res.rehearsal_window_s >= 4.9, why
+    assert res.rehearsal_truth_rms_m is not None and res.rehearsal_truth_rms_m <= 0.10, why
+    assert res.closest_above_carrier_m is not None and res.closest_above_carrier_m > 0.25, why
+    assert res.lander_mode == (px4.PX4_MAIN_AUTO, px4.PX4_SUB_LOITER) and res.lander_armed, why
+    assert res.impact_speed_mps is None, why  # never within 0.3 m of the ground
+    assert res.max_tilt_deg < 40.0, why
+
+
 def test_service_killed_mid_approach_px4_failsafe_takes_over(
     px4: ModuleType, px4_build: Path, tmp_path: Path
 ) -> None:

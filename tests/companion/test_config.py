@@ -49,6 +49,15 @@ def test_toml_file_is_read(tmp_path: Path) -> None:
         ({"carrier": {"system_id": 1}}, "carrier.system_id = 1: must differ from vehicle.system_id"),
         ({"vehicle": {"estimate_hover_thrust": 1}}, "must be true or false"),
         ({"rates": []}, "[rates] must be a table"),
+        (
+            {"mission": {"rehearsal_clearance_m": 0.1}},
+            "mission.rehearsal_clearance_m = 0.1: must be 0 (off: a real touchdown) or in [0.3, 1.0]",
+        ),
+        ({"mission": {"rehearsal_hold_s": 0.5}}, "mission.rehearsal_hold_s = 0.5: must be in [1, 120]"),
+        (
+            {"mission": {"rehearsal_clearance_m": 0.5, "terminal_height_m": 0.7}},
+            "mission.rehearsal_clearance_m = 0.5: must be at least 0.3 m below mission.terminal_height_m",
+        ),
     ],
 )
 def test_bad_values_name_field_value_rule(doc: dict, needle: str) -> None:

@@ -14,6 +14,7 @@ from companion.mission import (
     RequestDisarm,
     RequestHold,
     RequestOffboard,
+    StartClimbAway,
     StartGoAround,
     StartLanding,
     State,
@@ -380,3 +381,58 @@ def test_force_disarm_off_never_forces() -> None:
     for k in range(1, 30):
         acts = m.step(replace(on_pad, t_s=t0 + 0.6 * k))
         assert not any(isinstance(a, RequestDisarm) and a.force for a in acts)
+
+
+def _rehearsing(hold_s: float = 5.0) -> Mission:
+    m = Mission(MissionSettings(rehearsal_hold_s=hold_s, go_around_min_s=1.5))
+    engaged(m)
+    fly = replace(BASE, offboard=True, has_landing_plan=True, inside_cone=True)
+    m.step(replace(fly, t_s=3.0))
+    assert m.state == State.DESCEND
+    m.step(replace(fly, t_s=4.0))  # not at the point yet: descending to it
+    assert m.state == State.DESCEND
+    m.step(replace(fly, t_s=5.0, at_rehearsal_point=True))
+    assert m.state == State.REHEARSE and m.stream == Stream.PLAN and m.engaged
+    return m
+
+
+def test_rehearsal_holds_the_point_then_climbs_away_and_holds() -> None:
+    m = _rehearsing(hold_s=5.0)
+    fly = replace(BASE, offboard=True, has_landing_plan=True)
+    m.step(replace(fly, t_s=9.9))  # it stays even when it leaves the point: the hold is timed
+    assert m.state == State.REHEARSE
+    acts = m.step(replace(fly, t_s=10.0))
+    assert m.state == State.CLIMB_AWAY and StartClimbAway in kinds(acts) and m.stream == Stream.GO_AROUND
+    m.step(replace(fly, t_s=10.5, near_go_around_target=True))  # not before go_around_min_s
+    assert m.state == State.CLIMB_AWAY
+    acts = m.step(replace(fly, t_s=11.6, near_go_around_target=True))
+    assert m.state == State.REHEARSED and RequestHold in kinds(acts)
+    assert m.final and m.final_state_name == "rehearsed" and m.stream == Stream.NONE
+    # PX4 still in OFFBOARD a second later: asked again, as after any HOLD decision
+    assert RequestHold in kinds(m.step(replace(fly, t_s=12.7)))
+    assert RequestHold not in kinds(m.step(replace(fly, t_s=12.8, offboard=False)))
+    assert m.go_arounds == 0  # the climb away is not a go-around
+
+
+def test_rehearsal_faults_go_around_like_a_landing() -> None:
+    m = _rehearsing()
+    acts = m.step(replace(BASE, t_s=6.0, offboard=True, faults=frozenset({Fault.CARRIER_STALE})))
+    assert m.state == State.GO_AROUND and StartGoAround in kinds(acts)
+    m = _rehearsing()
+    m.step(replace(BASE, t_s=6.0, offboard=True, faults=frozenset({Fault.CARRIER_DEVIATION})))
+    assert m.state == State.GO_AROUND
+    m = _rehearsing()  # a replan fault does not matter: the rehearsal flies local plans
+    m.step(replace(BASE, t_s=6.0, offboard=True, faults=frozenset({Fault.REPLAN_FAILURES})))
+    assert m.state == State.REHEARSE
+    m = _rehearsing()
+    acts = m.step(replace(BASE, t_s=6.0, offboard=False))
+    assert m.state == State.PILOT and any(isinstance(a, Failsafe) for a in acts)
+
+
+def test_without_rehearsal_the_point_means_nothing() -> None:
+    m = Mission(MissionSettings())
+    engaged(m)
+    fly = replace(BASE, offboard=True, has_landing_plan=True, inside_cone=True)
+    m.step(replace(fly, t_s=3.0))
+    m.step(replace(fly, t_s=4.0, at_rehearsal_point=True))
+    assert m.state == State.DESCEND
