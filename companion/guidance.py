@@ -485,6 +485,7 @@ class GuidanceCore:
         self._terminal = False  # flying the terminal descent (no more replans)
         # rehearsal: the terminal descent ends this far above the pad and holds there (0 = land)
         self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
+        self._terminal_since_s = math.inf  # when the terminal descent began
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._terminal_refresh_s = 0.0
         self._gate_hold = False  # hovering at the alignment gate
@@ -783,6 +784,22 @@ class GuidanceCore:
                 faults.add(Fault.DESCENT_UNSAFE)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
             self.touchdown.reset()
+        if (
+            self.rehearsal_clearance_m > 0.0
+            and self.mission.state == State.DESCEND
+            and self._terminal
+            and now - self._terminal_since_s > self.touchdown.config.max_descent_s
+            and self._descent_fault is None
+        ):
+            # the rehearsal's bound, as the touchdown detector's for a landing: never hover on
+            self._descent_fault = Fault.DESCENT_UNSAFE
+            self.event(
+                now,
+                EventKind.DESCENT_REFUSED,
+                f"rehearsal point not reached {self.touchdown.config.max_descent_s:.0f} s into the descent",
+                fault=Fault.DESCENT_UNSAFE,
+            )
+            faults.add(Fault.DESCENT_UNSAFE)
         # supported by the pad or the ground, the vertical acceleration says nothing of the thrust:
         # the hover-thrust estimate learns nothing then (pressed onto the pad it read 0.4 for 0.5)
         self._pad_contact = px4_on_ground or (contact is not None and contact.phase != ContactPhase.AIRBORNE)
@@ -1006,6 +1023,7 @@ class GuidanceCore:
         self.plans.landing = plan
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
+        self._terminal_since_s = now
         self.touchdown.start(now)
         self.event(
             now,

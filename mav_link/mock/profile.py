@@ -8,6 +8,9 @@
 * ``px4-sih``: PX4 SITL's built-in simulator (SIH quadx) with PX4's controllers, gains read in PX4's
   source at main 02e73e3b (see the comments in the file), an EKF2-like estimate error, PX4's
   multicopter land detector and PX4's other onboard-link traffic.
+* ``px4-sih-ekf``: ``px4-sih`` with external vision as PX4 EKF2 delivered it in flight on SIH (cm
+  position, 5 cm/s velocity error correlated over 0.5 s; ``px4-sih``'s vision is the mocap alone):
+  what the genuine-PX4 landings' precision is reproduced with.
 
 A user can copy one and write a profile for their own airframe. Every key is checked: a bad file
 raises :class:`planning.errors.InputError` naming the field, the value and the rule (e.g.

@@ -67,7 +67,7 @@ def test_bad_profile_names_the_field_and_the_rule(text: str, message: str) -> No
 
 
 def test_missing_profile_lists_the_shipped_ones(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="not a shipped name \\(ideal, px4-sih\\)"):
+    with pytest.raises(InputError, match="not a shipped name \\(ideal, px4-sih, px4-sih-ekf\\)"):
         load_profile(str(tmp_path / "nope.toml"))
     f = tmp_path / "mine.toml"
     f.write_text('name = "mine"\n[vehicle]\nmodel = "sih"\nmass_kg = 1.2\n')
