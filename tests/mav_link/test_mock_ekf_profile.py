@@ -25,9 +25,12 @@ def _flight_errors() -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) position and velocity errors (NED, m and m/s) of the lander while it flew."""
     m = mavutil.mavlink_connection(str(DATA / f"{NAME}.tlog"), dialect="common")
     est = []
-    while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
-        if x.get_srcSystem() == 1:
-            est.append((x._timestamp, x.x, x.y, x.z, x.vx, x.vy, x.vz))
+    try:
+        while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+            if x.get_srcSystem() == 1:
+                est.append((x._timestamp, x.x, x.y, x.z, x.vx, x.vy, x.vz))
+    finally:
+        m.close()  # its file (an unclosed one is a ResourceWarning, an error in this suite)
     e = np.array(est)
     with (DATA / f"{NAME}_truth.csv").open() as f:
         rows = [r for r in csv.DictReader(f) if r["vehicle"] == "lander"]
