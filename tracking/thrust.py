@@ -25,8 +25,8 @@ def _curve(thr: float, k: float) -> float:
 
 def _curve_inverse(y: float, k: float) -> float:
     """Inverse of :func:`_curve` on [0, 1] (y >= 0)."""
-    if k < 1e-9:
-        return y
+    if k < 1e-9 or y <= 0.0:
+        return max(y, 0.0)  # (at k = 1 and y = 0 the stable form below is 0 / 0)
     # k thr^2 + (1-k) thr - y = 0, positive root (stable form)
     b = 1.0 - k
     disc = b * b + 4.0 * k * y

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tracking.thrust import HoverEstimatorConfig, HoverThrustEstimator, ThrustMap, VerticalAccelEstimator
@@ -46,6 +46,7 @@ def test_quadratic_curve_matches_px4_formula() -> None:
     k=st.floats(0.0, 1.0),
     thr=st.floats(0.0, 1.0),
 )
+@example(hover=0.5, k=1.0, thr=0.0)  # found by CI: the quadratic curve's inverse at zero was 0 / 0
 def test_round_trip_and_monotone(hover: float, k: float, thr: float) -> None:
     m = ThrustMap(hover_thrust_normalized=hover, weight_n=W, motor_curve_k=k)
     assert m.normalized_from_newtons(m.newtons_from_normalized(thr)) == pytest.approx(thr, abs=1e-9)
