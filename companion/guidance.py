@@ -72,7 +72,7 @@ from companion.safety import (
 )
 from companion.status import FlightRecord, rehearsal_summary
 from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, TouchdownDetector
-from mav_link.px4 import Px4MainMode
+from mav_link.px4_modes import Px4MainMode
 from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText, VehicleState
 from planning.geometry import quat_to_rotmat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad

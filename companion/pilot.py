@@ -221,6 +221,9 @@ _STATE_TEXTS: dict[State, str] = {
     State.PILOT: "pilot flies, service stopped",
     State.OFF_PAD: "on ground OFF the pad, disarming",
     State.DISARMED: "disarmed while engaged, stopped",
+    State.REHEARSE: "REHEARSAL holding above the pad",
+    State.CLIMB_AWAY: "rehearsal done, CLIMB away",
+    State.REHEARSED: "REHEARSED, HOLD requested, stopped",
 }
 
 

@@ -295,17 +295,19 @@ class GuidanceService:
         raise _Shutdown()
 
     def _final_settled(self) -> bool:
-        """HOLD is final once PX4 reports a mode other than OFFBOARD."""
-        from mav_link.px4 import Px4MainMode
+        """HOLD (and a rehearsal's end, which asks for HOLD) is final once PX4 reports a mode other
+        than OFFBOARD."""
+        from mav_link.px4_modes import Px4MainMode
 
-        if self.core.mission.state != State.HOLD:
+        if self.core.mission.state not in (State.HOLD, State.REHEARSED):
             return True
         v = self.link.vehicle
         return v is not None and v.mode is not None and v.mode.main != Px4MainMode.OFFBOARD
 
     async def _safe_exit(self) -> None:
         """Leaving while commanding in OFFBOARD: ask PX4 to HOLD first (no offboard-loss failsafe)."""
-        from mav_link import px4
+        from mav_link import px4_commands as px4
+        from mav_link.px4_modes import Px4MainMode
 
         v = self.link.vehicle
         mission = self.core.mission
@@ -315,7 +317,7 @@ class GuidanceService:
             and v is not None
             and v.armed
             and v.mode is not None
-            and v.mode.main == px4.Px4MainMode.OFFBOARD
+            and v.mode.main == Px4MainMode.OFFBOARD
         ):
             self._event("shutdown while engaged: requesting HOLD")
             with contextlib.suppress(Exception):
@@ -397,7 +399,7 @@ class GuidanceService:
         self._last_sent_s = sent
 
     async def _command(self, cmd: Px4Command) -> None:
-        from mav_link import px4
+        from mav_link import px4_commands as px4
 
         kw: dict[str, Any] = dict(timeout_s=self.cfg.timeouts.command_ack_s, retries=1)
         calls: dict[Px4Command, Callable[..., Awaitable[Any]]] = {
@@ -492,7 +494,7 @@ class GuidanceService:
         ask for it, of the vehicle and of the carrier. Without both origins the carrier can only be
         related through global positions, and the core then (rightly) counts the bias between two
         independent frames against the pad's position. Asks once a second for 15 s at most."""
-        from mav_link.px4 import MAV_CMD_REQUEST_MESSAGE
+        from mav_link.px4_modes import MAV_CMD_REQUEST_MESSAGE
         from mav_link.states import FrameSource
         from mav_link.transport import LinkClosed
 

@@ -34,7 +34,7 @@ from companion.guidance import GuidanceCore, Px4Command, TickOutput
 from companion.mission import State
 from companion.replanner import PlanReply, PlanRequest, answer, make_planner
 from companion.status import report_dict
-from mav_link import px4
+from mav_link import px4_modes
 from mav_link.codec import Decoder, DecoderConfig, Encoder
 from mav_link.mock.px4_behaviour import MockWorld, OutMsg
 from mav_link.states import CarrierState, CommandAck, SetpointEcho, StatusText, VehicleState
@@ -48,17 +48,17 @@ COMMAND_DELAY_S = 0.002  # a command's trip to the vehicle
 NEAR_HEIGHT_M = 0.9  # swerve trigger: lander this far above the carrier at most ...
 NEAR_RADIUS_M = 1.0  # ... and this close beside it (as the fault proxy)
 GCS_SYSID, GCS_COMPID = 255, 190
-PX4_OFFBOARD_MAIN = int(px4.Px4MainMode.OFFBOARD)
-HOLD_MAIN, HOLD_SUB = (float(v) for v in px4.HOLD_MODE)
-MAV_CMD_DO_SET_MODE = px4.MAV_CMD_DO_SET_MODE
-MAV_RESULT_IN_PROGRESS = px4.MAV_RESULT_IN_PROGRESS
-_CUSTOM = float(px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-# COMMAND_LONG (command, params) of each PX4 command, as mav_link.px4 sends them
+PX4_OFFBOARD_MAIN = int(px4_modes.Px4MainMode.OFFBOARD)
+HOLD_MAIN, HOLD_SUB = (float(v) for v in px4_modes.HOLD_MODE)
+MAV_CMD_DO_SET_MODE = px4_modes.MAV_CMD_DO_SET_MODE
+MAV_RESULT_IN_PROGRESS = px4_modes.MAV_RESULT_IN_PROGRESS
+_CUSTOM = float(px4_modes.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+# COMMAND_LONG (command, params) of each PX4 command, as mav_link.px4_commands sends them
 _COMMAND_LONG: dict[Px4Command, tuple[int, tuple[float, ...]]] = {
-    Px4Command.ARM: (px4.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)),
-    Px4Command.DISARM: (px4.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)),
-    Px4Command.FORCE_DISARM: (px4.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, px4.ARM_FORCE_MAGIC)),
-    Px4Command.OFFBOARD: (MAV_CMD_DO_SET_MODE, (_CUSTOM, *(float(v) for v in px4.OFFBOARD_MODE))),
+    Px4Command.ARM: (px4_modes.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)),
+    Px4Command.DISARM: (px4_modes.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)),
+    Px4Command.FORCE_DISARM: (px4_modes.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, px4_modes.ARM_FORCE_MAGIC)),
+    Px4Command.OFFBOARD: (MAV_CMD_DO_SET_MODE, (_CUSTOM, *(float(v) for v in px4_modes.OFFBOARD_MODE))),
     Px4Command.HOLD: (MAV_CMD_DO_SET_MODE, (_CUSTOM, HOLD_MAIN, HOLD_SUB)),
 }
 
@@ -430,7 +430,7 @@ class VirtualFlight:
                 break
             if core.mission.final:
                 final_since = final_since if final_since is not None else self.t
-                settled = core.mission.state != State.HOLD or self._out_of_offboard()
+                settled = core.mission.state not in (State.HOLD, State.REHEARSED) or self._out_of_offboard()
                 if self.t - final_since >= cfg.mission.final_linger_s and settled:
                     self.stop_reason = f"final state {core.mission.final_state_name}"
                     break

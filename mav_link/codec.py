@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.dialects.v20.common import MAVLink_message as MAVLinkMessage
 
 from mav_link import frames
-from mav_link.px4 import decode_custom_mode, mode_name
+from mav_link.px4_modes import decode_custom_mode, mode_name
 from mav_link.signing import refresh_timestamp, setup_signing
 from mav_link.states import (
     CarrierState,

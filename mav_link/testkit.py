@@ -10,7 +10,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mav_link.codec import Decoder
-from mav_link.px4 import encode_custom_mode
+from mav_link.px4_modes import encode_custom_mode
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12

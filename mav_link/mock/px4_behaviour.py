@@ -69,7 +69,7 @@ from mav_link.mock.vehicle import (
     VehicleSim,
     fast_quat_from_z_axis,
 )
-from mav_link.px4 import (
+from mav_link.px4_modes import (
     HOLD_MODE,
     LAND_MODE,
     OFFBOARD_MODE,
@@ -89,7 +89,7 @@ LANDER_SYSID = 1
 CARRIER_SYSID = 2
 AUTOPILOT_COMPID = 1
 
-# PX4 custom modes (main, sub): the same definitions the companion side uses (mav_link.px4)
+# PX4 custom modes (main, sub): the same definitions the companion side uses (mav_link.px4_modes)
 LOITER, OFFBOARD, LAND, RTL = HOLD_MODE, OFFBOARD_MODE, LAND_MODE, RTL_MODE
 TAKEOFF: tuple[int, int] = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 _SUPPORTED_MODES = {LOITER, OFFBOARD, LAND, RTL, TAKEOFF}

@@ -20,7 +20,7 @@ from mav_link.codec import (
     SetpointError,
     frame_header,
 )
-from mav_link.px4 import (
+from mav_link.px4_modes import (
     Px4AutoSubMode,
     Px4MainMode,
     decode_custom_mode,

@@ -18,10 +18,11 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mav_link import px4 as px4cmd
+from mav_link import px4_commands as px4cmd
 from mav_link.codec import DecoderConfig
 from mav_link.connection import ConnectionSpec
-from mav_link.px4 import CommandRejected, CommandTimeout, Px4MainMode
+from mav_link.px4_commands import CommandRejected, CommandTimeout
+from mav_link.px4_modes import Px4MainMode
 from mav_link.states import CommandAck, StatusText
 from mav_link.testkit import Px4Packer
 from mav_link.transport import Link, LinkClosed, TlogReplayLink, UdpLink, open_link, start_heartbeat

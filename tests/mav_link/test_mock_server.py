@@ -205,7 +205,7 @@ async def test_carrier_on_a_link_of_its_own_reaches_a_shared_decoder() -> None:
     """Carrier (system 2) on its own socket and target: the lander link carries only system 1,
     the carrier's link only system 2, and a companion with one decoder behind both links sees
     both vehicles; a command to the carrier on its link is answered there."""
-    from mav_link import px4
+    from mav_link import px4_commands as px4
     from mav_link.codec import DecoderConfig
     from mav_link.connection import ConnectionSpec
     from mav_link.states import CarrierState, VehicleState
@@ -287,8 +287,9 @@ async def test_late_companion_requests_the_origins_and_switches_to_the_shared_fr
     """PX4 sends GPS_GLOBAL_ORIGIN once, at start. A companion that joins later places the carrier
     through HOME_POSITION until it asks both systems for their origins; with them equal the
     carrier comes from its LOCAL_POSITION_NED/ODOMETRY in the shared local frame."""
-    from mav_link import px4
+    from mav_link import px4_commands as px4
     from mav_link.codec import DecoderConfig
+    from mav_link.px4_modes import MSG_ID_GPS_GLOBAL_ORIGIN
     from mav_link.states import CarrierState, FrameSource
     from mav_link.transport import UdpLink, open_link
 
@@ -310,7 +311,7 @@ async def test_late_companion_requests_the_origins_and_switches_to_the_shared_fr
         assert isinstance(via_home, CarrierState) and via_home.frame_source is FrameSource.GLOBAL_VIA_HOME
         assert link.vehicle is not None and link.vehicle.origin is None
         for sysid in (1, 2):
-            ack = await px4.request_message(link, px4.MSG_ID_GPS_GLOBAL_ORIGIN, target_system=sysid)
+            ack = await px4.request_message(link, MSG_ID_GPS_GLOBAL_ORIGIN, target_system=sysid)
             assert ack.accepted and ack.system_id == sysid
         local = await link.wait_for(
             lambda e: isinstance(e, CarrierState) and e.frame_source is FrameSource.LOCAL_NED, 10.0
