@@ -142,6 +142,27 @@ def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_an
     assert r["touchdown_error_m"] is None  # nothing was touched
 
 
+def test_a_rehearsal_point_never_reached_is_bounded_like_a_descent(fly, monkeypatch) -> None:
+    """The rehearsal point never counts as reached (injected): 8 s into the terminal descent (the
+    touchdown detector's bound for a landing) the descent is refused; with no go-around left the
+    end is PX4's HOLD, in the air, the pad never touched."""
+    from companion.guidance import GuidanceCore
+
+    monkeypatch.setattr(GuidanceCore, "_at_rehearsal_point", lambda self, *a: False)
+    cfg = {"mission": {"rehearsal_clearance_m": 0.5, "go_around_attempts": 0}}
+    f = fly("paper-4", config=cfg, max_time_s=40.0)
+    r = f.report
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert "REHEARSE" not in f.transitions and f.transitions[-2:] == ["ABORT", "HOLD"], f.transitions
+    refused = f.kinds("descent_refused")
+    assert refused and "rehearsal point not reached 8 s into the descent" in refused[0]["message"]
+    t_terminal = f.kinds("terminal_descent")[0]["t_s"]
+    assert 8.0 <= refused[0]["t_s"] - t_terminal < 8.2
+    assert _commanded(f, "hold")
+    assert not r["truth"]["touchdown"] and not r["truth"]["crashed"]
+    assert r["truth"]["closest_above_pad_m"] > 0.3
+
+
 def test_paper1_static_carrier_lands(fly) -> None:
     _landed_well(fly("paper-1"))
 
