@@ -485,7 +485,6 @@ class GuidanceCore:
         self._terminal = False  # flying the terminal descent (no more replans)
         # rehearsal: the terminal descent ends this far above the pad and holds there (0 = land)
         self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
-        self._terminal_since_s = math.inf  # when the terminal descent began
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._terminal_refresh_s = 0.0
         self._gate_hold = False  # hovering at the alignment gate
@@ -758,12 +757,9 @@ class GuidanceCore:
         # contact with the pad by our own detector (PX4 may never say ON_GROUND under OFFBOARD
         # attitude control while tilt or thrust is still commanded: measured 26-35 s without)
         contact = None
-        if (
-            self.mission.state in (State.DESCEND, State.TOUCHDOWN)
-            and rel_p is not None
-            and rel_v is not None
-            and self.rehearsal_clearance_m == 0.0  # a rehearsal never meets the pad
-        ):
+        # (a rehearsal holds its point, 0.3-1.0 m up, beyond any contact height: the detector's
+        # bound is then the rehearsal's, to reach its point)
+        if self.mission.state in (State.DESCEND, State.TOUCHDOWN) and rel_p is not None and rel_v is not None:
             hover = self.hover_est.hover_thrust_normalized
             contact = self.touchdown.update(
                 now,
@@ -775,31 +771,20 @@ class GuidanceCore:
             )
             if contact.timed_out and self.mission.state == State.DESCEND and self._descent_fault is None:
                 self._descent_fault = Fault.DESCENT_UNSAFE
+                what = (
+                    "rehearsal point not reached"
+                    if self.rehearsal_clearance_m > 0.0
+                    else "no contact with the pad"
+                )
                 self.event(
                     now,
                     EventKind.DESCENT_REFUSED,
-                    f"no contact with the pad {self.touchdown.config.max_descent_s:.0f} s into the descent",
+                    f"{what} {self.touchdown.config.max_descent_s:.0f} s into the descent",
                     fault=Fault.DESCENT_UNSAFE,
                 )
                 faults.add(Fault.DESCENT_UNSAFE)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
             self.touchdown.reset()
-        if (
-            self.rehearsal_clearance_m > 0.0
-            and self.mission.state == State.DESCEND
-            and self._terminal
-            and now - self._terminal_since_s > self.touchdown.config.max_descent_s
-            and self._descent_fault is None
-        ):
-            # the rehearsal's bound, as the touchdown detector's for a landing: never hover on
-            self._descent_fault = Fault.DESCENT_UNSAFE
-            self.event(
-                now,
-                EventKind.DESCENT_REFUSED,
-                f"rehearsal point not reached {self.touchdown.config.max_descent_s:.0f} s into the descent",
-                fault=Fault.DESCENT_UNSAFE,
-            )
-            faults.add(Fault.DESCENT_UNSAFE)
         # supported by the pad or the ground, the vertical acceleration says nothing of the thrust:
         # the hover-thrust estimate learns nothing then (pressed onto the pad it read 0.4 for 0.5)
         self._pad_contact = px4_on_ground or (contact is not None and contact.phase != ContactPhase.AIRBORNE)
@@ -978,6 +963,7 @@ class GuidanceCore:
         self, now: float, x: FloatArray, pred: Any, rel_p: FloatArray, rel_v: FloatArray
     ) -> None:
         cfg = self.cfg
+        end_h, dwell = self._rehearsal_end()
         plan, violation = terminal_descent_plan(
             self.params,
             rel_p,
@@ -991,8 +977,8 @@ class GuidanceCore:
             hold=self.hold_env if self.hold_env.hold_s > 0.0 else None,
             max_tilt_deg=cfg.limits.max_tilt_deg - TERMINAL_TILT_MARGIN_DEG,
             external_accel_mps2=self.filter.bias if self.mission.engaged else None,
-            end_height_m=self._rehearsal_end()[0],
-            dwell_s=self._rehearsal_end()[1],
+            end_height_m=end_h,
+            dwell_s=dwell,
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
@@ -1023,7 +1009,6 @@ class GuidanceCore:
         self.plans.landing = plan
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
-        self._terminal_since_s = now
         self.touchdown.start(now)
         self.event(
             now,
@@ -1280,12 +1265,7 @@ class GuidanceCore:
             self._rp.fresh_needed = True
             self._rp.next_s = now
             self.replan_watch.reset()
-        elif isinstance(act, StartClimbAway):
-            pl.landing = None
-            pl.landing_carrier = None
-            if x is not None:
-                self._start_go_around(now, x, pred)
-        elif isinstance(act, StartGoAround):
+        elif isinstance(act, StartGoAround | StartClimbAway):  # the climb away is a go-around's climb
             self._descent_fault = None
             pl.landing = None
             pl.landing_carrier = None

@@ -265,13 +265,16 @@ class Mission:
         else:
             out.append(Failsafe(fault, "hold (no go-around left)"))
             self._go(State.HOLD, t, "no go-around attempts left", out)
-            out.append(RequestHold())
-            self._last_cmd_s["hold"] = t
-            self._cmd_tries["hold"] = 1
+            self._request_hold(t, out)
 
     def _hold_now(self, fault: Fault, t: float, out: list[Action]) -> None:
         out.append(Failsafe(fault, "request HOLD, stop streaming"))
         self._go(State.HOLD, t, fault.value, out)
+        self._request_hold(t, out)
+
+    def _request_hold(self, t: float, out: list[Action]) -> None:
+        """Ask PX4 for HOLD now, counted as the first try (HOLD / REHEARSED re-ask while PX4
+        stays in OFFBOARD, every ``command_retry_s``)."""
         out.append(RequestHold())
         self._last_cmd_s["hold"] = t
         self._cmd_tries["hold"] = 1
@@ -375,9 +378,7 @@ class Mission:
         elif s == State.CLIMB_AWAY:
             if obs.near_go_around_target and t - self.entered_s >= c.go_around_min_s:
                 self._go(State.REHEARSED, t, "climbed away: rehearsal complete", out)
-                out.append(RequestHold())
-                self._last_cmd_s["hold"] = t
-                self._cmd_tries["hold"] = 1
+                self._request_hold(t, out)
         elif s == State.TOUCHDOWN:
             if obs.vehicle_fresh and not obs.armed and obs.on_ground:
                 self._go(State.LANDED, t, "disarmed by PX4 on the pad", out)

@@ -349,14 +349,11 @@ class VirtualFlight:
             self.sq_err_true.append(float(np.sum((self.world.vehicle.true_state[0:3] - ref) ** 2)))
             self.err_t.append((self.t, core.mission.state.value, core.terminal))
         if core.mission.engaged:  # how close above the pad it came (within 1 m of its centre)
-            pad = self.world.carrier.pad_position_m(self.t)
-            p_true = self.world.vehicle.true_state[0:3]
-            if float(np.linalg.norm(p_true[0:2] - pad[0:2])) < 1.0:
-                self.closest_above_pad_m = min(self.closest_above_pad_m, float(p_true[2] - pad[2]))
-        if core.mission.state == State.REHEARSE:  # station keeping on the mock's truth
-            point = self.world.carrier.pad_position_m(self.t)
-            point[2] += core.rehearsal_clearance_m
-            self.rehearsal_err_true.append(self.world.vehicle.true_state[0:3] - point)
+            rel_true = self.world.vehicle.true_state[0:3] - self.world.carrier.pad_position_m(self.t)
+            if float(np.linalg.norm(rel_true[0:2])) < 1.0:
+                self.closest_above_pad_m = min(self.closest_above_pad_m, float(rel_true[2]))
+            if core.mission.state == State.REHEARSE:  # station keeping on the mock's truth
+                self.rehearsal_err_true.append(rel_true - np.array([0.0, 0.0, core.rehearsal_clearance_m]))
         for cmd in out.commands:
             self._command(cmd)
         self._submit(out.plan_request)

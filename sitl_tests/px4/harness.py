@@ -913,11 +913,20 @@ def fly_rehearsal(build: Path, workdir: Path, timeout_s: float = 90.0) -> Landin
         return res
 
 
-def _truth_arrays(g: Gcs, inst: int) -> tuple[Any, Any]:
+def _lander_over_carrier(g: Gcs, t_from_s: float, t_to_s: float = math.inf) -> Any:
+    """(N, 3) lander minus carrier on truth (NED m, the carrier interpolated to the lander's
+    samples) for the lander's samples in [t_from_s, t_to_s] (harness clock)."""
     import numpy as np
 
-    tr = list(g.truth[inst])
-    return np.array([x.t_s for x in tr]), np.array([x.pos_ned_m for x in tr])
+    lander, carrier = list(g.truth[LANDER]), list(g.truth[CARRIER])
+    tl = np.array([x.t_s for x in lander])
+    pl = np.array([x.pos_ned_m for x in lander]).reshape(-1, 3)
+    tc = np.array([x.t_s for x in carrier])
+    pc = np.array([x.pos_ned_m for x in carrier]).reshape(-1, 3)
+    sel = (tl >= t_from_s) & (tl <= t_to_s)
+    if not sel.any() or len(tc) == 0:
+        return np.zeros((0, 3))
+    return pl[sel] - np.stack([np.interp(tl[sel], tc, pc[:, k]) for k in range(3)], axis=1)
 
 
 def _rehearsal_on_truth(g: Gcs, report: dict[str, Any]) -> tuple[float | None, float | None]:
@@ -932,14 +941,10 @@ def _rehearsal_on_truth(g: Gcs, report: dict[str, Any]) -> tuple[float | None, f
     harness_minus_unix = g.now() - time.time()
     a = t0u + marks["REHEARSE"] + REHEARSAL_SETTLE_S + harness_minus_unix
     b = t0u + marks["CLIMB_AWAY"] + harness_minus_unix
-    tl, pl = _truth_arrays(g, LANDER)
-    tc, pc = _truth_arrays(g, CARRIER)
-    sel = (tl >= a) & (tl <= b)
-    if sel.sum() < 10:
+    rel = _lander_over_carrier(g, a, b)
+    if len(rel) < 10:
         return None, b - a
-    carrier = np.stack([np.interp(tl[sel], tc, pc[:, k]) for k in range(3)], axis=1)
-    point = carrier + np.array([0.0, 0.0, -REHEARSAL_CLEARANCE_M])  # NED: up is -d
-    err = pl[sel] - point
+    err = rel - np.array([0.0, 0.0, -REHEARSAL_CLEARANCE_M])  # NED: up is -d
     return float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), b - a
 
 
@@ -947,16 +952,9 @@ def _closest_above_carrier(g: Gcs, since_s: float) -> float | None:
     """The lowest truth height of the lander above the carrier while within 1 m of it horizontally."""
     import numpy as np
 
-    tl, pl = _truth_arrays(g, LANDER)
-    tc, pc = _truth_arrays(g, CARRIER)
-    sel = tl >= since_s
-    if not sel.any():
-        return None
-    carrier = np.stack([np.interp(tl[sel], tc, pc[:, k]) for k in range(3)], axis=1)
-    d_xy = np.linalg.norm(pl[sel, 0:2] - carrier[:, 0:2], axis=1)
-    h = carrier[:, 2] - pl[sel, 2]  # NED: the lander's height above the carrier
-    near = d_xy < 1.0
-    return float(np.min(h[near])) if near.any() else None
+    rel = _lander_over_carrier(g, since_s)
+    near = np.linalg.norm(rel[:, 0:2], axis=1) < 1.0
+    return float(np.min(-rel[near, 2])) if near.any() else None  # NED: height above is -d
 
 
 def main(argv: list[str] | None = None) -> int:
