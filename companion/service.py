@@ -568,6 +568,7 @@ class GuidanceService:
                 "datagrams_out": c.datagrams_out,
                 "send_errors": c.send_errors,
                 "events_dropped": c.events_dropped,
+                "max_read_batch": c.max_read_batch,  # a telemetry backlog the reader caught up
             }
         return report_dict(
             core,

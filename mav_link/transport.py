@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import time
 from collections import deque
 from collections.abc import Callable
@@ -27,7 +28,7 @@ from mav_link.tlog import TlogWriter, iter_tlog
 from planning.errors import InputError
 
 EVENT_QUEUE_LEN = 256
-MAX_SEND_BUFFER_BYTES = 64 * 1024  # asyncio buffers unsent datagrams without limit; we do not
+MAX_DATAGRAMS_PER_READ = 512  # one readable event drains at most this many (about 1 s of PX4 traffic)
 
 
 class LinkClosed(Exception):
@@ -49,6 +50,7 @@ class LinkCounters:
     decoder: DecoderCounters
     tlog_write_errors: int = 0  # records lost because the .tlog could not be written
     recv_errors: int = 0  # reads that failed (serial port gone, ...)
+    max_read_batch: int = 0  # most datagrams one read drained (UDP): a backlog the loop caught up
 
 
 @runtime_checkable
@@ -181,6 +183,7 @@ class _LinkBase:
         self._send_errors = 0
         self._recv_errors = 0
         self._events_dropped = 0
+        self._max_read_batch = 0
 
     # ------------------------------------------------------------------ state access
     @property
@@ -210,6 +213,7 @@ class _LinkBase:
             decoder=self.decoder.counters.copy(),
             tlog_write_errors=0 if self._tlog is None else self._tlog.write_errors,
             recv_errors=self._recv_errors,
+            max_read_batch=self._max_read_batch,
         )
 
     # ------------------------------------------------------------------ receive path
@@ -278,21 +282,18 @@ class _LinkBase:
         return self._tlog
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, link: UdpLink):
-        self.link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self.link._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
-        self.link._send_errors += 1
-
-
 class UdpLink(_LinkBase):
     """UDP endpoint. ``udpin``: bind, learn the peer from the first datagram holding an accepted
     message, reply to it (like PX4's onboard link, it then stays).
-    ``udpout``: send to the given address from an ephemeral port, receive the replies."""
+    ``udpout``: send to the given address from an ephemeral port, receive the replies.
+
+    The socket is read through the event loop's reader and **drained** each time it is readable
+    (up to ``MAX_DATAGRAMS_PER_READ``), not one datagram per loop iteration as asyncio's datagram
+    transport reads: PX4's onboard link sends about 400 datagrams/s, and with a control tick of
+    12 ms (a slow or busy companion computer) the loop iterated too rarely to keep up, so the
+    kernel queue grew and the vehicle state the NMPC read was 0.3-1.5 s old (genuine PX4 SIH,
+    2026-12-18: the vehicle climbed 6 m and oscillated for 50 s). Sends never block: a full kernel
+    buffer drops the datagram and counts it (``send_dropped_backpressure``)."""
 
     def __init__(self, spec: ConnectionSpec, **kw: Any):
         super().__init__(**kw)
@@ -300,31 +301,55 @@ class UdpLink(_LinkBase):
             raise InputError(f"not a UDP connection: {spec}")
         self.spec = spec
         self.peer: tuple[str, int] | None = None if spec.kind == "udpin" else (spec.host, spec.port)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
         try:
+            infos = await loop.getaddrinfo(self.spec.host, self.spec.port, type=socket.SOCK_DGRAM)
+            family, _, proto, _, addr = infos[0]
+            sock = socket.socket(family, socket.SOCK_DGRAM, proto)
+        except (OSError, IndexError) as exc:
+            raise InputError(f"cannot open {self.spec}: {getattr(exc, 'strerror', None) or exc}") from exc
+        try:
+            sock.setblocking(False)
             if self.spec.kind == "udpin":
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProtocol(self), local_addr=(self.spec.host, self.spec.port)
-                )
+                sock.bind(addr)
             else:
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProtocol(self), remote_addr=(self.spec.host, self.spec.port)
-                )
+                sock.connect(addr)
+                self.peer = (str(addr[0]), int(addr[1]))
         except OSError as exc:
+            sock.close()
             raise InputError(f"cannot open {self.spec}: {exc.strerror or exc}") from exc
-        self._transport = transport
+        self._sock = sock
+        loop.add_reader(sock.fileno(), self._on_readable)
 
     @property
     def local_address(self) -> tuple[str, int]:
-        assert self._transport is not None
-        host, port = self._transport.get_extra_info("sockname")[:2]
+        assert self._sock is not None
+        host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
 
     def _peer_str(self) -> str | None:
         return None if self.peer is None else f"{self.peer[0]}:{self.peer[1]}"
+
+    def _on_readable(self) -> None:
+        """Drain what the kernel holds (bounded, so a flood cannot starve the control tick)."""
+        sock = self._sock
+        if sock is None:
+            return
+        n = 0
+        while n < MAX_DATAGRAMS_PER_READ:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable on a connected socket: the peer is not up
+                self._send_errors += 1
+                break
+            n += 1
+            self._on_datagram(data, addr)
+        self._max_read_batch = max(self._max_read_batch, n)
 
     def _on_datagram(self, data: bytes, addr: tuple[Any, int]) -> None:
         applied = self.decoder.counters.applied
@@ -335,29 +360,32 @@ class UdpLink(_LinkBase):
             self.peer = (str(addr[0]), int(addr[1]))
 
     def _transmit(self, data: bytes) -> bool:
-        if self._transport is None or self._transport.is_closing():
+        sock = self._sock
+        if sock is None or self._closed:
             self._send_errors += 1
             return False
         if self.peer is None:
             self._send_no_peer += 1
             return False
-        buffered = getattr(self._transport, "get_write_buffer_size", lambda: 0)()
-        if buffered > MAX_SEND_BUFFER_BYTES:
-            self._send_backpressure += 1  # the kernel is not taking more: drop, stay bounded
-            return False
         try:
             if self.spec.kind == "udpout":
-                self._transport.sendto(data)
+                sock.send(data)
             else:
-                self._transport.sendto(data, self.peer)
+                sock.sendto(data, self.peer)
+        except (BlockingIOError, InterruptedError):
+            self._send_backpressure += 1  # the kernel is not taking more: drop, stay bounded
+            return False
         except OSError:
             self._send_errors += 1
             return False
         return True
 
     async def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
+        if self._sock is not None:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
         await super().close()
 
 

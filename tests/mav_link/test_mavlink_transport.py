@@ -562,3 +562,29 @@ async def test_tlog_write_failure_never_breaks_the_receive_path() -> None:
     finally:
         sock.close()
         await link.close()
+
+
+@pytest.mark.asyncio
+async def test_a_backlog_is_drained_in_one_loop_iteration_so_the_state_is_the_newest() -> None:
+    """PX4's onboard link sends ~400 datagrams/s. asyncio's datagram transport reads one datagram
+    per loop iteration, so a control tick that holds the loop for 12 ms let the kernel queue grow
+    and the state lag by seconds (genuine PX4 SIH). Our reader drains the socket: 150 datagrams
+    queued while the loop was busy are all decoded in the next single iteration, and the vehicle
+    state is the last one sent."""
+    link = await udp_link(LOCAL_ANY)
+    sock = await raw_socket()
+    try:
+        p = Px4Packer()
+        sock.sendto(p.heartbeat(), link.local_address)
+        await until(lambda: link.counters().datagrams_in == 1)
+        for i in range(150):  # the loop is not running meanwhile: they wait in the kernel
+            sock.sendto(p.local_position_ned(float(i), 0, 0), link.local_address)
+        await asyncio.sleep(0)  # one loop iteration
+        await asyncio.sleep(0)
+        c = link.counters()
+        assert c.datagrams_in == 151 and c.decoder.decoded == 151
+        assert c.max_read_batch >= 150
+        assert link.vehicle is not None and arr(link.vehicle.pos_enu_m)[1] == 149.0
+    finally:
+        sock.close()
+        await link.close()
