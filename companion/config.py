@@ -9,7 +9,7 @@ Example (all defaults)::
     scenario = "paper-4"          # vehicle params + landing parameters (cone, NFZ, nodes, SCP)
     [vehicle]  system_id = 1, component_id = 1, hover_thrust = 0.5, motor_curve_k = 0.0
     [carrier]  system_id = 2, frame = "auto"
-    [rates]    control_hz = 50, replan_hz = 10, heartbeat_hz = 1, status_hz = 1
+    [rates]    control_hz = 50, replan_hz = 10, replan_budget_s = 0.1, heartbeat_hz = 1, status_hz = 1
     [limits]   max_tilt_deg = 35, planning_margin_n = 0.3
     [timeouts] vehicle_s = 0.3, carrier_s = 0.5, replan_deadline_s = 0.25, max_replan_failures = 3 ...
     [mission]  go_around_attempts = 1, go_around_height_m = 1.0, carrier_deviation_m = 0.35 ...
@@ -68,6 +68,12 @@ class RatesConfig:
 
     control_hz: float = 50.0
     replan_hz: float = 10.0
+    # a warm replan's compute budget (s): the SCP starts no iteration that would end after it (the
+    # first always runs) and answers with its newest usable iterate; the next replan continues the
+    # iterations from it (real-time SCP). Why: on a computer 3x slower than this one's quiet
+    # figures (2026-12-18), unbudgeted warm replans took 0.6-1.5 s beside the NMPC and arrived
+    # late, three in a row aborted the landing. 0 = unbounded
+    replan_budget_s: float = 0.1
     heartbeat_hz: float = 1.0
     status_hz: float = 1.0
 
@@ -191,6 +197,10 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("carrier", "model"): (lambda v: v in ("auto", "cv", "ct"), 'must be "auto", "cv" or "ct"'),
     ("rates", "control_hz"): (lambda v: 20.0 <= v <= 500.0, "must be in [20, 500]"),
     ("rates", "replan_hz"): (lambda v: 0.5 <= v <= 50.0, "must be in [0.5, 50]"),
+    ("rates", "replan_budget_s"): (
+        lambda v: v == 0.0 or 0.01 <= v <= 2.0,
+        "must be 0 (unbounded) or in [0.01, 2]",
+    ),
     ("rates", "heartbeat_hz"): (lambda v: 0.2 <= v <= 10.0, "must be in [0.2, 10]"),
     ("rates", "status_hz"): (lambda v: 0.1 <= v <= 20.0, "must be in [0.1, 20]"),
     ("limits", "max_tilt_deg"): (lambda v: 5.0 <= v <= 60.0, "must be in [5, 60]"),

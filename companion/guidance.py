@@ -679,7 +679,8 @@ class GuidanceCore:
         t_plan = now + rp.lead_s[warm is None]
         x0 = self._predicted_start(now, t_plan, x)
         rp.seq += 1
-        new = PlanRequest(rp.seq, t_plan, x0, self.carrier_est.prediction(), warm)
+        budget = cfg.rates.replan_budget_s if warm is not None and cfg.rates.replan_budget_s > 0 else None
+        new = PlanRequest(rp.seq, t_plan, x0, self.carrier_est.prediction(), warm, budget)
         rp.in_flight = new
         rp.in_flight_since_s = now
         rp.in_flight_cold = warm is None

@@ -38,6 +38,7 @@ class PlanRequest:
     state: FloatArray
     carrier: CarrierMotion
     warm_start: Plan | None
+    budget_s: float | None = None  # compute budget of a warm replan (real-time SCP), s; None: unbounded
 
 
 @dataclass(frozen=True)
@@ -177,7 +178,9 @@ def answer(planner: Any, req: PlanRequest, *, injected_failure: bool = False) ->
         return PlanReply(req.seq, False, None, "injected", "injected planner failure", 0.0, "")
     t0 = time.perf_counter()
     try:
-        res = planner.plan(req.state, req.t_now_s, carrier=req.carrier, warm_start=req.warm_start)
+        res = planner.plan(
+            req.state, req.t_now_s, carrier=req.carrier, warm_start=req.warm_start, budget_s=req.budget_s
+        )
         plan = res.plan
         ok = bool(plan.usable) and bool(np.all(np.isfinite(plan.state)))
         ms = (time.perf_counter() - t0) * 1e3

@@ -322,6 +322,11 @@ class VirtualFlight:
         if req is None:
             return
         fail_after = self.cfg.faults.planner_fail_after
+        if req.budget_s is not None:
+            # the budget is on the modelled clock: a fixed compute time keeps the iterations the
+            # same on every machine (deterministic); a measured one scales the wall budget
+            budget = None if self.compute_s is not None else req.budget_s / self.compute_factor
+            req = dataclasses.replace(req, budget_s=budget)
         rep = answer(self.planner, req, injected_failure=0 <= fail_after <= self._served)
         self._served += 1
         delay = self.compute_s if self.compute_s is not None else rep.compute_ms / 1e3 * self.compute_factor
