@@ -68,8 +68,8 @@ class RatesConfig:
 
     control_hz: float = 50.0
     replan_hz: float = 10.0
-    # a warm replan's compute budget (s): the SCP starts no iteration that would end after it (the
-    # first always runs) and answers with its newest usable iterate; the next replan continues the
+    # a warm replan's compute budget (s): once an iterate meets (55) the SCP starts no iteration
+    # that would end after it and answers with its newest usable iterate; the next replan continues the
     # iterations from it (real-time SCP). Why: on a computer 3x slower than this one's quiet
     # figures (2026-12-18), unbudgeted warm replans took 0.6-1.5 s beside the NMPC and arrived
     # late, three in a row aborted the landing. 0 = unbounded

@@ -36,6 +36,11 @@ class LadderConfig:
     overran; ``overruns_to_drop``: this many overruns in a row -> ``CLOSED_FORM``;
     ``nmpc_failures_to_drop``: this many failed NMPC solves in a row -> ``CLOSED_FORM``;
     ``gap_factor``: ticks this many periods apart mean the loop itself is starved;
+    ``gaps_to_drop`` such gaps within ``gap_window_s`` -> ``CLOSED_FORM`` (one gap is the process
+    descheduled once, not the NMPC short of time: beside one busy process on a computer 3x slower
+    than the quiet figures, every single 80-150 ms gap dropped the rung for 2 s, closed-form flew
+    675-810 ticks of a landing, 0.95 m off the pad at the gate, and one touched down at 0.57 m/s;
+    the NMPC's own overruns and failures still drop it at once);
     ``gaps_to_px4``: this many starved ticks in a row while already on ``CLOSED_FORM`` -> ``PX4``;
     ``state_budget_s``: vehicle state older than this -> ``PX4`` at once (nothing to close the loop
     on); ``recover_s``: healthy time before ``CLOSED_FORM`` returns to ``NMPC``;
@@ -50,6 +55,8 @@ class LadderConfig:
     overruns_to_drop: int = 3
     nmpc_failures_to_drop: int = 3
     gap_factor: float = 4.0
+    gaps_to_drop: int = 3
+    gap_window_s: float = 2.0
     gaps_to_px4: int = 5
     state_budget_s: float = 0.3
     recover_s: float = 2.0
@@ -61,6 +68,7 @@ class LadderConfig:
         for name in (
             "overrun_factor",
             "gap_factor",
+            "gap_window_s",
             "state_budget_s",
             "recover_s",
             "max_sink_excess_mps",
@@ -70,7 +78,7 @@ class LadderConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ladder.{name} = {v}: must be > 0")
-        for name in ("overruns_to_drop", "nmpc_failures_to_drop", "gaps_to_px4"):
+        for name in ("overruns_to_drop", "nmpc_failures_to_drop", "gaps_to_drop", "gaps_to_px4"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ladder.{name} = {getattr(self, name)}: must be >= 1")
 
@@ -107,6 +115,7 @@ class DegradationLadder:
         self._overruns = 0
         self._nmpc_failures = 0
         self._gaps = 0
+        self._gap_times: list[float] = []  # starved ticks on the NMPC rung, within gap_window_s
         self._healthy_since: float | None = None
         self._sinking_since: float | None = None
         self.history: list[tuple[float, Rung, str]] = []
@@ -115,6 +124,7 @@ class DegradationLadder:
         self.rung = rung
         self._healthy_since = None
         self._overruns = self._gaps = 0  # each rung counts its own streaks
+        self._gap_times = []
         self.history.append((t_s, rung, why))
         return LadderDecision(rung, True, why)
 
@@ -159,7 +169,14 @@ class DegradationLadder:
             if self._nmpc_failures >= c.nmpc_failures_to_drop:
                 return self._move(h.t_s, Rung.CLOSED_FORM, f"{self._nmpc_failures} NMPC failures in a row")
             if starved:
-                return self._move(h.t_s, Rung.CLOSED_FORM, f"tick {h.interval_s * 1e3:.0f} ms after the last")
+                self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
+                if len(self._gap_times) >= c.gaps_to_drop:
+                    return self._move(
+                        h.t_s,
+                        Rung.CLOSED_FORM,
+                        f"{len(self._gap_times)} ticks over {c.gap_factor:.0f} periods after the last "
+                        f"within {c.gap_window_s:.1f} s (the latest {h.interval_s * 1e3:.0f} ms)",
+                    )
             return LadderDecision(Rung.NMPC, False, "")
         # CLOSED_FORM: back to the NMPC after recover_s without overruns or gaps
         if overran or starved:

@@ -160,8 +160,9 @@ class Planner:
         the descent variant is used. When a warm approach replan is not usable and ``cold_fallback``,
         the plan is made again as a cold one from ``start_state`` (``PlanResult.init`` says so).
 
-        ``budget_s`` (s, from this call) makes the SCP anytime (real-time SCP): no iteration is
-        started that would end after it; the result is the newest iterate that meets (55)
+        ``budget_s`` (s, from this call) makes the SCP anytime (real-time SCP): once an iterate
+        meets (55), no iteration is started that would end after it (before that it iterates on,
+        see :meth:`planning.scp.ScpIterations.iterate`); the result is the newest iterate that meets (55)
         (``max_iterations``, usable) when it did not converge, ``scp.deadline_hit`` says so, and
         ``scp.virtual_control_l1`` / ``scp.trust_region`` are its feasibility / convergence figures.
         """

@@ -290,8 +290,11 @@ class ScpIterations:
         point whose virtual control on the attitude of interval 1 never vanishes (measured on
         replans dumped by the service: 3 of 3 failed that way, all 3 converge with node 2 relaxed).
 
-        ``deadline_s`` (a ``time.perf_counter()`` instant) makes the loop anytime: no iteration is
-        started that the last one's duration says would end after it (the first always runs).
+        ``deadline_s`` (a ``time.perf_counter()`` instant) makes the loop anytime: once an iterate
+        meets (55), no iteration is started that the last one's duration says would end after it;
+        until one does, the loop goes on to ``max_iterations`` (a failed answer at the deadline is
+        worth less than a usable one after it: on genuine PX4 with a circling carrier, stopping
+        after one infeasible iterate failed three replans in a row and aborted the approach).
         Unconverged, the result is the newest iterate that meets (55) (dynamically feasible:
         ``max_iterations``, usable) or else the last one (``failed``); ``ScpResult.deadline_hit``
         says whether the deadline stopped it, ``virtual_control_l1`` / ``trust_region`` are the
@@ -311,7 +314,7 @@ class ScpIterations:
         last_ms = 0.0
         for it in range(1, imax + 1):
             t0 = time.perf_counter()
-            if deadline_s is not None and it > 1 and t0 + last_ms * 1e-3 > deadline_s:
+            if deadline_s is not None and best is not None and t0 + last_ms * 1e-3 > deadline_s:
                 res.deadline_hit = True
                 break
             try:

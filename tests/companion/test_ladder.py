@@ -55,8 +55,29 @@ def test_nmpc_failures_in_a_row_drop_to_closed_form_and_it_recovers_when_healthy
     assert d.rung == Rung.NMPC and lad.history[-1][1] == Rung.NMPC
 
 
+def test_isolated_gaps_stay_on_the_nmpc_but_repeated_ones_drop_to_closed_form() -> None:
+    """One tick 100 ms late is the process descheduled once (a busy computer): the NMPC keeps
+    flying; three within the window mean the loop is starved."""
+    lad = DegradationLadder(LadderConfig(gap_factor=4.0, gaps_to_drop=3, gap_window_s=2.0))
+    t = 0.0
+    for _ in range(6):  # a gap every 1.1 s: never three within 2 s
+        t += 1.1
+        assert lad.step(h(t, interval=0.1)).rung == Rung.NMPC
+        for _ in range(5):
+            t += P
+            assert lad.step(h(t)).rung == Rung.NMPC
+    assert lad.history == []
+    t += 2.0  # the last isolated gap out of the window
+    for k in range(2):
+        t += 0.1
+        assert lad.step(h(t, interval=0.1)).rung == Rung.NMPC, k
+    t += 0.1
+    d = lad.step(h(t, interval=0.1))
+    assert d.changed and d.rung == Rung.CLOSED_FORM and "3 ticks" in d.reason
+
+
 def test_a_starved_loop_goes_closed_form_then_to_px4_which_is_final() -> None:
-    lad = DegradationLadder(LadderConfig(gap_factor=4.0, gaps_to_px4=5))
+    lad = DegradationLadder(LadderConfig(gap_factor=4.0, gaps_to_drop=1, gaps_to_px4=5))
     assert lad.step(h(0.0, interval=0.1)).rung == Rung.CLOSED_FORM
     t = 0.0
     for _ in range(4):
@@ -102,5 +123,9 @@ def test_inside_the_vertical_envelope_nothing_happens() -> None:
 def test_config_names_the_bad_field() -> None:
     with pytest.raises(ValueError, match=r"ladder\.gaps_to_px4"):
         LadderConfig(gaps_to_px4=0)
+    with pytest.raises(ValueError, match=r"ladder\.gaps_to_drop"):
+        LadderConfig(gaps_to_drop=0)
+    with pytest.raises(ValueError, match=r"ladder\.gap_window_s"):
+        LadderConfig(gap_window_s=0.0)
     with pytest.raises(ValueError, match=r"ladder\.state_budget_s"):
         LadderConfig(state_budget_s=-1.0)

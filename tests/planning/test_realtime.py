@@ -102,3 +102,23 @@ def test_a_failed_subproblem_returns_the_last_feasible_iterate_but_infeasible_st
         _reference(), sc.start_state, max_iterations=2
     )
     assert r.status == "failed" and np.all(r.u == 2.0)
+
+
+def test_a_past_deadline_stops_only_once_an_iterate_met_55() -> None:
+    """Anytime means answering with something usable by the deadline: while no iterate meets (55)
+    the loop goes on (genuine PX4, circling carrier: stopping after one infeasible iterate failed
+    three replans in a row and aborted the approach); once one does, it stops."""
+    import time
+
+    sc = load_scenario("paper-1")
+    past = time.perf_counter() - 1.0
+    loop = _Scripted([("optimal", 5.0), ("optimal", 3.0), ("optimal", 0.0), ("optimal", 0.0)])
+    r = loop.iterate(_reference(), sc.start_state, max_iterations=4, deadline_s=past)
+    assert loop.calls == 3 and r.iterations == 3 and r.deadline_hit
+    assert r.status == "max_iterations" and np.all(r.u == 3.0)  # the first iterate that met (55)
+    loop = _Scripted([("optimal", 0.0), ("optimal", 0.0)])
+    r = loop.iterate(_reference(), sc.start_state, max_iterations=2, deadline_s=past)
+    assert loop.calls == 1 and r.deadline_hit and r.status == "max_iterations"
+    loop = _Scripted([("optimal", 5.0), ("optimal", 4.0)])
+    r = loop.iterate(_reference(), sc.start_state, max_iterations=2, deadline_s=past)
+    assert loop.calls == 2 and not r.deadline_hit and r.status == "failed"
