@@ -1510,16 +1510,19 @@ class GuidanceCore:
         return quat_from_z_axis(f_new, yaw), float(np.linalg.norm(f_new))
 
     def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray, plan: Plan) -> Any:
-        """The closed-form tracker's setpoint on ``plan``'s reference at ``t_ctrl`` (position,
-        velocity and the acceleration its rotor thrusts and attitude give)."""
-        ref = plan.sample(t_ctrl - plan.t0_s)
-        xr = ref.state
-        a_ref = quat_to_rotmat(xr[6:10])[:, 2] * (float(np.sum(ref.rotor_thrust_n)) / self.params.mass_kg)
+        """The closed-form tracker's setpoint at ``t_ctrl`` on the reference the NMPC tracks (``plan``
+        blended across a switch and, past its end, moving on with the carrier as the NMPC's does):
+        position, velocity and the acceleration its rotor thrusts and attitude give. Why the NMPC's
+        own reference: with the plan's, frozen at its end, the closed form held a point while the
+        carrier circled on (genuine PX4, rehearsal: station keeping 0.56 m RMS on closed form)."""
+        if self.tracker.has_plan:
+            r = self.tracker.reference_at(t_ctrl)
+            xr, thrust_n = r[0:13], float(np.sum(r[13:17]))
+        else:  # (the tracker is given the plan before this is called; kept for safety)
+            ref = plan.sample(t_ctrl - plan.t0_s)
+            xr, thrust_n = ref.state, float(np.sum(ref.rotor_thrust_n))
+        a_ref = quat_to_rotmat(xr[6:10])[:, 2] * (thrust_n / self.params.mass_kg)
         a_ref[2] -= self.params.gravity_mps2
-        if t_ctrl - plan.t0_s > plan.t_f_s:  # after its end the plan holds its last point
-            a_ref[:] = 0.0
-            xr = xr.copy()
-            xr[3:6] = 0.0
         return self.closed_form.update(t_ctrl, x_est, xr[0:3], xr[3:6], a_ref, yaw_of(x_est[6:10]), bias)
 
     def _step_ladder(self, now: float, x: FloatArray, plan: Plan, nmpc_ok: bool | None) -> None:
