@@ -6,6 +6,7 @@ Each test starts two fresh PX4 instances (lander, carrier), so they run one at a
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from types import ModuleType
 
@@ -121,7 +122,14 @@ def test_check_passes_against_the_two_sih_instances(px4: ModuleType, px4_build: 
     rows = {row["name"]: row for row in json.loads(out_json.read_text())["rows"]}
     assert rows["carrier HEARTBEAT (system 2)"]["status"] == "OK", r.stdout
     assert rows["autopilot HEARTBEAT (system 1)"]["status"] == "OK", r.stdout
-    # nothing false: no warning, no fix for hardware SITL does not have (MAV_x_CONFIG, TELEM ports)
-    assert [n for n, row in rows.items() if row["status"] not in ("OK", "INFO")] == [], r.stdout
+    # nothing false: no warning, no fix for hardware SITL does not have (MAV_x_CONFIG, TELEM ports);
+    # the host's CPU load may warn only when it is true (two PX4 instances and the harness run on
+    # this 2-core machine beside the check: a load average above 2 is a fact, not a false alarm)
+    warned = [n for n, row in rows.items() if row["status"] not in ("OK", "INFO")]
+    if "CPU load" in warned:
+        load_now = os.getloadavg()[0] / (os.cpu_count() or 1)
+        assert load_now > 0.7, (rows["CPU load"], load_now)  # the 1-min average decays slowly
+        warned.remove("CPU load")
+    assert warned == [], r.stdout
     for name in ("onboard link (MAV_x_MODE/CONFIG)", "companion messages to the GCS (MAV_x_FORWARD)"):
         assert "PX4 SITL" in rows[name]["found"] and not rows[name]["fix"], rows[name]
