@@ -78,6 +78,11 @@ class NmpcConfig:
     # past the plan's end the reference keeps the final velocity plus this descent (m/s) relative
     # to it, so the feet are pressed onto the pad (as PX4's land mode does) instead of hovering
     post_plan_descent_mps: float = 0.0
+    # ... for at most this long (s), then the reference holds that point at rest: a plan that ended
+    # with no successor (replans late or refused) must not lead the vehicle on for ever (genuine
+    # PX4, rehearsal on a circling carrier, a 3x slower computer: the reference ran on along the
+    # carrier's tangent and 0.2 m/s down for 60 s, the lander 28 m away and onto the ground)
+    post_plan_max_s: float = 2.0
     rate_time_constant_s: float = 0.07  # model "rate_lag": commanded -> actual body rate lag
     max_bias_mps2: float = 2.0  # bound on the external-acceleration estimate used by the model
 
@@ -208,9 +213,12 @@ class _RefTable:
     t_end_abs: float
 
     post_descent_mps: float = 0.0
+    post_max_s: float = math.inf
 
     @staticmethod
-    def from_plan(plan: Plan, dt_s: float, post_descent_mps: float = 0.0) -> _RefTable:
+    def from_plan(
+        plan: Plan, dt_s: float, post_descent_mps: float = 0.0, post_max_s: float = math.inf
+    ) -> _RefTable:
         t_rel = np.arange(0.0, plan.t_f_s + 1e-9, dt_s)
         if t_rel[-1] < plan.t_s[-1]:
             t_rel = np.append(t_rel, plan.t_s[-1])
@@ -221,11 +229,13 @@ class _RefTable:
             rows=rows,
             t_end_abs=float(t_rel[-1] + plan.t0_s),
             post_descent_mps=post_descent_mps,
+            post_max_s=post_max_s,
         )
 
     def sample(self, t_abs: FloatArray) -> FloatArray:
         """(K, 17) references at absolute times; past the end: position extrapolated with the final
-        velocity (the carrier keeps moving) plus ``post_descent_mps`` downwards, rest held."""
+        velocity (the carrier keeps moving) plus ``post_descent_mps`` downwards for ``post_max_s``,
+        then held at rest there; the rest (attitude, rates, thrusts) held."""
         t = np.asarray(t_abs, dtype=float)
         tc = _clip(t, self.t_abs[0], self.t_abs[-1])
         j = _clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
@@ -235,9 +245,10 @@ class _RefTable:
         out = (1.0 - a) * self.rows[j] + a * self.rows[j + 1]
         extra = np.maximum(t - self.t_end_abs, 0.0)[:, None]
         v_post = self.rows[-1, 3:6] - np.array([0.0, 0.0, self.post_descent_mps])
-        out[:, 0:3] += extra * v_post
+        out[:, 0:3] += np.minimum(extra, self.post_max_s) * v_post
         past = extra[:, 0] > 0
         out[past, 3:6] = v_post
+        out[extra[:, 0] > self.post_max_s, 3:6] = 0.0
         qn = np.sqrt(np.sum(out[:, 6:10] ** 2, axis=1, keepdims=True))
         out[:, 6:10] /= np.maximum(qn, 1e-12)
         return out
@@ -491,7 +502,9 @@ class NmpcTracker:
     def set_plan(self, plan: Plan, t_now_s: float | None = None) -> None:
         """Track ``plan`` from now on. With a previous plan, the reference blends from the old to
         the new one over ``plan_blend_s`` (no jump in the setpoint)."""
-        table = _RefTable.from_plan(plan, self.config.ref_table_dt_s, self.config.post_plan_descent_mps)
+        table = _RefTable.from_plan(
+            plan, self.config.ref_table_dt_s, self.config.post_plan_descent_mps, self.config.post_plan_max_s
+        )
         if self._ref is not None and t_now_s is not None and self.config.plan_blend_s > 0:
             self._ref_old = self._ref
             self._blend_start = float(t_now_s)

@@ -258,3 +258,22 @@ def test_use_qp_data_refuses_a_function_that_does_not_match() -> None:
     tr.use_qp_data(good)  # an equivalent one is accepted and the tracker still works
     tr.set_plan(hover_plan(P, np.array([0.0, 0.0, 1.0]), 5.0))
     assert tr.update(0.0, P.hover_state([0.0, 0.0, 1.0])).status == "ok"
+
+
+def test_past_the_plans_end_the_reference_moves_on_for_a_bounded_time_then_holds_at_rest() -> None:
+    """A plan that ended with no successor must not lead the vehicle on for ever: its reference
+    follows the final velocity (the carrier's) and the post-plan descent for ``post_plan_max_s``,
+    then holds that point at rest (genuine PX4: 60 s along a circling carrier's tangent ended 28 m
+    away on the ground)."""
+    p = QuadrotorParams()
+    plan = hover_plan(p, np.array([0.0, 0.0, 2.0]), 1.0)
+    plan.state[:, 3] = 1.0  # moving east at 1 m/s with the carrier (only the end matters here)
+    plan.t0_s = 10.0
+    tr = NmpcTracker(p, NmpcConfig(post_plan_descent_mps=0.2, post_plan_max_s=2.0))
+    tr.set_plan(plan)
+    end = plan.t0_s + plan.t_f_s
+    r1 = tr.reference_at(end + 1.0)
+    assert np.allclose(r1[0:3], [1.0, 0.0, 1.8]) and np.allclose(r1[3:6], [1.0, 0.0, -0.2])
+    for dt in (2.5, 10.0, 60.0):
+        r = tr.reference_at(end + dt)
+        assert np.allclose(r[0:3], [2.0, 0.0, 1.6]) and np.allclose(r[3:6], 0.0), dt
