@@ -675,7 +675,12 @@ class GuidanceCore:
             return None
         warm = None if rp.fresh_needed else self.plans.landing
         if warm is not None and warm.t0_s + warm.t_f_s - now < cfg.mission.replan_min_remaining_s:
-            return None  # too close to touchdown: fly the last plan out
+            if now <= warm.t0_s + warm.t_f_s:
+                return None  # too close to touchdown: fly the last plan out
+            # it ended and the terminal descent did not take over (the carrier moved on): plan
+            # afresh from here. Without this no replan was ever asked for again: on genuine PX4
+            # (rehearsal, circling carrier) the approach sat on an expired plan for 75 s
+            warm = None
         t_plan = now + rp.lead_s[warm is None]
         x0 = self._predicted_start(now, t_plan, x)
         rp.seq += 1

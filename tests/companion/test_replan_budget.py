@@ -101,3 +101,16 @@ def test_a_budget_stops_a_warm_replan_after_its_first_iteration_with_a_usable_pl
 def test_a_bad_budget_names_the_field(value: float) -> None:
     with pytest.raises(InputError, match=r"rates\.replan_budget_s"):
         config_from_dict({"rates": {"replan_budget_s": value}})
+
+
+def test_a_plan_that_ended_without_the_terminal_descent_is_replaced_by_a_fresh_one() -> None:
+    """Near its end the last plan is flown out (no replan); once it has ended with the approach
+    still on (the carrier moved on), a fresh (cold) plan is asked for, not never again."""
+    core = _core(0.1)
+    sc = load_scenario("paper-1")
+    plan = Planner(sc).plan(sc.start_state, 0.0).plan
+    core.plans.landing = plan
+    end = plan.t0_s + plan.t_f_s
+    assert core.plan_request(end - 0.3) is None  # within replan_min_remaining_s: flown out
+    req = core.plan_request(end + 0.5)
+    assert req is not None and req.warm_start is None and req.budget_s is None
