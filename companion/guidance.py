@@ -674,8 +674,9 @@ class GuidanceCore:
         if x is None or not self.carrier_est.initialized:
             return None
         warm = None if rp.fresh_needed else self.plans.landing
-        if warm is not None and warm.t0_s + warm.t_f_s - now < cfg.mission.replan_min_remaining_s:
-            if now <= warm.t0_s + warm.t_f_s:
+        warm_end_s = math.inf if warm is None else warm.t0_s + warm.t_f_s
+        if warm_end_s - now < cfg.mission.replan_min_remaining_s:
+            if now <= warm_end_s:
                 return None  # too close to touchdown: fly the last plan out
             # it ended and the terminal descent did not take over (the carrier moved on): plan
             # afresh from here. Without this no replan was ever asked for again: on genuine PX4
@@ -1438,7 +1439,7 @@ class GuidanceCore:
             if sp is None or not nmpc_ok:
                 # the NMPC failed (its own fallback is the plan's feed-forward: open loop) or is off:
                 # the closed-form tracker on the same reference, a few microseconds, no solver
-                sp = self._closed_form_setpoint(t_ctrl, x_est, bias, plan)
+                sp = self._closed_form_setpoint(t_ctrl, x_est, bias)
                 self.rec.closed_form_ticks += 1
             self._step_ladder(now, x, plan, nmpc_ok if nmpc_ran else None)
             q, thrust_n = sp.q_enu_flu_wxyz, sp.thrust_n
@@ -1514,18 +1515,14 @@ class GuidanceCore:
         f_new = np.array([fh[0], fh[1], fv])
         return quat_from_z_axis(f_new, yaw), float(np.linalg.norm(f_new))
 
-    def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray, plan: Plan) -> Any:
-        """The closed-form tracker's setpoint at ``t_ctrl`` on the reference the NMPC tracks (``plan``
-        blended across a switch and, past its end, moving on with the carrier as the NMPC's does):
-        position, velocity and the acceleration its rotor thrusts and attitude give. Why the NMPC's
+    def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray) -> Any:
+        """The closed-form tracker's setpoint at ``t_ctrl`` on the reference the NMPC tracks (the
+        plan it was just given, blended across a switch and, past its end, moving on with the
+        carrier): position, velocity and the acceleration its rotor thrusts and attitude give. Why the NMPC's
         own reference: with the plan's, frozen at its end, the closed form held a point while the
         carrier circled on (genuine PX4, rehearsal: station keeping 0.56 m RMS on closed form)."""
-        if self.tracker.has_plan:
-            r = self.tracker.reference_at(t_ctrl)
-            xr, thrust_n = r[0:13], float(np.sum(r[13:17]))
-        else:  # (the tracker is given the plan before this is called; kept for safety)
-            ref = plan.sample(t_ctrl - plan.t0_s)
-            xr, thrust_n = ref.state, float(np.sum(ref.rotor_thrust_n))
+        r = self.tracker.reference_at(t_ctrl)
+        xr, thrust_n = r[0:13], float(np.sum(r[13:17]))
         a_ref = quat_to_rotmat(xr[6:10])[:, 2] * (thrust_n / self.params.mass_kg)
         a_ref[2] -= self.params.gravity_mps2
         return self.closed_form.update(t_ctrl, x_est, xr[0:3], xr[3:6], a_ref, yaw_of(x_est[6:10]), bias)
