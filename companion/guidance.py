@@ -1518,14 +1518,12 @@ class GuidanceCore:
     def _closed_form_setpoint(self, t_ctrl: float, x_est: FloatArray, bias: FloatArray) -> Any:
         """The closed-form tracker's setpoint at ``t_ctrl`` on the reference the NMPC tracks (the
         plan it was just given, blended across a switch and, past its end, moving on with the
-        carrier): position, velocity and the acceleration its rotor thrusts and attitude give. Why the NMPC's
-        own reference: with the plan's, frozen at its end, the closed form held a point while the
-        carrier circled on (genuine PX4, rehearsal: station keeping 0.56 m RMS on closed form)."""
-        r = self.tracker.reference_at(t_ctrl)
-        xr, thrust_n = r[0:13], float(np.sum(r[13:17]))
-        a_ref = quat_to_rotmat(xr[6:10])[:, 2] * (thrust_n / self.params.mass_kg)
-        a_ref[2] -= self.params.gravity_mps2
-        return self.closed_form.update(t_ctrl, x_est, xr[0:3], xr[3:6], a_ref, yaw_of(x_est[6:10]), bias)
+        carrier). Why the NMPC's own reference: with the plan's, frozen at its end, the closed form
+        held a point while the carrier circled on (genuine PX4, rehearsal: station keeping 0.56 m
+        RMS on closed form)."""
+        return self.closed_form.update_on_reference(
+            t_ctrl, x_est, self.tracker.reference_at, yaw_of(x_est[6:10]), bias
+        )
 
     def _step_ladder(self, now: float, x: FloatArray, plan: Plan, nmpc_ok: bool | None) -> None:
         """One measured step of the degradation ladder (tick interval, NMPC outcome, state age, and

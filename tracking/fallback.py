@@ -14,17 +14,27 @@ clipped to the vehicle's bounds. ``b`` is the state filter's external-accelerati
 mass error), so the law is offset-free like the NMPC. Frames: z-up ENU, body FLU, SI units, as
 :mod:`planning.model`. The gains default to a bandwidth (~1 rad/s horizontally) well inside PX4
 SIH's attitude response (90 % rise 0.46 s), so the inner loop's lag cannot destabilise it.
+
+:meth:`ClosedFormTracker.update_on_reference` flies a planned reference (the NMPC's, (17,) state +
+rotor thrusts): ``a_ref`` is the reference's own acceleration under the shared model (its thrust
+along its attitude, less gravity, plus the drag at its velocity), and it is taken
+``attitude_lead_s`` ahead, with the vehicle's position advanced as far at its velocity, because
+PX4's attitude loop reaches a commanded tilt only about 1/MC_ROLL_P later. Why both: on the paper-4
+carrier (1 m/s circle) the closed form flew the gate's hover 0.9 m behind the pad and never landed
+(virtual time, closed form only): the reference's thrust already pushes against the drag, and the
+tracker pushed against it once more; with both mended it lands, RMSE 0.78 -> 0.14 m.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
+from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, quat_to_rotmat
 from tracking.nmpc import AttitudeSetpoint, SetpointLimits, validate_setpoint
 
 
@@ -38,8 +48,12 @@ class FallbackGains:
     kp_z: float = 2.0
     kd_z: float = 2.6
     max_accel_mps2: float = 4.0
+    # about PX4's attitude time constant 1/MC_ROLL_P (SIH 4.0: 0.25 s; PX4's default 6.5: 0.15 s)
+    attitude_lead_s: float = 0.2
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.attitude_lead_s) and 0.0 <= self.attitude_lead_s <= 1.0):
+            raise ValueError(f"attitude_lead_s = {self.attitude_lead_s}: must be in [0, 1] s")
         for name in ("kp_xy", "kd_xy", "kp_z", "kd_z", "max_accel_mps2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -128,3 +142,30 @@ class ClosedFormTracker:
             events=("closed_form",),
             solve_ms=0.0,
         )
+
+    def reference_acceleration(self, ref: npt.ArrayLike) -> FloatArray:
+        """(3,) ENU m/s^2: the acceleration of a reference (17,) [p, v, q_wxyz, w, rotor thrusts] under
+        the shared model: collective thrust along its body z over the mass, less gravity, plus the
+        drag at its velocity (a planned thrust already pushes against the drag)."""
+        r = np.asarray(ref, dtype=float)
+        thrust_n = float(np.sum(r[13:17]))
+        a = quat_to_rotmat(r[6:10])[:, 2] * (thrust_n / self.params.mass_kg)
+        a[2] -= self.params.gravity_mps2
+        return a + self.params.drag_accel(r[3:6])
+
+    def update_on_reference(
+        self,
+        t_s: float,
+        x: npt.ArrayLike,
+        reference_at: Callable[[float], FloatArray],
+        yaw_rad: float,
+        accel_bias: npt.ArrayLike | None = None,
+    ) -> AttitudeSetpoint:
+        """:meth:`update` on a planned reference: ``reference_at(t)`` gives the (17,) reference at
+        absolute ``t`` (s); it is sampled ``attitude_lead_s`` ahead and compared with the vehicle's
+        position advanced as far at its velocity (see the module's docstring)."""
+        lead = self.gains.attitude_lead_s
+        r = np.asarray(reference_at(t_s + lead), dtype=float)
+        xs = np.array(x, dtype=float)
+        xs[0:3] = xs[0:3] + lead * xs[3:6]
+        return self.update(t_s, xs, r[0:3], r[3:6], self.reference_acceleration(r), yaw_rad, accel_bias)

@@ -3,6 +3,7 @@ mock's PX4-like vehicle (true 6-DoF dynamics, attitude/rate controllers, motor l
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mav_link.mock.vehicle import AttitudeThrustCommand, Disturbances, VehicleSim
-from planning.model import QuadrotorParams, tilt_rad
+from mav_link.mock.vehicle import AttitudeThrustCommand, Disturbances, Px4Gains, VehicleSim
+from planning.model import QuadrotorParams, quat_from_z_axis, tilt_rad
 from tracking.estimator import StateFilter
 from tracking.fallback import ClosedFormTracker, FallbackGains
 from tracking.nmpc import SetpointLimits
@@ -127,3 +128,61 @@ def test_with_mass_error_drag_and_wind_the_filter_bias_makes_it_offset_free() ->
     err_bias = float(np.linalg.norm(x_bias[0:3] - [0.0, 0.0, 3.0]))
     assert err_pd > 0.15  # PD alone is pushed off by the wind and drag (measured 0.9 m; this can fail)
     assert err_bias < 0.08, (err_pd, err_bias)
+
+
+DRAG_PARAMS = dataclasses.replace(PARAMS, drag_n_per_mps=1.0)  # PX4 SIH's SIH_KDV
+
+
+def _circle_reference(t: float, radius_m: float = 1.0, omega_radps: float = 1.0) -> np.ndarray:
+    """(17,) a reference on a level circle at 3 m, as the planner writes one: its thrust along its
+    attitude is the specific force the motion needs under the model, drag included."""
+    c, s = math.cos(omega_radps * t), math.sin(omega_radps * t)
+    p = np.array([radius_m * c, radius_m * s, 3.0])
+    v = radius_m * omega_radps * np.array([-s, c, 0.0])
+    a = -(omega_radps**2) * np.array([p[0], p[1], 0.0])
+    f = a + np.array([0.0, 0.0, DRAG_PARAMS.gravity_mps2]) - DRAG_PARAMS.drag_accel(v)
+    q = quat_from_z_axis(f, 0.0)
+    return np.concatenate([p, v, q, [0.0, 0.0, 0.0], np.full(4, DRAG_PARAMS.mass_kg * np.linalg.norm(f) / 4)])
+
+
+def test_the_reference_acceleration_is_its_motion_not_its_thrust_and_on_it_the_setpoint_is_its_own() -> None:
+    """With drag in the model a planned thrust already pushes against it: the tracker's feed-forward
+    is the reference's motion (here centripetal), and on the reference it commands the reference's
+    own thrust and attitude (counting the drag twice tilted it 45 deg off the circle's centre)."""
+    lim = SetpointLimits.from_params(DRAG_PARAMS, max_tilt_deg=35.0, max_rate_radps=3.0)
+    trk = ClosedFormTracker(DRAG_PARAMS, lim, FallbackGains(attitude_lead_s=0.0))
+    r = _circle_reference(0.7)
+    a = trk.reference_acceleration(r)
+    assert np.allclose(a, -np.array([r[0], r[1], 0.0]), atol=1e-9)  # omega^2 r toward the centre
+    sp = trk.update_on_reference(0.7, r[0:13], _circle_reference, 0.0)
+    assert sp.thrust_n == pytest.approx(float(np.sum(r[13:17])), rel=1e-9)
+    assert abs(float(np.dot(sp.q_enu_flu_wxyz, r[6:10]))) == pytest.approx(1.0, abs=1e-9)
+
+
+def _fly_circle(lead_s: float) -> float:
+    """RMS position error (m) flying the circle on the PX4-like mock vehicle with SIH's drag and
+    attitude gain (MC_ROLL_P 4), closed form at 50 Hz, after a 5 s settling."""
+    rng = np.random.default_rng(0)
+    dist = Disturbances.none()  # the drag is the model's own (DRAG_PARAMS), as SIH's is
+    x0 = _circle_reference(0.0)[0:13]
+    veh = VehicleSim(
+        DRAG_PARAMS, x0, rng, dist, hover_thrust_normalized=0.5, gains=Px4Gains(att_p=(4.0, 4.0, 2.8))
+    )
+    lim = SetpointLimits.from_params(DRAG_PARAMS, max_tilt_deg=35.0, max_rate_radps=3.0)
+    trk = ClosedFormTracker(DRAG_PARAMS, lim, FallbackGains(attitude_lead_s=lead_s))
+    errs = []
+    for k in range(20 * 50):
+        t = k * 0.02
+        sp = trk.update_on_reference(t, veh.measured_state(), _circle_reference, 0.0)
+        veh.step(0.02, AttitudeThrustCommand(sp.q_enu_flu_wxyz, 0.5 * sp.thrust_n / W))
+        if t >= 5.0:
+            errs.append(float(np.sum((veh.true_state[0:3] - _circle_reference(t + 0.02)[0:3]) ** 2)))
+    return math.sqrt(float(np.mean(errs)))
+
+
+def test_closed_loop_on_a_circling_reference_with_sih_drag_and_attitude_lag_it_stays_on_it() -> None:
+    """The paper-4 carrier's circle (1 m, 1 m/s) on the mock vehicle with SIH's drag and attitude
+    gain; the lead on PX4's attitude loop keeps it closer than none does."""
+    with_lead, without = _fly_circle(0.2), _fly_circle(0.0)
+    assert with_lead < 0.10, (with_lead, without)
+    assert with_lead < 0.8 * without, (with_lead, without)
