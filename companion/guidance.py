@@ -565,10 +565,26 @@ class GuidanceCore:
         text = f"command {command.value}: " + ("accepted" if accepted else detail or "failed")
         self.event(t_s, EventKind.COMMAND, text, command=command, accepted=accepted)
 
-    def on_planner_ready(self, t_s: float, setup_ms: float, warm_up_ms: float, detail: str = "") -> None:
-        """``detail``: how it plans (e.g. the SCP discretization's compile status)."""
+    def on_planner_ready(
+        self,
+        t_s: float,
+        setup_ms: float,
+        warm_up_ms: float,
+        detail: str = "",
+        cold_plan_ms: float | None = None,
+    ) -> None:
+        """``detail``: how it plans (e.g. the SCP discretization's compile status);
+        ``cold_plan_ms``: a whole cold plan timed at the planner's start, on this computer under its
+        load: the first plan is then asked for that far ahead (as later ones are, from their own
+        compute times), never less than ``LEAD_S_COLD``."""
         self.planner_ready = True
         extra = f"; {detail}" if detail else ""
+        if cold_plan_ms is not None and math.isfinite(cold_plan_ms) and cold_plan_ms > 0:
+            rp = self._rp
+            rp.compute_hist[True].append(cold_plan_ms / 1e3)
+            lead = LEAD_FACTOR * cold_plan_ms / 1e3 + LEAD_MARGIN_S
+            rp.lead_s[True] = min(max(lead, LEAD_S_COLD), LEAD_MAX_S_COLD)
+            extra += f"; a cold plan {cold_plan_ms:.0f} ms: first plan {rp.lead_s[True]:.2f} s ahead"
         self.event(
             t_s,
             EventKind.PLANNER,

@@ -57,6 +57,7 @@ class _Ready:
     setup_ms: float
     warm_up_ms: float
     discretization: str = ""  # planning.codegen's status line
+    cold_plan_ms: float = float("nan")  # one whole cold plan of the scenario, timed after the warm-up
 
 
 def _compiled_discretization(params: Any) -> tuple[str, Any]:
@@ -81,6 +82,19 @@ def _compiled_discretization(params: Any) -> tuple[str, Any]:
     except OSError as exc:
         return f"scp discretization interpreted (could not start the build: {exc})", None
     return "scp discretization interpreted (building it in the background)", proc
+
+
+def _timed_cold_plan(planner: Any) -> float:
+    """One whole cold plan of the scenario (LC + SCP to convergence, as a landing's first plan),
+    timed in ms on this computer under its load now (nan if it fails). Why: a first plan is asked
+    for this far ahead; the fixed 0.6 s was too short for a 1.2-1.4 s first plan beside a busy
+    process on a slower computer, so every landing's first plan arrived late and was discarded."""
+    t0 = time.perf_counter()
+    try:
+        planner.plan(planner.scenario.start_state, 0.0)
+    except Exception:  # the warm-up already proved the planner; a bad start is not fatal here
+        return float("nan")
+    return (time.perf_counter() - t0) * 1e3
 
 
 @dataclass(frozen=True)
@@ -112,7 +126,7 @@ def _worker_main(
     except Exception as exc:  # reported, the service decides (no landing without a planner)
         rep_q.put(_Fatal(f"{type(exc).__name__}: {exc}"))
         return
-    rep_q.put(_Ready(setup_ms, warm_ms, disc))
+    rep_q.put(_Ready(setup_ms, warm_ms, disc, _timed_cold_plan(planner)))
     dump_dir = os.environ.get("AVC_LANDER_DUMP_FAILED_PLANS")
     served = 0
     while True:
@@ -230,6 +244,7 @@ class Replanner:
         self.fatal: str | None = None
         self.setup_ms = float("nan")
         self.warm_up_ms = float("nan")
+        self.cold_plan_ms = float("nan")  # the worker's timed cold plan at start (nan: none)
         self.discretization = ""  # the worker's planning.codegen status
         self.in_flight: PlanRequest | None = None
         self.in_flight_since_s = 0.0
@@ -274,6 +289,7 @@ class Replanner:
             if isinstance(msg, _Ready):
                 self.ready = True
                 self.setup_ms, self.warm_up_ms = msg.setup_ms, msg.warm_up_ms
+                self.cold_plan_ms = msg.cold_plan_ms
                 self.discretization = msg.discretization
                 continue
             if isinstance(msg, _Fatal):

@@ -429,7 +429,9 @@ class GuidanceService:
             if self.replanner.ready and not announced:
                 announced = True
                 r = self.replanner
-                self.core.on_planner_ready(now, r.setup_ms, r.warm_up_ms, r.discretization)
+                self.core.on_planner_ready(
+                    now, r.setup_ms, r.warm_up_ms, r.discretization, cold_plan_ms=r.cold_plan_ms
+                )
                 self._flush_events()
             if (
                 not self.replanner.ready

@@ -114,3 +114,47 @@ def test_a_plan_that_ended_without_the_terminal_descent_is_replaced_by_a_fresh_o
     assert core.plan_request(end - 0.3) is None  # within replan_min_remaining_s: flown out
     req = core.plan_request(end + 0.5)
     assert req is not None and req.warm_start is None and req.budget_s is None
+
+
+@pytest.mark.parametrize(
+    ("cold_plan_ms", "lead_s"),
+    [(None, 0.6), (1300.0, 1.1 * 1.3 + 0.03), (100.0, 0.6), (9000.0, 3.0), (float("nan"), 0.6)],
+)
+def test_the_first_plan_is_asked_for_as_far_ahead_as_the_timed_cold_plan_took(
+    cold_plan_ms: float | None, lead_s: float
+) -> None:
+    """Beside a busy process on a slower computer a first plan took 1.2-1.4 s: asked for 0.6 s
+    ahead, every landing's first plan arrived late and was discarded. The worker's cold plan at
+    start sets the first lead (never under 0.6 s, never over 3 s, nothing from a failed timing)."""
+    core = _core(0.1)
+    core.on_planner_ready(0.0, 1.0, 1.0, cold_plan_ms=cold_plan_ms)
+    req = core.plan_request(0.0)
+    assert req is not None and req.warm_start is None
+    assert req.t_now_s == pytest.approx(lead_s)
+
+
+def test_the_worker_times_one_whole_cold_plan_of_its_scenario() -> None:
+    """The timing is of a whole plan from the scenario's start (no iteration cap, no budget), and
+    nan when the planner fails (the warm-up proved it; a bad start is no reason to refuse to serve)."""
+    import time
+
+    from companion.replanner import _timed_cold_plan
+
+    sc = load_scenario("paper-1")
+
+    class _Slow(_Recorder):
+        scenario = sc
+
+        def plan(self, state: Any, t_now_s: float, **kwargs: Any) -> Any:
+            self.kwargs = kwargs
+            self.state = np.asarray(state)
+            time.sleep(0.2)
+            return None
+
+    class _Failing(_Recorder):
+        scenario = sc
+
+    slow = _Slow()
+    assert _timed_cold_plan(slow) >= 200.0  # a lower bound only: load can only add to it
+    assert slow.kwargs == {} and np.array_equal(slow.state, sc.start_state)
+    assert np.isnan(_timed_cold_plan(_Failing()))
