@@ -471,11 +471,15 @@ class TlogReplayLink(_LinkBase):
             for rec in iter_tlog(self.path):
                 if t0_rec is None:
                     t0_rec = rec.t_s
+                delay = 0.0
                 if self.speed is not None:
                     delay = t0_mono + (rec.t_s - t0_rec) / self.speed - time.monotonic()
-                    if delay > 0:
-                        await asyncio.sleep(delay)
+                if delay > 0:
+                    await asyncio.sleep(delay)
                 elif self.records % 64 == 0:
+                    # as fast as possible, or behind the recorded pace (a busy or slow computer
+                    # decodes slower than speed x the log's rate): yield all the same, or the
+                    # replay runs to its end before anything else in the loop sees a record
                     await asyncio.sleep(0)
                 if self._closed:
                     break

@@ -380,6 +380,35 @@ async def test_tlog_replay_at_recorded_speed_is_paced() -> None:
         await link.close()
 
 
+@pytest.mark.asyncio
+async def test_a_replay_behind_its_pace_still_lets_the_loop_run() -> None:
+    """A computer that decodes slower than the pace asks (here: 1 ms per record at speed 1000,
+    ~40x behind) is never early, so the pacing never sleeps: the replay must still yield, or it
+    runs to the end of the log before any other task sees one record (CI on a slow machine: the
+    paced-replay test's poll found the replay finished)."""
+    link = await open_link(
+        ConnectionSpec("tlog", path=str(DATA / "px4_sih_offboard_attitude.tlog")), replay_speed=1000.0
+    )
+    assert isinstance(link, TlogReplayLink)
+    ingest = link._ingest
+
+    def slow_ingest(data: bytes, t_s: float) -> None:
+        time.sleep(0.001)
+        ingest(data, t_s)
+
+    link._ingest = slow_ingest  # type: ignore[method-assign]
+    seen: list[int] = []
+    try:
+        for _ in range(20):
+            await asyncio.sleep(0)
+            seen.append(link.records)
+        assert not link.finished.is_set()
+        assert 0 < seen[-1] < 2000, seen  # the loop ran between batches of records
+        assert len(set(seen)) > 5, seen
+    finally:
+        await link.close()
+
+
 # ------------------------------------------------------------------ PX4 commands
 @pytest.mark.asyncio
 async def test_set_mode_twice_acked_like_px4() -> None:
