@@ -1,10 +1,16 @@
-"""Suite-wide: how the tests share this machine's cores under pytest-xdist.
+"""Suite-wide: how the tests share this machine's cores.
 
-The README's test command runs two workers (``-n 2 --dist loadgroup``). Every test that flies in
-wall-clock time (the ``sitl`` ones: mock, service, MAVProxy, MAVSDK as subprocesses over UDP) or
-starts processes of its own to compute (the Dask campaign's workers) goes to one worker, one at a
-time, so a real-time landing never has more than one busy test process beside it (which
-``bench/bench_cpu_budget.py`` measures it survives); the numeric tests share the other worker.
+Every test that flies in wall-clock time (the ``sitl`` ones: mock, service, MAVProxy, MAVSDK as
+subprocesses over UDP) or starts processes of its own to compute (the Dask campaign's workers) is
+marked ``wall_clock``. The README's test command runs the rest on two pytest-xdist workers
+(``-m "not wall_clock" -n 2``), then the ``wall_clock`` tests one at a time with the machine to
+themselves (``-m wall_clock``): a real-time landing's outcome then depends on the service, not on
+which numeric test the other worker happens to run. Landing beside busy processes is tested on
+purpose, with a hog of known size (``test_a_busy_process_beside_the_service_never_ends_in_a_crash``)
+and measured by ``bench/bench_cpu_budget.py``. Why: on a computer 3-4x slower than the README's
+quiet figures a landing beside a multi-threaded pytest worker touched down at 0.51-0.60 m/s (a
+crash on the mock) in 2 of 8 flights of one run. Under ``-n 2 --dist loadgroup`` on the whole
+suite the ``wall_clock`` tests still share one worker (group ``wall_clock``), one at a time.
 """
 
 from __future__ import annotations
@@ -19,4 +25,5 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         path = item.nodeid.split("::", 1)[0]
         if item.get_closest_marker("sitl") is not None or path in _SPAWNS_WORKERS:
+            item.add_marker(pytest.mark.wall_clock)
             item.add_marker(pytest.mark.xdist_group(WALL_CLOCK_GROUP))
