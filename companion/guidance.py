@@ -353,6 +353,17 @@ class _ReplanState:
     compute_hist: dict[bool, list[float]] = field(default_factory=lambda: {True: [], False: []})
     seq: int = 0
 
+    def learn_lead(self, cold: bool, compute_s: float, floor_s: float = LEAD_MIN_S) -> float:
+        """Record a compute time (s) of a cold or warm plan; the next request of that kind starts
+        this far ahead: the slowest of the last few times x LEAD_FACTOR plus a margin, within
+        [``floor_s``, the kind's cap] (the plan then starts when it arrives, not before)."""
+        hist = self.compute_hist[cold]
+        hist.append(compute_s)
+        del hist[:-LEAD_HISTORY]
+        cap = LEAD_MAX_S_COLD if cold else LEAD_MAX_S_WARM
+        self.lead_s[cold] = min(max(LEAD_FACTOR * max(hist) + LEAD_MARGIN_S, floor_s), cap)
+        return self.lead_s[cold]
+
 
 class GuidanceCore:
     """Build with the service config, then feed it (see the module docstring)."""
@@ -580,11 +591,8 @@ class GuidanceCore:
         self.planner_ready = True
         extra = f"; {detail}" if detail else ""
         if cold_plan_ms is not None and math.isfinite(cold_plan_ms) and cold_plan_ms > 0:
-            rp = self._rp
-            rp.compute_hist[True].append(cold_plan_ms / 1e3)
-            lead = LEAD_FACTOR * cold_plan_ms / 1e3 + LEAD_MARGIN_S
-            rp.lead_s[True] = min(max(lead, LEAD_S_COLD), LEAD_MAX_S_COLD)
-            extra += f"; a cold plan {cold_plan_ms:.0f} ms: first plan {rp.lead_s[True]:.2f} s ahead"
+            lead = self._rp.learn_lead(True, cold_plan_ms / 1e3, floor_s=LEAD_S_COLD)
+            extra += f"; a cold plan {cold_plan_ms:.0f} ms: first plan {lead:.2f} s ahead"
         self.event(
             t_s,
             EventKind.PLANNER,
@@ -603,14 +611,7 @@ class GuidanceCore:
             rp.in_flight = None
         self.rec.replan_ms.append(rep.compute_ms)
         if rep.compute_ms > 0:
-            cold = rp.in_flight_cold
-            # lead time for the next request of this kind: the slowest of the last few compute
-            # times plus a margin (the plan then starts when it arrives, not before)
-            hist = rp.compute_hist[cold]
-            hist.append(rep.compute_ms / 1e3)
-            del hist[:-LEAD_HISTORY]
-            cap = LEAD_MAX_S_COLD if cold else LEAD_MAX_S_WARM
-            rp.lead_s[cold] = min(max(LEAD_FACTOR * max(hist) + LEAD_MARGIN_S, LEAD_MIN_S), cap)
+            rp.learn_lead(rp.in_flight_cold, rep.compute_ms / 1e3)
         carrier = rp.carriers.pop(rep.seq, None)
         rp.carriers.clear()
         req_late = rp.late_marks > 0
