@@ -35,6 +35,48 @@ TARGETS = {
 from tracking.benchmark import nmpc_timing  # noqa: E402  (re-exported for callers of this script)
 
 
+def terminal_reaim_timing(repeat: int = 50) -> dict[str, float]:
+    """Wall time (ms) of one terminal re-aim as the guidance core makes it inside a control tick
+    every 0.25 s of a terminal descent, gate hover or rehearsal: a terminal plan of the fixed
+    remaining duration on a circling carrier's prediction (``terminal_descent_plan``) and its dense
+    table for the NMPC (``set_plan``). Before 2026-12-18 this took 17 + 1 ms on this machine
+    and 50-70 ms beside two PX4 SITL instances: a stalled control loop every 0.25 s."""
+    import time
+
+    from companion.carrier_estimator import CarrierPrediction
+    from companion.manoeuvres import terminal_descent_plan
+    from companion.safety import HoldEnvelope
+    from planning.scenario import load_scenario
+    from tracking.nmpc import NmpcConfig, NmpcTracker
+
+    params = load_scenario("paper-4").params
+    pred = CarrierPrediction(0.0, (1.5, 0.0, 2.0), (0.0, -1.0, 0.0), -0.67)  # 1 m/s, r 1.5 m
+    tracker = NmpcTracker(params, NmpcConfig())
+    ms = []
+    for i in range(repeat + 1):
+        t0 = time.perf_counter()
+        plan, _ = terminal_descent_plan(
+            params,
+            np.array([0.05, 0.02, 0.6]),
+            np.array([0.0, 0.0, -0.05]),
+            pred,
+            np.zeros(3),
+            float(i),
+            0.3,
+            duration_s=1.0,
+            rel_a0=np.array([0.1, 0.0, 0.0]),
+            hold=HoldEnvelope(),
+            max_tilt_deg=30.0,
+            external_accel_mps2=np.array([0.05, -0.02, 0.1]),
+            end_height_m=0.5,
+            dwell_s=0.6,
+        )
+        tracker.set_plan(plan)
+        if i:  # the first pays one-off costs
+            ms.append((time.perf_counter() - t0) * 1e3)
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
+
+
 def plan_switch_timing(repeat: int = 50) -> dict[str, float]:
     """Wall time (ms) of ``NmpcTracker.set_plan`` on a fresh paper-4 plan (its dense table built
     anew each time, as for a plan arriving from the replanner): it runs inside the control loop."""
@@ -162,6 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     sw = plan_switch_timing()
     report["plan_switch_ms"] = sw
     print(f"plan switch (set_plan, in the control loop): p50 {sw['p50']:.2f} ms, p99 {sw['p99']:.2f} ms")
+    ra = terminal_reaim_timing()
+    report["terminal_reaim_ms"] = ra
+    print(
+        f"terminal re-aim (plan + set_plan, in the control loop every 0.25 s): p50 {ra['p50']:.2f} ms, "
+        f"p99 {ra['p99']:.2f} ms (one control period: {1e3 / 50:.0f} ms)"
+    )
     print(
         f"target: p50 <= {TARGETS['nmpc_p50_ms']} ms, p99 <= {TARGETS['nmpc_p99_ms']} ms; "
         "paper: 1.0-2.2 ms mean (acados, NUC i5-1250P)"

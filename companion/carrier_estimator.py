@@ -85,6 +85,25 @@ class CarrierPrediction:
         w = self.omega_radps
         return np.array([-w * v[1], w * v[0], 0.0])
 
+    def track(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Position, velocity and acceleration (each (K, 3)) at the times ``t_s`` (K,), as
+        :meth:`position_m` etc. one by one would give them, in one pass (a terminal plan samples
+        41 nodes per re-aim, inside a control tick)."""
+        tau = np.asarray(t_s, dtype=float) - self.t_ref_s
+        w = self.omega_radps
+        if abs(w) < 1e-6:
+            a, b, c, s = tau, np.zeros_like(tau), np.ones_like(tau), np.zeros_like(tau)
+        else:
+            s, c = np.sin(w * tau), np.cos(w * tau)
+            a, b = s / w, (1.0 - c) / w
+        px, py, pz = self.pos_enu_m
+        vx, vy, vz = self.vel_enu_mps
+        pos = np.stack([px + a * vx - b * vy, py + b * vx + a * vy, pz + tau * vz], axis=1)
+        vxt, vyt = c * vx - s * vy, s * vx + c * vy
+        vel = np.stack([vxt, vyt, np.full_like(tau, vz)], axis=1)
+        acc = np.stack([-w * vyt, w * vxt, np.zeros_like(tau)], axis=1)
+        return pos, vel, acc
+
 
 def _ct_step(s: FloatArray, dt: float) -> FloatArray:
     """Propagate the 7-state over ``dt`` (CT horizontally, CV vertically)."""

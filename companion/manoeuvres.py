@@ -26,6 +26,19 @@ ALIGN_FRACTION = 0.75  # the horizontal quintic ends this far into the descent: 
 UNDERSHOOT_WEIGHT = 10.0  # violation per metre below the pad plane (vs m/s^2 of the others)
 
 
+def _carrier_track(carrier: Any, t_abs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The carrier's position, velocity and acceleration (each (K, 3)) at the times ``t_abs``: in
+    one pass where the motion offers it (``track``, the service's prediction), else node by node."""
+    track = getattr(carrier, "track", None)
+    if track is not None:
+        return track(t_abs)
+    return (
+        np.array([carrier.position_m(tk) for tk in t_abs]),
+        np.array([carrier.velocity_mps(tk) for tk in t_abs]),
+        np.array([carrier.acceleration_mps2(tk) for tk in t_abs]),
+    )
+
+
 def quintic_plan(
     params: QuadrotorParams, x0: FloatArray, p_end: FloatArray, duration_s: float, t0_s: float
 ) -> Plan:
@@ -148,10 +161,10 @@ def terminal_descent_plan(
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pwa @ c, pwa @ dc, pwa @ ddc
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
-        f_abs = np.array([carrier.acceleration_mps2(t0_s + tk) for tk in t]) + prof[2] + g_vec
+        c_pos, c_vel, c_acc = _carrier_track(carrier, t0_s + t)
+        f_abs = c_acc + prof[2] + g_vec
         if params.drag_n_per_mps:  # the thrust also pushes against the drag
-            v_abs = np.array([carrier.velocity_mps(t0_s + tk) for tk in t]) + prof[1]
-            f_abs = f_abs - np.array([params.drag_accel(v) for v in v_abs])
+            f_abs = f_abs - params.drag_accel(c_vel + prof[1])
         thrust_per_mass = np.linalg.norm(f_abs, axis=1)  # collective thrust / mass (m/s^2)
         over_thrust = max(0.0, float(np.max(thrust_per_mass)) - f_max, f_min - float(np.min(thrust_per_mass)))
         viol = UNDERSHOOT_WEIGHT * undershoot + over_acc + over_thrust
@@ -167,24 +180,21 @@ def terminal_descent_plan(
             )
             excess += max(0.0, worst - hold.impact_mps)
         if best is None or viol < best[0] - 1e-9 or (viol <= best[0] + 1e-9 and excess < best[1] - 1e-9):
-            best = (viol, excess, float(T), (t, prof))
+            best = (viol, excess, float(T), (t, prof, (c_pos, c_vel, c_acc)))
         if viol == 0.0 and excess == 0.0:
             break  # the shortest within the limits (and, where asked, the tilt bound and the hold)
     assert best is not None
     T = best[2]
-    t, prof = best[3]
-    rel, rel_v, rel_a = prof[0], prof[1], prof[2]
+    t, prof, (c_pos, c_vel, c_acc) = best[3]
     x = np.zeros((n, NX))
-    u = np.zeros((n, NU))
+    x[:, 0:3] = c_pos + np.asarray(pad_offset, dtype=float) + prof[0]
+    x[:, 3:6] = c_vel + prof[1]
+    f_all = c_acc + prof[2] + np.array([0.0, 0.0, g]) - params.drag_accel(x[:, 3:6])
     for k in range(n):
-        tk = t0_s + t[k]
-        a_abs = carrier.acceleration_mps2(tk) + rel_a[k]
-        x[k, 0:3] = carrier.position_m(tk) + pad_offset + rel[k]
-        x[k, 3:6] = carrier.velocity_mps(tk) + rel_v[k]
-        f = a_abs + np.array([0.0, 0.0, g]) - params.drag_accel(x[k, 3:6])
-        x[k, 6:10] = quat_from_z_axis(f, yaw_rad)
-        thrust = params.mass_kg * float(np.linalg.norm(f))
-        u[k, :] = np.clip(thrust / 4.0, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
+        x[k, 6:10] = quat_from_z_axis(f_all[k], yaw_rad)
+    thrust = params.mass_kg * np.linalg.norm(f_all, axis=1)
+    u_each = np.clip(thrust / 4.0, params.rotor_thrust_min_n, params.rotor_thrust_max_n)
+    u = np.repeat(u_each[:, None], NU, axis=1)
     t_end = T + dwell_s
     plan = Plan(t, x, u, t_l_s=t_end / 2, t_f_s=t_end, status="converged", params=params, t0_s=t0_s)
     return plan, best[0]

@@ -111,42 +111,58 @@ def quat_multiply(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
 def quat_from_z_axis(z_axis: npt.ArrayLike, yaw_rad: float = 0.0) -> FloatArray:
     """Unit quaternion [w,x,y,z] whose body z axis points along ``z_axis`` with heading ``yaw_rad``.
 
-    Used for the LC initial guess (eq. 52: body z aligned with the thrust direction, zero yaw) and by
-    the tracker to turn a thrust vector into an attitude setpoint.
+    Used for the LC initial guess (eq. 52: body z aligned with the thrust direction, zero yaw), by
+    the tracker to turn a thrust vector into an attitude setpoint, and per node of every terminal
+    plan. Scalar arithmetic, not numpy: with ``np.cross`` and ``np.column_stack`` one call took
+    0.2 ms here and a terminal re-aim's 41 of them stalled the control loop (50-70 ms ticks on the
+    loaded genuine-PX4 host, every 0.25 s).
     """
-    zb = np.asarray(z_axis, dtype=float)
-    n = float(np.linalg.norm(zb))
-    zb = np.array([0.0, 0.0, 1.0]) if not np.isfinite(n) or n < 1e-9 else zb / n
-    xc = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    yb = np.cross(zb, xc)
-    ny = float(np.linalg.norm(yb))
-    if ny < 1e-9:  # thrust axis horizontal along the heading: pick any orthogonal y
-        yb = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
+    za = np.asarray(z_axis, dtype=float)
+    zx, zy, zz = float(za[0]), float(za[1]), float(za[2])
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    if not math.isfinite(n) or n < 1e-9:
+        zx, zy, zz = 0.0, 0.0, 1.0
     else:
-        yb = yb / ny
-    xb = np.cross(yb, zb)
-    return rotmat_to_quat(np.column_stack([xb, yb, zb]))
+        zx, zy, zz = zx / n, zy / n, zz / n
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    # y_b = z_b x (cos yaw, sin yaw, 0)
+    yx, yy, yz = -zz * sy, zz * cy, zx * sy - zy * cy
+    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if ny < 1e-9:  # thrust axis horizontal along the heading: pick any orthogonal y
+        yx, yy, yz = -sy, cy, 0.0
+    else:
+        yx, yy, yz = yx / ny, yy / ny, yz / ny
+    # x_b = y_b x z_b
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    return _quat_of_rotation(xx, yx, zx, xy, yy, zy, xz, yz, zz)
 
 
 def rotmat_to_quat(r: npt.ArrayLike) -> FloatArray:
     """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    m = np.asarray(r, dtype=float).reshape(3, 3)
+    return _quat_of_rotation(*(float(a) for a in m.reshape(9)))
+
+
+def _quat_of_rotation(
+    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float, m22: float
+) -> FloatArray:
+    """:func:`rotmat_to_quat` on the matrix's elements (row-major), in scalar arithmetic."""
+    tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    qa = np.array(q)
-    qa /= np.linalg.norm(qa)
-    return qa if qa[0] >= 0 else -qa
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = 1.0 if q[0] >= 0 else -1.0
+    return np.array([sign * q[0] / qn, sign * q[1] / qn, sign * q[2] / qn, sign * q[3] / qn])
 
 
 def tilt_rad(q_wxyz: npt.ArrayLike) -> float:

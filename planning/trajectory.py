@@ -25,10 +25,27 @@ TABLE_SUBSTEPS = _SUBSTEPS
 _COMPILED_CHAIN: dict[tuple[QuadrotorParams, int], Any] = {}
 
 
+# the chains mapped over a plan's intervals, by (vehicle, substeps, intervals, compiled twin or
+# not): building the symbolic chain and its map took 3.7 ms per plan, more than integrating it,
+# and plans made in the control loop (terminal re-aims every 0.25 s) paid it each time
+_MAPPED_CHAIN: dict[tuple[QuadrotorParams, int, int, bool], Any] = {}
+
+
 def use_compiled_chain(params: QuadrotorParams, fun: Any, substeps: int = _SUBSTEPS) -> None:
     """Build the sampling tables of plans for ``params`` with ``fun`` (a compiled twin of
     :func:`planning.model.foh_rk4_chain_function`, checked by the caller) in this process."""
     _COMPILED_CHAIN[(params, substeps)] = fun
+
+
+def _mapped_chain(params: QuadrotorParams, intervals: int) -> Any:
+    """The (compiled where registered) FOH RK4 chain of ``params`` mapped over ``intervals``."""
+    base = _COMPILED_CHAIN.get((params, _SUBSTEPS))
+    key = (params, _SUBSTEPS, intervals, base is not None)
+    fun = _MAPPED_CHAIN.get(key)
+    if fun is None:
+        fun = (base if base is not None else foh_rk4_chain_function(params, _SUBSTEPS)).map(intervals)
+        _MAPPED_CHAIN[key] = fun
+    return fun
 
 
 @dataclass(frozen=True)
@@ -90,12 +107,11 @@ class Plan:
             self._dense_t = np.asarray(self.t_s, dtype=float).copy()
             self._dense_x = self.state.copy()
             return
-        base = _COMPILED_CHAIN.get((self.params, _SUBSTEPS))
-        chain = (base if base is not None else foh_rk4_chain_function(self.params, _SUBSTEPS)).map(n - 1)
+        chain = _mapped_chain(self.params, n - 1)
         dt = np.diff(self.t_s) / _SUBSTEPS
-        xs = np.asarray(
-            chain(self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :])
-        )  # (13, (n-1) * substeps), interval-major
+        xs = chain(
+            self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :]
+        ).full()  # (13, (n-1) * substeps), interval-major
         ts = (self.t_s[:-1, None] + dt[:, None] * np.arange(_SUBSTEPS)[None, :]).reshape(-1)
         self._dense_t = np.append(ts, self.t_s[-1])
         self._dense_x = np.vstack([xs.T, self.state[-1]])

@@ -14,9 +14,8 @@ import math
 
 import numpy as np
 
-from mav_link.mock.vehicle import fast_quat_from_z_axis
 from planning.carrier import CarrierMotion
-from planning.model import FloatArray, quat_multiply
+from planning.model import FloatArray, quat_from_z_axis, quat_multiply
 
 _DT_RATE_S = 1e-3
 _N_WAVES = 6
@@ -82,7 +81,7 @@ class CarrierSim:
 
     def _q(self, t_s: float) -> FloatArray:
         a = self.acceleration_mps2(t_s) + np.array([0.0, 0.0, self.gravity_mps2])
-        return fast_quat_from_z_axis(a, self.yaw_enu_rad)
+        return quat_from_z_axis(a, self.yaw_enu_rad)
 
     def state(self, t_s: float) -> FloatArray:
         """(13,) carrier state [p, v, q (FLU->ENU), omega (body FLU)] at sim time t_s (a copy)."""

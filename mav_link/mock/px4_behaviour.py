@@ -67,7 +67,6 @@ from mav_link.mock.vehicle import (
     AttitudeThrustCommand,
     Disturbances,
     VehicleSim,
-    fast_quat_from_z_axis,
 )
 from mav_link.px4_modes import (
     HOLD_MODE,
@@ -81,7 +80,7 @@ from mav_link.px4_modes import (
 )
 from mav_link.states import LandedState
 from planning.carrier import CarrierMotion, StaticCarrier
-from planning.model import FloatArray, QuadrotorParams
+from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
 
 Msg = Any  # a pymavlink MAVLink_message (the generated classes are untyped)
 
@@ -1096,7 +1095,7 @@ class MockWorld:
         h = float(np.linalg.norm(t_vec[0:2]))
         if h > t_vec[2] * math.tan(tilt_max):
             t_vec[0:2] *= t_vec[2] * math.tan(tilt_max) / h
-        q = fast_quat_from_z_axis(t_vec, self._hold_yaw)
+        q = quat_from_z_axis(t_vec, self._hold_yaw)
         # normalized thrust through the hover thrust, as PX4's position controller does
         thr = self.params["MPC_THR_HOVER"] * float(np.linalg.norm(t_vec)) / g
         return AttitudeThrustCommand(q, float(np.clip(thr, 0.05, 1.0)))

@@ -197,40 +197,6 @@ def _quat_between(a: Vec3, b: Vec3) -> Quat:
     return _qnorm((1.0 + dt, cr[0], cr[1], cr[2]))
 
 
-def fast_quat_from_z_axis(z_axis: npt.ArrayLike, yaw_rad: float = 0.0) -> FloatArray:
-    """Same result as :func:`planning.model.quat_from_z_axis` (tested), in plain floats: the mock
-    calls it hundreds of times per simulated second."""
-    za = np.asarray(z_axis, dtype=float)
-    zx, zy, zz = float(za[0]), float(za[1]), float(za[2])
-    n = math.sqrt(zx * zx + zy * zy + zz * zz)
-    if not math.isfinite(n) or n < 1e-9:
-        zx, zy, zz = 0.0, 0.0, 1.0
-    else:
-        zx, zy, zz = zx / n, zy / n, zz / n
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    yb = _cross((zx, zy, zz), (c, s, 0.0))
-    ny = math.sqrt(yb[0] ** 2 + yb[1] ** 2 + yb[2] ** 2)
-    yb = (-s, c, 0.0) if ny < 1e-9 else (yb[0] / ny, yb[1] / ny, yb[2] / ny)
-    xb = _cross(yb, (zx, zy, zz))
-    # rotation matrix columns xb, yb, zb -> quaternion (Shepperd), w >= 0
-    m00, m11, m22 = xb[0], yb[1], zz
-    tr = m00 + m11 + m22
-    if tr > 0:
-        r = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * r, (yb[2] - zy) / r, (zx - xb[2]) / r, (xb[1] - yb[0]) / r)
-    elif m00 > m11 and m00 > m22:
-        r = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = ((yb[2] - zy) / r, 0.25 * r, (yb[0] + xb[1]) / r, (zx + xb[2]) / r)
-    elif m11 > m22:
-        r = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = ((zx - xb[2]) / r, (yb[0] + xb[1]) / r, 0.25 * r, (zy + yb[2]) / r)
-    else:
-        r = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = ((xb[1] - yb[0]) / r, (zx + xb[2]) / r, (zy + yb[2]) / r, 0.25 * r)
-    qn = _qcanon(_qnorm(q))
-    return np.array(qn)
-
-
 def attitude_rate_setpoint(
     q_wxyz: npt.ArrayLike,
     qd_wxyz: npt.ArrayLike,

@@ -602,6 +602,8 @@ def run_service(
         str(report),
         "--tlog",
         str(tlog),
+        "--trace",
+        str(pair.workdir / "trace.json"),
         "--timeout",
         str(timeout_s),
         "--quiet",

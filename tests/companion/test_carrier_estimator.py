@@ -45,6 +45,19 @@ def test_prediction_equals_the_circle_it_describes() -> None:
     np.testing.assert_allclose(cv.acceleration_mps2(2.0), 0.0)
 
 
+@pytest.mark.parametrize("omega", [0.0, 1e-7, 0.67, -1.3])
+def test_the_prediction_tracked_in_one_pass_is_the_prediction_point_by_point(omega: float) -> None:
+    """``track`` (a terminal plan's 41 nodes in one call, inside a control tick) gives what
+    position_m / velocity_mps / acceleration_mps2 give one time at a time, turning or straight."""
+    pred = CarrierPrediction(3.0, (1.0, -2.0, 0.5), (0.4, -1.0, 0.2), omega)
+    t = np.concatenate([np.linspace(-1.0, 6.0, 41), [3.0]])
+    pos, vel, acc = pred.track(t)
+    assert pos.shape == vel.shape == acc.shape == (len(t), 3)
+    np.testing.assert_allclose(pos, [pred.position_m(tk) for tk in t], atol=1e-12)
+    np.testing.assert_allclose(vel, [pred.velocity_mps(tk) for tk in t], atol=1e-12)
+    np.testing.assert_allclose(acc, [pred.acceleration_mps2(tk) for tk in t], atol=1e-12)
+
+
 def test_constant_velocity_track() -> None:
     motion = ConstantVelocityCarrier((0.0, 0.0, 2.0), (1.5, -0.5, 0.0))
     est = CarrierEstimator()

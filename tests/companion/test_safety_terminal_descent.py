@@ -201,3 +201,38 @@ def test_the_wind_estimate_counts_in_the_tilt_the_descent_may_ask_for() -> None:
         external_accel_mps2=np.array([3.0, 0, 0]),
     )
     assert windy.t_f_s > calm.t_f_s
+
+
+class _PointByPoint:
+    """The same carrier motion without ``track``: the node-by-node path of terminal_descent_plan."""
+
+    def __init__(self, pred: CarrierPrediction) -> None:
+        self.position_m = pred.position_m
+        self.velocity_mps = pred.velocity_mps
+        self.acceleration_mps2 = pred.acceleration_mps2
+
+
+@pytest.mark.parametrize(("end_height_m", "dwell_s", "duration_s"), [(0.0, 0.0, None), (0.5, 0.6, 1.2)])
+def test_terminal_plan_is_the_same_from_a_tracked_or_a_point_by_point_carrier(
+    end_height_m: float, dwell_s: float, duration_s: float | None
+) -> None:
+    """The vectorized carrier sampling (a re-aim runs inside a control tick) changes no number."""
+    from companion.safety import HoldEnvelope
+
+    p = QuadrotorParams(drag_n_per_mps=1.0)
+    args = (p, np.array([0.3, -0.2, 1.2]), np.array([0.1, 0.0, -0.4]))
+    kw = dict(
+        rel_a0=np.array([0.1, 0.0, 0.0]),
+        hold=HoldEnvelope(),
+        max_tilt_deg=25.0,
+        external_accel_mps2=np.array([0.05, -0.02, 0.1]),
+        end_height_m=end_height_m,
+        dwell_s=dwell_s,
+        duration_s=duration_s,
+    )
+    a, va = terminal_descent_plan(*args, CIRCLE, np.array([0.0, 0.1, 0.05]), 3.0, 0.3, **kw)
+    b, vb = terminal_descent_plan(*args, _PointByPoint(CIRCLE), np.array([0.0, 0.1, 0.05]), 3.0, 0.3, **kw)
+    assert va == vb
+    np.testing.assert_allclose(a.t_s, b.t_s, atol=0)
+    np.testing.assert_allclose(a.state, b.state, atol=1e-12)
+    np.testing.assert_allclose(a.rotor_thrust_n, b.rotor_thrust_n, atol=1e-12)
