@@ -42,6 +42,8 @@ class LadderConfig:
     675-810 ticks of a landing, 0.95 m off the pad at the gate, and one touched down at 0.57 m/s;
     the NMPC's own overruns and failures still drop it at once);
     ``gaps_to_px4``: this many starved ticks in a row while already on ``CLOSED_FORM`` -> ``PX4``;
+    (on ``CLOSED_FORM`` only gaps_to_drop - 1 within the window, or an overrun, restart the
+    recovery: a lone gap does not hold the closed form any more than it drops the NMPC);
     ``state_budget_s``: vehicle state older than this -> ``PX4`` at once (nothing to close the loop
     on); ``recover_s``: healthy time before ``CLOSED_FORM`` returns to ``NMPC``;
     ``max_sink_excess_mps`` / ``max_height_deficit_m``: the vertical envelope -- sinking faster than
@@ -178,8 +180,15 @@ class DegradationLadder:
                         f"within {c.gap_window_s:.1f} s (the latest {h.interval_s * 1e3:.0f} ms)",
                     )
             return LadderDecision(Rung.NMPC, False, "")
-        # CLOSED_FORM: back to the NMPC after recover_s without overruns or gaps
-        if overran or starved:
+        # CLOSED_FORM: back to the NMPC after recover_s without an overrun and without gaps as
+        # close together as gaps_to_drop - 1 within gap_window_s (hysteresis below the drop). A
+        # lone gap is the scheduler's, whichever rung flies: counted singly it held the closed
+        # form for 10.7 s of a genuine-PX4 rehearsal (a gap every 0.4-2 s on the loaded SITL host,
+        # none close enough to drop the NMPC), station keeping 0.22 m RMS instead of 0.05-0.10
+        if starved:
+            self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
+        crowded = starved and len(self._gap_times) >= max(c.gaps_to_drop - 1, 1)
+        if overran or crowded:
             self._healthy_since = None
         elif self._healthy_since is None:
             self._healthy_since = h.t_s

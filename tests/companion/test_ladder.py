@@ -76,6 +76,32 @@ def test_isolated_gaps_stay_on_the_nmpc_but_repeated_ones_drop_to_closed_form() 
     assert d.changed and d.rung == Rung.CLOSED_FORM and "3 ticks" in d.reason
 
 
+def test_lone_gaps_do_not_hold_the_closed_form_but_crowded_ones_do() -> None:
+    """Recovery mirrors the drop, with hysteresis: a gap every 1.1 s (which never drops the NMPC)
+    lets the closed form hand back after recover_s; a gap every 0.5 s (two within the window)
+    keeps restarting it."""
+    cfg = LadderConfig(
+        gap_factor=4.0, gaps_to_drop=3, gap_window_s=2.0, recover_s=2.0, nmpc_failures_to_drop=1
+    )
+
+    def fly(gap_every_s: float) -> list[tuple[float, Rung, str]]:
+        lad = DegradationLadder(cfg)
+        assert lad.step(h(0.0, ok=False)).rung == Rung.CLOSED_FORM
+        t, next_gap = 0.0, gap_every_s
+        while t < 8.0:
+            gap = t + P >= next_gap
+            t += 0.1 if gap else P
+            next_gap += gap_every_s if gap else 0.0
+            lad.step(h(t, interval=0.1 if gap else P, ok=True if lad.rung == Rung.NMPC else None))
+        return lad.history
+
+    lone = fly(1.1)
+    assert [r for _, r, _ in lone] == [Rung.CLOSED_FORM, Rung.NMPC]  # back, and the NMPC stays
+    assert 1.9 < lone[1][0] < 2.3 and lone[1][2].startswith("healthy")
+    crowded = fly(0.5)
+    assert [r for _, r, _ in crowded] == [Rung.CLOSED_FORM]
+
+
 def test_a_starved_loop_goes_closed_form_then_to_px4_which_is_final() -> None:
     lad = DegradationLadder(LadderConfig(gap_factor=4.0, gaps_to_drop=1, gaps_to_px4=5))
     assert lad.step(h(0.0, interval=0.1)).rung == Rung.CLOSED_FORM
