@@ -35,6 +35,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from planning.geometry import yaw_from_quat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
 from planning.trajectory import Plan
 
@@ -214,6 +215,10 @@ class _RefTable:
 
     post_descent_mps: float = 0.0
     post_max_s: float = math.inf
+    # past the end: [q_wxyz, omega, rotor thrusts] (11,) of steady flight at the extrapolated
+    # velocity, then of a hover at rest (no acceleration either way); None: the last row's
+    post_moving: FloatArray | None = None
+    post_rest: FloatArray | None = None
 
     @staticmethod
     def from_plan(
@@ -224,18 +229,26 @@ class _RefTable:
             t_rel = np.append(t_rel, plan.t_s[-1])
         states, thrusts = plan.sample_many(t_rel)
         rows = np.hstack([states, thrusts])
+        v_post = rows[-1, 3:6] - np.array([0.0, 0.0, post_descent_mps])
+        yaw = yaw_from_quat(rows[-1, 6:10])
+        yaw = yaw if math.isfinite(yaw) else 0.0
         return _RefTable(
             t_abs=t_rel + plan.t0_s,
             rows=rows,
             t_end_abs=float(t_rel[-1] + plan.t0_s),
             post_descent_mps=post_descent_mps,
             post_max_s=post_max_s,
+            post_moving=_steady_flight(plan.params, v_post, yaw),
+            post_rest=_steady_flight(plan.params, np.zeros(3), yaw),
         )
 
     def sample(self, t_abs: FloatArray) -> FloatArray:
         """(K, 17) references at absolute times; past the end: position extrapolated with the final
         velocity (the carrier keeps moving) plus ``post_descent_mps`` downwards for ``post_max_s``,
-        then held at rest there; the rest (attitude, rates, thrusts) held."""
+        then held at rest there, with the attitude and thrusts of that steady motion (the last
+        row's, which may be a turn's or a brake's, would be an acceleration the reference no longer
+        has: the closed form, whose feed-forward is the reference's acceleration, held 0.8 m off a
+        resting reference on it)."""
         t = np.asarray(t_abs, dtype=float)
         tc = _clip(t, self.t_abs[0], self.t_abs[-1])
         j = _clip(np.searchsorted(self.t_abs, tc, side="right") - 1, 0, len(self.t_abs) - 2)
@@ -247,11 +260,27 @@ class _RefTable:
         v_post = self.rows[-1, 3:6] - np.array([0.0, 0.0, self.post_descent_mps])
         out[:, 0:3] += np.minimum(extra, self.post_max_s) * v_post
         past = extra[:, 0] > 0
+        rest = extra[:, 0] > self.post_max_s
         out[past, 3:6] = v_post
-        out[extra[:, 0] > self.post_max_s, 3:6] = 0.0
+        out[rest, 3:6] = 0.0
+        if self.post_moving is not None and self.post_rest is not None:
+            out[past & ~rest, 6:17] = self.post_moving
+            out[rest, 6:17] = self.post_rest
         qn = np.sqrt(np.sum(out[:, 6:10] ** 2, axis=1, keepdims=True))
         out[:, 6:10] /= np.maximum(qn, 1e-12)
         return out
+
+
+def _steady_flight(params: QuadrotorParams, v_enu_mps: FloatArray, yaw_rad: float) -> FloatArray:
+    """(11,) [q_wxyz, omega_flu (0), rotor thrusts (N, equal)] of unaccelerated flight at
+    ``v_enu_mps``: the thrust cancels gravity and the model's drag, heading ``yaw_rad``; the rotor
+    thrusts within the vehicle's bounds."""
+    f = np.array([0.0, 0.0, params.gravity_mps2]) - params.drag_accel(v_enu_mps)
+    each = min(
+        max(params.mass_kg * float(np.linalg.norm(f)) / 4.0, params.rotor_thrust_min_n),
+        params.rotor_thrust_max_n,
+    )
+    return np.concatenate([quat_from_z_axis(f, yaw_rad), np.zeros(3), np.full(4, each)])
 
 
 @dataclass

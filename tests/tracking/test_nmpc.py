@@ -277,3 +277,48 @@ def test_past_the_plans_end_the_reference_moves_on_for_a_bounded_time_then_holds
     for dt in (2.5, 10.0, 60.0):
         r = tr.reference_at(end + dt)
         assert np.allclose(r[0:3], [2.0, 0.0, 1.6]) and np.allclose(r[3:6], 0.0), dt
+
+
+@pytest.mark.parametrize("drag", [0.0, 1.0])
+def test_past_the_plans_end_the_reference_is_steady_flight_not_the_last_rows_acceleration(
+    drag: float,
+) -> None:
+    """A plan that ends in a turn (here a terminal plan on a circling carrier, tilted inwards at its
+    end) leaves a reference past its end that moves straight and then rests: its attitude and
+    thrusts must be those of that unaccelerated motion. With the last row's held, the closed form
+    (feed-forward = the reference's acceleration) pushed a turn at a resting reference."""
+    from companion.carrier_estimator import CarrierPrediction
+    from companion.manoeuvres import terminal_descent_plan
+    from tracking.fallback import ClosedFormTracker
+
+    p = QuadrotorParams(drag_n_per_mps=drag)
+    circle = CarrierPrediction(0.0, (1.5, 0.0, 2.0), (0.0, -1.0, 0.0), -0.67)
+    plan, _ = terminal_descent_plan(
+        p,
+        np.array([0.1, 0.0, 0.8]),
+        np.zeros(3),
+        circle,
+        np.zeros(3),
+        0.0,
+        0.3,
+        end_height_m=0.5,
+        dwell_s=0.6,
+    )
+    cf = ClosedFormTracker(p, SetpointLimits.from_params(p, 35.0, 3.0))
+    tr = NmpcTracker(p, NmpcConfig(post_plan_descent_mps=0.0, post_plan_max_s=2.0))
+    tr.set_plan(plan)
+    end = plan.t0_s + plan.t_f_s
+    last = tr.reference_at(end)
+    assert np.linalg.norm(cf.reference_acceleration(last)) > 0.5  # the plan ends turning with the pad
+    moving, resting = tr.reference_at(end + 1.0), tr.reference_at(end + 5.0)
+    np.testing.assert_allclose(moving[3:6], last[3:6], atol=1e-12)  # straight on at the last velocity
+    np.testing.assert_allclose(cf.reference_acceleration(moving), 0.0, atol=1e-9)
+    np.testing.assert_allclose(cf.reference_acceleration(resting), 0.0, atol=1e-9)
+    assert tilt_rad(resting[6:10]) < 1e-9 and np.allclose(resting[13:17], p.hover_rotor_thrust_n)
+    assert np.allclose(resting[10:13], 0.0) and np.allclose(resting[3:6], 0.0)
+    # the heading is the plan's, and nothing before the end changed
+    from planning.geometry import yaw_from_quat
+
+    assert math.isclose(yaw_from_quat(resting[6:10]), yaw_from_quat(last[6:10]), abs_tol=1e-9)
+    mid = plan.t0_s + 0.5 * plan.t_f_s
+    np.testing.assert_allclose(tr.reference_at(mid)[0:13], plan.sample(0.5 * plan.t_f_s).state, atol=1e-3)
