@@ -116,6 +116,27 @@ def test_latency_compensated_with_timestamps() -> None:
     assert np.mean(est2.stats.residual_pos_m[10:]) > 2.0 * np.mean(est.stats.residual_pos_m[10:])
 
 
+@pytest.mark.parametrize("rate", [0.97, 1.0, 1.02])
+def test_a_carrier_clock_slower_or_faster_than_ours_does_not_shift_the_track(rate: float) -> None:
+    """PX4 SITL on a loaded host keeps time 1-3.5 % slower than the wall clock: the carrier's boot
+    clock here runs at ``rate`` x ours, messages 20-40 ms late. The filter places samples at their
+    send times on our clock all the same (the plain minimum of receive - boot over the 2 s window
+    was then up to 60 ms old: a 3 % slow clock put the prediction 9 cm ahead at 1.5 m/s)."""
+    motion = ConstantVelocityCarrier((0.0, 0.0, 1.0), (1.5, 0.0, 0.0))
+    est = CarrierEstimator()
+    rng = np.random.default_rng(7)
+    hz, t_end = 30.0, 6.0
+    for k in range(int(t_end * hz) + 1):
+        t = k / hz
+        boot_ms = round((100.0 + rate * t) * 1000)
+        est.update(t + 0.02 + rng.uniform(0.0, 0.02), motion.position_m(t), motion.velocity_mps(t), boot_ms)
+    assert est.clock_drift == pytest.approx(1.0 - rate, abs=0.005)
+    now = t_end + 0.03
+    # where the carrier was the least delay (20 ms) ago: within 2 cm, whichever the clock's rate
+    err = float(np.linalg.norm(est.prediction().position_m(now) - motion.position_m(now - 0.02)))
+    assert err < 0.02, err
+
+
 def test_outliers_duplicates_stale_and_reset() -> None:
     motion = ConstantVelocityCarrier((0.0, 0.0, 1.0), (1.0, 0.0, 0.0))
     est = CarrierEstimator(CarrierFilterConfig(reset_after_rejects=4))
