@@ -20,7 +20,7 @@ to "now" bridge the transport delay. Why the slope: genuine PX4 SITL (SIH) on a 
 time 1-3.5 % slower than the wall clock; the window's plain minimum was then 20-70 ms old, every
 sample looked that much older than it was, and the prediction ran 3-15 cm ahead of the carrier
 along its circle (measured against SIH's truth on recorded rehearsals: the bad ones 13-14 cm with
-the plain minimum, 0-3 cm with the slope). Without a boot timestamp the receive time is used.
+the plain minimum, 1.7-3.5 cm with the slope). Without a boot timestamp the receive time is used.
 Pure numerics: no I/O.
 """
 

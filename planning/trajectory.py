@@ -26,8 +26,8 @@ _COMPILED_CHAIN: dict[tuple[QuadrotorParams, int], Any] = {}
 
 
 # the chains mapped over a plan's intervals, by (vehicle, substeps, intervals, compiled twin or
-# not): building the symbolic chain and its map took 3.7 ms per plan, more than integrating it,
-# and plans made in the control loop (terminal re-aims every 0.25 s) paid it each time
+# not): plans made in the control loop (terminal re-aims every 0.25 s) built the symbolic chain
+# and its map anew each time, about 0.5 ms of a 5.6 ms re-aim here
 _MAPPED_CHAIN: dict[tuple[QuadrotorParams, int, int, bool], Any] = {}
 
 
