@@ -159,6 +159,8 @@ class DegradationLadder:
         self._gaps = self._gaps + 1 if starved else 0
         if h.nmpc_ok is not None:
             self._nmpc_failures = 0 if h.nmpc_ok else self._nmpc_failures + 1
+        if starved:  # starved ticks within the window: what drops the NMPC and holds the closed form
+            self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
         if self.rung == Rung.CLOSED_FORM and self._gaps >= c.gaps_to_px4:
             return self._move(
                 h.t_s,
@@ -170,23 +172,19 @@ class DegradationLadder:
                 return self._move(h.t_s, Rung.CLOSED_FORM, f"{self._overruns} control ticks overran in a row")
             if self._nmpc_failures >= c.nmpc_failures_to_drop:
                 return self._move(h.t_s, Rung.CLOSED_FORM, f"{self._nmpc_failures} NMPC failures in a row")
-            if starved:
-                self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
-                if len(self._gap_times) >= c.gaps_to_drop:
-                    return self._move(
-                        h.t_s,
-                        Rung.CLOSED_FORM,
-                        f"{len(self._gap_times)} ticks over {c.gap_factor:.0f} periods after the last "
-                        f"within {c.gap_window_s:.1f} s (the latest {h.interval_s * 1e3:.0f} ms)",
-                    )
+            if starved and len(self._gap_times) >= c.gaps_to_drop:
+                return self._move(
+                    h.t_s,
+                    Rung.CLOSED_FORM,
+                    f"{len(self._gap_times)} ticks over {c.gap_factor:.0f} periods after the last "
+                    f"within {c.gap_window_s:.1f} s (the latest {h.interval_s * 1e3:.0f} ms)",
+                )
             return LadderDecision(Rung.NMPC, False, "")
         # CLOSED_FORM: back to the NMPC after recover_s without an overrun and without gaps as
         # close together as gaps_to_drop - 1 within gap_window_s (hysteresis below the drop). A
         # lone gap is the scheduler's, whichever rung flies: counted singly it held the closed
         # form for 10.7 s of a genuine-PX4 rehearsal (a gap every 0.4-2 s on the loaded SITL host,
         # none close enough to drop the NMPC), station keeping 0.22 m RMS instead of 0.05-0.10
-        if starved:
-            self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
         crowded = starved and len(self._gap_times) >= max(c.gaps_to_drop - 1, 1)
         if overran or crowded:
             self._healthy_since = None

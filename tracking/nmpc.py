@@ -212,13 +212,13 @@ class _RefTable:
     t_abs: FloatArray  # (M,)
     rows: FloatArray  # (M, 17)
     t_end_abs: float
+    # past the end: [q_wxyz, omega, rotor thrusts] (11,) of steady flight at the extrapolated
+    # velocity, then of a hover at rest (no acceleration either way)
+    post_moving: FloatArray
+    post_rest: FloatArray
 
     post_descent_mps: float = 0.0
     post_max_s: float = math.inf
-    # past the end: [q_wxyz, omega, rotor thrusts] (11,) of steady flight at the extrapolated
-    # velocity, then of a hover at rest (no acceleration either way); None: the last row's
-    post_moving: FloatArray | None = None
-    post_rest: FloatArray | None = None
 
     @staticmethod
     def from_plan(
@@ -263,9 +263,8 @@ class _RefTable:
         rest = extra[:, 0] > self.post_max_s
         out[past, 3:6] = v_post
         out[rest, 3:6] = 0.0
-        if self.post_moving is not None and self.post_rest is not None:
-            out[past & ~rest, 6:17] = self.post_moving
-            out[rest, 6:17] = self.post_rest
+        out[past & ~rest, 6:17] = self.post_moving
+        out[rest, 6:17] = self.post_rest
         qn = np.sqrt(np.sum(out[:, 6:10] ** 2, axis=1, keepdims=True))
         out[:, 6:10] /= np.maximum(qn, 1e-12)
         return out
