@@ -91,6 +91,15 @@ class LimitsConfig:
     # from the current state the vehicle meets the surface below no faster than hold_impact_mps
     hold_s: float = 1.2
     hold_impact_mps: float = 1.0
+    # the touchdown guard (companion.safety.HoldEnvelope again, on the state predicted to when the
+    # setpoint acts): over the pad, held touchdown_react_s (the loop stalling a few ticks) and then
+    # braked at touchdown_brake_mps2, every setpoint meets the pad no faster than
+    # touchdown_impact_mps (below the 0.5 m/s that the mock calls a crash; 0 = off). Why: with
+    # busy processes beside it the NMPC's last 0.2 m oscillated (thrust 0.23..0.70 of full, hover
+    # 0.49) and met the pad at 0.58-0.78 m/s, 1 in 8 landings (2026-12-18)
+    touchdown_impact_mps: float = 0.35
+    touchdown_react_s: float = 0.2  # 0.1 caught too little: there the estimate ran 60-100 ms late
+    touchdown_brake_mps2: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -209,6 +218,12 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("limits", "landing_speed_mps"): (lambda v: 0.2 <= v <= 10.0, "must be in [0.2, 10]"),
     ("limits", "hold_s"): (lambda v: v == 0.0 or 0.2 <= v <= 5.0, "must be 0 (off) or in [0.2, 5]"),
     ("limits", "hold_impact_mps"): (lambda v: 0.2 <= v <= 3.0, "must be in [0.2, 3]"),
+    ("limits", "touchdown_impact_mps"): (
+        lambda v: v == 0.0 or 0.1 <= v <= 2.0,
+        "must be 0 (off) or in [0.1, 2]",
+    ),
+    ("limits", "touchdown_react_s"): (lambda v: 0.02 <= v <= 1.0, "must be in [0.02, 1]"),
+    ("limits", "touchdown_brake_mps2"): (lambda v: 0.5 <= v <= 10.0, "must be in [0.5, 10]"),
     ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
     ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
     ("mission", "terminal_violation_max"): (lambda v: v >= 0.0, "must be >= 0"),

@@ -443,6 +443,12 @@ class GuidanceCore:
             touchdown_max_rel_speed_mps=cfg.mission.touchdown_max_rel_speed_mps,
         )
         self.hold_env = HoldEnvelope(hold_s=cfg.limits.hold_s, impact_mps=cfg.limits.hold_impact_mps)
+        lim = cfg.limits
+        self.touchdown_env = HoldEnvelope(
+            hold_s=lim.touchdown_react_s if lim.touchdown_impact_mps > 0.0 else 0.0,
+            brake_mps2=lim.touchdown_brake_mps2,
+            impact_mps=lim.touchdown_impact_mps,
+        )
         self.round_trip = RoundTripEstimator()
         self._rel_now: tuple[FloatArray | None, FloatArray | None] = (None, None)
         m = cfg.mission
@@ -1424,6 +1430,7 @@ class GuidanceCore:
         thr_map = self.hover_est.thrust_map
         yaw = yaw_of(x[6:10])
         nmpc_ok = False
+        predicted: tuple[FloatArray, float] | None = None  # (state, time) the setpoint acts at
         if stream == Stream.IDLE:
             self._nmpc_fallbacks = 0
             q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
@@ -1444,6 +1451,7 @@ class GuidanceCore:
                 self.tracker.set_plan(plan, now if blend else None)
                 pl.tracked = plan
             x_est, bias, t_ctrl = self._estimate(now, x)
+            predicted = (x_est, t_ctrl)
             nmpc_ran = self.ladder.rung == Rung.NMPC
             sp = self.tracker.update(t_ctrl, x_est, bias) if nmpc_ran else None
             if sp is not None and (sp.status != "ok" or sp.events):
@@ -1475,6 +1483,11 @@ class GuidanceCore:
                 self.rec.hold_floor_ticks += 1
                 q, thrust_n = held
                 thr = thr_map.normalized_from_newtons(thrust_n)
+            guarded = self._touchdown_guard(predicted, q, thrust_n, hi, yaw_of(q))
+            if guarded is not None:
+                self.rec.touchdown_guard_ticks += 1
+                q, thrust_n = guarded
+                thr = thr_map.normalized_from_newtons(thrust_n)
         self.rec.thrust_violation_n = max(self.rec.thrust_violation_n, thrust_n - hi, lo - thrust_n)
         g = gate_setpoint(q, thr, self.limits, yaw_rad=yaw, hover_thrust_norm=thr_map.hover_thrust_normalized)
         if g.replaced:
@@ -1493,13 +1506,11 @@ class GuidanceCore:
     ) -> tuple[FloatArray, float] | None:
         """The tracker's setpoint with its vertical thrust raised where PX4 holding it (the stream
         stopping now) would bring the vehicle onto the surface below faster than the hold envelope
-        allows (:func:`companion.safety.hold_safe_thrust_n` on the vertical component); the
-        horizontal component is kept (so the attitude levels a little instead of the vehicle
-        accelerating sideways harder), the collective capped at ``thrust_max_n``. None when the
-        setpoint is safe as it is. The surface: the pad when the vehicle is over it within
-        ``HOLD_PAD_REACH_M`` (and not more than ``HOLD_PAD_BELOW_M`` under its plane: resting on it,
-        with the pad's estimate a little high), else the ground (local z 0, or a pad standing lower:
-        a pad that low stands on the ground and is the better measure of it)."""
+        allows (:meth:`_vertical_floor`). None when the setpoint is safe as it is. The surface:
+        the pad when the vehicle is over it within ``HOLD_PAD_REACH_M`` (and not more than
+        ``HOLD_PAD_BELOW_M`` under its plane: resting on it, with the pad's estimate a little
+        high), else the ground (local z 0, or a pad standing lower: a pad that low stands on the
+        ground and is the better measure of it)."""
         rel_p, rel_v = self._rel_now
         height, vz = float(x[2]), float(x[5])
         if rel_p is not None and rel_v is not None:
@@ -1508,19 +1519,65 @@ class GuidanceCore:
                 height, vz = float(rel_p[2]), float(rel_v[2])
             elif pad_z < HOLD_GROUND_PAD_M:
                 height = float(x[2]) - min(pad_z, 0.0)
+        return self._vertical_floor(height, vz, x[3:6], q, thrust_n, thrust_max_n, yaw, self.hold_env)
+
+    def _touchdown_guard(
+        self,
+        predicted: tuple[FloatArray, float] | None,
+        q: FloatArray,
+        thrust_n: float,
+        thrust_max_n: float,
+        yaw: float,
+    ) -> tuple[FloatArray, float] | None:
+        """The setpoint with its vertical thrust raised where, over the pad, it would bring the
+        vehicle onto the pad faster than ``limits.touchdown_impact_mps`` should the loop stall
+        ``limits.touchdown_react_s`` (then brake at ``limits.touchdown_brake_mps2``). On the state
+        predicted to when the setpoint acts (``predicted``: the thrusts already sent included, as
+        the tracker saw it) relative to the pad predicted then; independent of the tracker's
+        solution and a few closed-form evaluations. None when safe as it is, off, not over the pad
+        (within ``HOLD_PAD_REACH_M``) or at or below its plane (the contact logic's business there:
+        a floor can do nothing about a speed the vehicle already has at the surface)."""
+        env = self.touchdown_env
+        if env.hold_s <= 0.0 or predicted is None or self._pad_contact or not self.carrier_est.initialized:
+            return None
+        x_est, t_ctrl = predicted
+        pred = self.carrier_est.prediction()
+        rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
+        rel_v = x_est[3:6] - pred.velocity_mps(t_ctrl)
+        h = float(rel_p[2])
+        if not (h > 0.0 and math.hypot(float(rel_p[0]), float(rel_p[1])) <= HOLD_PAD_REACH_M):
+            return None
+        return self._vertical_floor(h, float(rel_v[2]), x_est[3:6], q, thrust_n, thrust_max_n, yaw, env)
+
+    def _vertical_floor(
+        self,
+        height_m: float,
+        vz_mps: float,
+        vel_enu_mps: FloatArray,
+        q: FloatArray,
+        thrust_n: float,
+        thrust_max_n: float,
+        yaw: float,
+        env: HoldEnvelope,
+    ) -> tuple[FloatArray, float] | None:
+        """(attitude, collective thrust N) with the vertical thrust raised to the least that keeps
+        ``env`` (:func:`companion.safety.hold_safe_thrust_n`) from ``height_m`` above the surface
+        at ``vz_mps`` towards it; the horizontal component kept (within ``thrust_max_n``), so the
+        attitude levels a little instead of the vehicle accelerating sideways harder. None when
+        the setpoint keeps ``env`` as it is."""
         f_vec = quat_to_rotmat(np.asarray(q, dtype=float))[:, 2] * thrust_n
         if not np.all(np.isfinite(f_vec)) or f_vec[2] <= 0.0:
             return None
         fv = hold_safe_thrust_n(
-            height,
-            vz,
+            height_m,
+            vz_mps,
             float(f_vec[2]),
             1.0,
             self.params.mass_kg,
             self.params.gravity_mps2,
             thrust_max_n,
-            self.hold_env,
-            drag_accel_mps2=float(self.params.drag_accel(x[3:6])[2]),
+            env,
+            drag_accel_mps2=float(self.params.drag_accel(vel_enu_mps)[2]),
         )
         if fv <= f_vec[2]:
             return None

@@ -468,6 +468,7 @@ class VirtualFlight:
             "crashed": bool(w.crashed),
             "crash_reason": w.crash_reason,
             "touchdown": bool(w.touchdown),
+            "touchdown_speed_mps": w.touchdown_speed_mps,
             "max_ground_impact_mps": float(w.max_ground_impact_mps),
             "tracking_rmse_m": float(math.sqrt(np.mean(self.sq_err_true))) if self.sq_err_true else None,
             "closest_above_pad_m": None if math.isinf(self.closest_above_pad_m) else self.closest_above_pad_m,

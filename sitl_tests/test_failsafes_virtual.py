@@ -364,3 +364,49 @@ def test_without_the_hold_envelope_the_same_kill_hits_the_ground_hard(fly: Calla
     truth = f.report["truth"]
     assert f.report["hold_floor_ticks"] == 0
     assert truth["crashed"] and truth["max_ground_impact_mps"] > 3.0, truth
+
+
+def _fly_diving_near_the_pad(touchdown_impact_mps: float | None) -> Flight:
+    """paper-4 with the tracker's thrust cut to 0.6 of its solution in the terminal descent's last
+    0.25 m above the pad (injected on the core's own tracker: a starved, oscillating loop's low
+    swing, as the busy-process flights measured 0.23 of full thrust against a hover of 0.49)."""
+    cfg_dict: dict[str, Any] = {"scenario": "paper-4"}
+    if touchdown_impact_mps is not None:
+        cfg_dict["limits"] = {"touchdown_impact_mps": touchdown_impact_mps}
+    cfg = config_from_dict(with_airframe(cfg_dict, ()))
+    vf = VirtualFlight(cfg, mock_world(["--scenario", "paper-4"]), compute_s=COMPUTE_S, planner=_planner(cfg))
+    core, update = vf.core, vf.core.tracker.update
+
+    def diving(t_s: float, state: Any, bias: Any = None) -> Any:
+        sp = update(t_s, state, bias)
+        rel_p = core._rel_now[0]
+        if core.terminal and rel_p is not None and float(rel_p[2]) < 0.25:
+            return dataclasses.replace(sp, thrust_n=0.6 * sp.thrust_n)
+        return sp
+
+    vf.core.tracker.update = diving  # type: ignore[method-assign]
+    rep = vf.run(40.0)
+    _assert_setpoints_valid(vf.setpoints)
+    return Flight(rep, vf.setpoints)
+
+
+def test_a_tracker_diving_at_the_pad_is_caught_by_the_touchdown_guard() -> None:
+    """Issue "Never crash when compute is short": whatever the tracker commands in the last
+    0.25 m, the touchdown guard (limits.touchdown_impact_mps, 0.35 m/s; on the predicted state,
+    no solver) raises the thrust so the vehicle meets the pad within the bound: the mock's truth
+    sees a touchdown, no crash, slower than its 0.5 m/s."""
+    f = _fly_diving_near_the_pad(None)
+    r, truth = f.report, f.report["truth"]
+    assert r["touchdown_guard_ticks"] > 0
+    assert truth["touchdown"] and not truth["crashed"], truth
+    assert truth["touchdown_speed_mps"] < 0.45, truth
+    assert r["final_state"] == "landed", (f.transitions, r["events"][-12:])
+
+
+def test_without_the_touchdown_guard_the_same_dive_crashes_on_the_pad() -> None:
+    """The control case: the guard off (touchdown_impact_mps = 0), the hold envelope alone (1 m/s
+    if the stream stopped) lets the dive meet the pad too fast: the mock calls it a crash."""
+    f = _fly_diving_near_the_pad(0.0)
+    r, truth = f.report, f.report["truth"]
+    assert r["touchdown_guard_ticks"] == 0
+    assert truth["crashed"] and "touchdown too fast" in truth["crash_reason"], truth

@@ -438,6 +438,7 @@ class MockWorld:
         self.crash_reason = ""
         self.max_ground_impact_mps = 0.0  # fastest ground contact so far (truth, m/s)
         self.touchdown = False
+        self.touchdown_speed_mps: float | None = None  # relative speed of the touchdown on the pad (truth)
         self._landed_since: float | None = None
         self._armed_at = 0.0
         self._after_landing_status0 = False
@@ -1160,6 +1161,7 @@ class MockWorld:
         if r.kind == "touchdown":
             v.lock_to(self.carrier.pad_state)
             self.touchdown = True
+            self.touchdown_speed_mps = r.relative_speed_mps
             out.append(
                 self._text(
                     SEV_INFO,
