@@ -11,27 +11,23 @@ turn rate about +z. Motion models (``model``):
 The filter is an EKF (the CT model is nonlinear in omega), with white-acceleration process noise and
 a random walk on omega; measurements are position + velocity (6,), gated by Mahalanobis distance.
 
-Latency compensation: each sample is placed at its *send* time on our clock, ``t = time_boot_ms /
-1000 + offset``, where ``offset`` is the lower envelope of ``receive - boot`` over the last
-``offset_window_s`` (the least-delayed messages), a line whose slope is the rate at which the two
-clocks drift apart (from the envelope's two halves, within ``clock_drift_max``), evaluated now.
-Queueing delays and jitter therefore do not bend the track, and predictions from the filter's time
-to "now" bridge the transport delay. Why the slope: genuine PX4 SITL (SIH) on a loaded host keeps
-time 1-3.5 % slower than the wall clock; the window's plain minimum was then 20-70 ms old, every
-sample looked that much older than it was, and the prediction ran 3-15 cm ahead of the carrier
-along its circle (measured against SIH's truth on recorded rehearsals: the bad ones 13-14 cm with
-the plain minimum, 1.7-3.5 cm with the slope). Without a boot timestamp the receive time is used.
+Latency compensation: each sample is placed at its *send* time on our clock
+(:class:`companion.boot_clock.BootClock`: ``time_boot_ms`` plus the lower envelope of ``receive -
+boot``, with the clocks' drift), so queueing delays and jitter do not bend the track, and
+predictions from the filter's time to "now" bridge the transport delay (measured against SIH's
+truth on recorded rehearsals: the carrier's along-track lead 13-14 cm with the envelope's plain
+minimum, 1.7-3.5 cm with its slope). Without a boot timestamp the receive time is used.
 Pure numerics: no I/O.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.boot_clock import BootClock
 from planning.model import FloatArray
 
 
@@ -145,8 +141,7 @@ class CarrierEstimator:
         self.cov = np.eye(7)
         self.t_s = math.nan  # time of the filter state (our clock, latency-compensated)
         self.last_receive_s = -math.inf
-        self._offsets: deque[tuple[float, float]] = deque()  # (receive, receive - boot) in the window
-        self.clock_drift = 0.0  # s/s: how much faster our clock runs than the carrier's boot clock
+        self._clock = BootClock(self.config.offset_window_s, self.config.clock_drift_max)
         self._last_boot_ms = -1
         self._consecutive_rejects = 0
         self._max_residuals = max_residuals
@@ -155,34 +150,12 @@ class CarrierEstimator:
     # ------------------------------------------------------------------ time
     def measurement_time(self, receive_s: float, time_boot_ms: int) -> float:
         """Our-clock time at which the sample was taken (see module doc)."""
-        if time_boot_ms <= 0:
-            return receive_s
-        boot_s = time_boot_ms / 1000.0
-        q = self._offsets
-        q.append((receive_s, receive_s - boot_s))
-        w = self.config.offset_window_s
-        while q[0][0] < receive_s - w:
-            q.popleft()
-        self.clock_drift = self._drift(receive_s)
-        d = self.clock_drift
-        # the line of slope d under every (receive, receive - boot) of the window, at receive_s
-        offset = min(c + d * (receive_s - r) for r, c in q)
-        return boot_s + offset
+        return self._clock.measurement_time(receive_s, time_boot_ms)
 
-    def _drift(self, now_s: float) -> float:
-        """Slope (s/s) of the lower envelope of receive - boot: the two halves' minima over the
-        time between them; 0 until both halves hold a few samples."""
-        half = now_s - 0.5 * self.config.offset_window_s
-        old = [(r, c) for r, c in self._offsets if r < half]
-        new = [(r, c) for r, c in self._offsets if r >= half]
-        if len(old) < 3 or len(new) < 3:
-            return 0.0
-        r_old, c_old = min(old, key=lambda rc: rc[1])
-        r_new, c_new = min(new, key=lambda rc: rc[1])
-        if r_new - r_old < 0.25 * self.config.offset_window_s:
-            return 0.0
-        lim = self.config.clock_drift_max
-        return min(max((c_new - c_old) / (r_new - r_old), -lim), lim)
+    @property
+    def clock_drift(self) -> float:
+        """s/s: how much faster our clock runs than the carrier's boot clock."""
+        return self._clock.drift
 
     # ------------------------------------------------------------------ filter
     def _q(self, dt: float) -> FloatArray:
