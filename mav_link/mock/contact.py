@@ -83,7 +83,10 @@ def check_contact(
             "crash", f"hit the carrier off the pad ({horiz:.2f} m from its centre)", speed, horiz
         )
     if speed > max_touchdown_speed_mps:
-        return ContactResult("crash", f"touchdown too fast ({speed:.2f} m/s)", speed, horiz)
+        # the part across the pad said too: it tells a slide from a sink (STATUSTEXT: 50 chars)
+        across = float(math.hypot(rel_v[0], rel_v[1]))
+        reason = f"touchdown too fast ({speed:.2f} m/s, {across:.2f} across)"
+        return ContactResult("crash", reason, speed, horiz)
     tilt = math.degrees(tilt_rad(x[6:10]))
     if tilt > max_tilt_deg:
         return ContactResult("crash", f"touchdown too tilted ({tilt:.1f} deg)", speed, horiz)

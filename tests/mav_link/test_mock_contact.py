@@ -43,12 +43,15 @@ def test_above_the_pad_is_no_contact() -> None:
 def test_too_fast_is_crash() -> None:
     r = check_contact(_state((0.0, 0.0, -0.01), (0.0, 0.0, -0.9)), PAD, PAD_V, P)
     assert r.kind == "crash" and "fast" in r.reason
+    assert r.reason == "touchdown too fast (0.90 m/s, 0.00 across)"  # a sink, not a slide
 
 
 def test_fast_horizontal_relative_speed_is_crash() -> None:
     # vertical speed gentle, but the lander still slides 0.8 m/s relative to the carrier
     r = check_contact(_state((0.0, 0.0, -0.01), (0.8, 0.0, -0.1)), PAD, PAD_V, P)
     assert r.kind == "crash" and "fast" in r.reason
+    assert r.reason == "touchdown too fast (0.81 m/s, 0.80 across)"  # the slide, said
+    assert len(f"crash: {r.reason}") <= 50  # whole in one STATUSTEXT
 
 
 def test_too_tilted_is_crash() -> None:
