@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -77,6 +77,9 @@ from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText,
 from planning.geometry import quat_to_rotmat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad
 from planning.trajectory import Plan, hover_plan
+
+if TYPE_CHECKING:
+    from companion.carrier_estimator import CarrierPrediction
 
 # ---- named constants (why each value: see the comment)
 CARRIER_MIN_UPDATES = 10  # carrier samples before the estimate counts as ready
@@ -451,6 +454,7 @@ class GuidanceCore:
         )
         self.round_trip = RoundTripEstimator()
         self._rel_now: tuple[FloatArray | None, FloatArray | None] = (None, None)
+        self._pred_now: CarrierPrediction | None = None  # this tick's carrier prediction
         m = cfg.mission
         self.mission = Mission(
             MissionSettings(
@@ -939,6 +943,7 @@ class GuidanceCore:
             self.landing_started_s = self.landing_started_s or now
         self._check_waits(now)
         self._rel_now = (rel_p, rel_v)
+        self._pred_now = pred
         sp = self._stream(now, x, vehicle_fresh, in_air)
         self.last_setpoint = sp
         self._trace(now, x, pred, st, sp)
@@ -1537,11 +1542,10 @@ class GuidanceCore:
         solution and a few closed-form evaluations. None when safe as it is, off, not over the pad
         (within ``HOLD_PAD_REACH_M``) or at or below its plane (the contact logic's business there:
         a floor can do nothing about a speed the vehicle already has at the surface)."""
-        env = self.touchdown_env
-        if env.hold_s <= 0.0 or predicted is None or self._pad_contact or not self.carrier_est.initialized:
+        env, pred = self.touchdown_env, self._pred_now
+        if env.hold_s <= 0.0 or predicted is None or self._pad_contact or pred is None:
             return None
         x_est, t_ctrl = predicted
-        pred = self.carrier_est.prediction()
         rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
         rel_v = x_est[3:6] - pred.velocity_mps(t_ctrl)
         h = float(rel_p[2])
