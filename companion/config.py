@@ -100,6 +100,13 @@ class LimitsConfig:
     touchdown_impact_mps: float = 0.35
     touchdown_react_s: float = 0.2  # 0.1 caught too little: there the estimate ran 60-100 ms late
     touchdown_brake_mps2: float = 3.0
+    # ... and off the pad (the position touchdown_react_s ahead further than
+    # mission.touchdown_max_offset_m + 0.05 m from its centre) but over the carrier (within 1.5 m),
+    # the same guard keeps the vehicle deck_clearance_m above the pad plane, and below that off
+    # the deck (0 = off). Why: starved of compute (CI, replans 0.5 s, ticks 100-200 ms) the gate's hover
+    # 0.2 m above the pad swung 0.24 m off its centre and down onto the deck: "hit the carrier off
+    # the pad (0.36 m from its centre)"
+    deck_clearance_m: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,10 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ),
     ("limits", "touchdown_react_s"): (lambda v: 0.02 <= v <= 1.0, "must be in [0.02, 1]"),
     ("limits", "touchdown_brake_mps2"): (lambda v: 0.5 <= v <= 10.0, "must be in [0.5, 10]"),
+    ("limits", "deck_clearance_m"): (
+        lambda v: v == 0.0 or 0.02 <= v <= 1.0,
+        "must be 0 (off) or in [0.02, 1]",
+    ),
     ("timeouts", "max_replan_failures"): (lambda v: 1 <= v <= 100, "must be in 1..100"),
     ("mission", "go_around_attempts"): (lambda v: 0 <= v <= 10, "must be in 0..10"),
     ("mission", "terminal_violation_max"): (lambda v: v >= 0.0, "must be >= 0"),

@@ -25,6 +25,7 @@ Frames: ENU z-up, body FLU, quaternions ``[w, x, y, z]`` body -> ENU; normalized
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -118,6 +119,14 @@ MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (long
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
 HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below this (it stands on the ground)
+# the touchdown guard off the pad (limits.deck_clearance_m): off it means the position
+# limits.touchdown_react_s ahead further than mission.touchdown_max_offset_m plus this from the
+# centre (surely off, the estimate's error included: at 0.05 m less, the guard's climb fought a
+# touchdown 0.24 m off the centre, inside the mock's 0.25 m pad, and bounced it into a crash),
+# and there the vehicle may come down onto the clearance at most this fast (not 0: at rest on it
+# the guard would push at full thrust); below the clearance it must not meet the deck at all
+DECK_GUARD_MARGIN_M = 0.05
+DECK_GUARD_IMPACT_MPS = 0.05
 POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto the pad at this
 # SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
 # attitude is given), so the attitude setpoint must lead the state: at 0 it is the state's own
@@ -451,6 +460,11 @@ class GuidanceCore:
             hold_s=lim.touchdown_react_s if lim.touchdown_impact_mps > 0.0 else 0.0,
             brake_mps2=lim.touchdown_brake_mps2,
             impact_mps=lim.touchdown_impact_mps,
+        )
+        self.deck_env = HoldEnvelope(
+            hold_s=lim.touchdown_react_s if lim.deck_clearance_m > 0.0 else 0.0,
+            brake_mps2=lim.touchdown_brake_mps2,
+            impact_mps=DECK_GUARD_IMPACT_MPS,
         )
         self.round_trip = RoundTripEstimator()
         self._rel_now: tuple[FloatArray | None, FloatArray | None] = (None, None)
@@ -1490,8 +1504,11 @@ class GuidanceCore:
                 thr = thr_map.normalized_from_newtons(thrust_n)
             guarded = self._touchdown_guard(predicted, q, thrust_n, hi, yaw_of(q))
             if guarded is not None:
-                self.rec.touchdown_guard_ticks += 1
-                q, thrust_n = guarded
+                off_pad, (q, thrust_n) = guarded
+                if off_pad:
+                    self.rec.deck_guard_ticks += 1
+                else:
+                    self.rec.touchdown_guard_ticks += 1
                 thr = thr_map.normalized_from_newtons(thrust_n)
         self.rec.thrust_violation_n = max(self.rec.thrust_violation_n, thrust_n - hi, lo - thrust_n)
         g = gate_setpoint(q, thr, self.limits, yaw_rad=yaw, hover_thrust_norm=thr_map.hover_thrust_normalized)
@@ -1533,17 +1550,20 @@ class GuidanceCore:
         thrust_n: float,
         thrust_max_n: float,
         yaw: float,
-    ) -> tuple[FloatArray, float] | None:
+    ) -> tuple[bool, tuple[FloatArray, float]] | None:
         """The setpoint with its vertical thrust raised where, over the pad, it would bring the
         vehicle onto the pad faster than ``limits.touchdown_impact_mps`` should the loop stall
-        ``limits.touchdown_react_s`` (then brake at ``limits.touchdown_brake_mps2``). On the state
-        predicted to when the setpoint acts (``predicted``: the thrusts already sent included, as
-        the tracker saw it) relative to the pad predicted then; independent of the tracker's
-        solution and a few closed-form evaluations. None when safe as it is, off, not over the pad
-        (within ``HOLD_PAD_REACH_M``) or at or below its plane (the contact logic's business there:
-        a floor can do nothing about a speed the vehicle already has at the surface)."""
-        env, pred = self.touchdown_env, self._pred_now
-        if env.hold_s <= 0.0 or predicted is None or self._pad_contact or pred is None:
+        ``limits.touchdown_react_s`` (then brake at ``limits.touchdown_brake_mps2``); off the pad
+        but over the carrier (``DECK_GUARD_MARGIN_M``), onto ``limits.deck_clearance_m`` above
+        its plane faster than ``DECK_GUARD_IMPACT_MPS`` and below it onto the deck at all (the deck
+        is no place to land). On the state predicted to when the setpoint acts (``predicted``: the
+        thrusts already sent included, as the tracker saw it) relative to the pad predicted then;
+        independent of the tracker's solution and a few closed-form evaluations. Returns (off the pad, (attitude, thrust N)); None when safe as it
+        is, off, not within ``HOLD_PAD_REACH_M`` of the pad or at or below its plane (the contact
+        logic's business there: a floor can do nothing about a speed the vehicle already has at
+        the surface)."""
+        pred = self._pred_now
+        if predicted is None or self._pad_contact or pred is None:
             return None
         x_est, t_ctrl = predicted
         rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
@@ -1551,7 +1571,19 @@ class GuidanceCore:
         h = float(rel_p[2])
         if not (h > 0.0 and math.hypot(float(rel_p[0]), float(rel_p[1])) <= HOLD_PAD_REACH_M):
             return None
-        return self._vertical_floor(h, float(rel_v[2]), x_est[3:6], q, thrust_n, thrust_max_n, yaw, env)
+        lim = self.cfg.limits
+        ahead = rel_p[0:2] + lim.touchdown_react_s * rel_v[0:2]
+        off_pad = float(np.linalg.norm(ahead)) > self.cfg.mission.touchdown_max_offset_m + DECK_GUARD_MARGIN_M
+        if not off_pad:
+            env = self.touchdown_env
+        elif h > lim.deck_clearance_m:
+            env, h = self.deck_env, h - lim.deck_clearance_m
+        else:
+            env = dataclasses.replace(self.deck_env, impact_mps=0.0)
+        if env.hold_s <= 0.0:
+            return None
+        out = self._vertical_floor(h, float(rel_v[2]), x_est[3:6], q, thrust_n, thrust_max_n, yaw, env)
+        return None if out is None else (off_pad, out)
 
     def _vertical_floor(
         self,

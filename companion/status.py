@@ -115,6 +115,7 @@ class FlightRecord:
     closed_form_ticks: int = 0  # ticks flown by the closed-form tracker (the NMPC failed or was off)
     hold_floor_ticks: int = 0  # ticks whose thrust the hold envelope raised (companion.safety.HoldEnvelope)
     touchdown_guard_ticks: int = 0  # ticks whose thrust the touchdown guard raised (limits.touchdown_*)
+    deck_guard_ticks: int = 0  # ... off the pad, kept limits.deck_clearance_m above the deck
     stream_time_s: float = 0.0
     replans_ok: int = 0
     replans_failed: int = 0
@@ -217,6 +218,7 @@ def report_dict(
         "closed_form_ticks": rec.closed_form_ticks,
         "hold_floor_ticks": rec.hold_floor_ticks,
         "touchdown_guard_ticks": rec.touchdown_guard_ticks,
+        "deck_guard_ticks": rec.deck_guard_ticks,
         "align_holds": rec.align_holds,
         "rehearsal": rehearsal_summary(rec, core.cfg.mission.rehearsal_clearance_m),
         "round_trip_ms": {  # the setpoint round trip measured from PX4's ATTITUDE_TARGET echo

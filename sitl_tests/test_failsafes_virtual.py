@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 
 from companion.config import config_from_dict
+from companion.safety import yaw_of
 from companion.virtual import Faults, SentSetpoint, VirtualFlight, mock_world, with_airframe
+from planning.model import quat_from_z_axis
 
 pytestmark = pytest.mark.slow
 
@@ -121,6 +123,8 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     assert f.transitions[:4] == ["WAIT_CARRIER", "READY", "APPROACH", "DESCEND"]
     assert f.transitions[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
     assert f.kinds("terminal_descent"), "the last metres are the terminal descent"
+    # no guard had to act in this unhurried landing
+    assert r["touchdown_guard_ticks"] == 0 and r["deck_guard_ticks"] == 0
 
 
 def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_and_holds(fly) -> None:
@@ -366,28 +370,38 @@ def test_without_the_hold_envelope_the_same_kill_hits_the_ground_hard(fly: Calla
     assert truth["crashed"] and truth["max_ground_impact_mps"] > 3.0, truth
 
 
-def _fly_diving_near_the_pad(touchdown_impact_mps: float | None) -> Flight:
-    """paper-4 with the tracker's thrust cut to 0.6 of its solution in the terminal descent's last
-    0.25 m above the pad (injected on the core's own tracker: a starved, oscillating loop's low
-    swing, as the busy-process flights measured 0.23 of full thrust against a hover of 0.49)."""
+def _fly_with_tracker_fault(limits: dict[str, float], fault: Callable[[Any, Any, Any], Any]) -> Flight:
+    """paper-4 in virtual time with ``limits`` over the defaults and the core's own tracker's
+    setpoint passed through ``fault(core, state, setpoint)`` (returns the setpoint flown)."""
     cfg_dict: dict[str, Any] = {"scenario": "paper-4"}
-    if touchdown_impact_mps is not None:
-        cfg_dict["limits"] = {"touchdown_impact_mps": touchdown_impact_mps}
+    if limits:
+        cfg_dict["limits"] = limits
     cfg = config_from_dict(with_airframe(cfg_dict, ()))
     vf = VirtualFlight(cfg, mock_world(["--scenario", "paper-4"]), compute_s=COMPUTE_S, planner=_planner(cfg))
     core, update = vf.core, vf.core.tracker.update
 
-    def diving(t_s: float, state: Any, bias: Any = None) -> Any:
-        sp = update(t_s, state, bias)
+    def faulty(t_s: float, state: Any, bias: Any = None) -> Any:
+        return fault(core, state, update(t_s, state, bias))
+
+    vf.core.tracker.update = faulty  # type: ignore[method-assign]
+    rep = vf.run(40.0)
+    _assert_setpoints_valid(vf.setpoints)
+    return Flight(rep, vf.setpoints)
+
+
+def _fly_diving_near_the_pad(touchdown_impact_mps: float | None) -> Flight:
+    """paper-4 with the tracker's thrust cut to 0.6 of its solution in the terminal descent's last
+    0.25 m above the pad (injected on the core's own tracker: a starved, oscillating loop's low
+    swing, as the busy-process flights measured 0.23 of full thrust against a hover of 0.49)."""
+
+    def diving(core: Any, state: Any, sp: Any) -> Any:
         rel_p = core._rel_now[0]
         if core.terminal and rel_p is not None and float(rel_p[2]) < 0.25:
             return dataclasses.replace(sp, thrust_n=0.6 * sp.thrust_n)
         return sp
 
-    vf.core.tracker.update = diving  # type: ignore[method-assign]
-    rep = vf.run(40.0)
-    _assert_setpoints_valid(vf.setpoints)
-    return Flight(rep, vf.setpoints)
+    lim = {} if touchdown_impact_mps is None else {"touchdown_impact_mps": touchdown_impact_mps}
+    return _fly_with_tracker_fault(lim, diving)
 
 
 def test_a_tracker_diving_at_the_pad_is_caught_by_the_touchdown_guard() -> None:
@@ -410,3 +424,47 @@ def test_without_the_touchdown_guard_the_same_dive_crashes_on_the_pad() -> None:
     r, truth = f.report, f.report["truth"]
     assert r["touchdown_guard_ticks"] == 0
     assert truth["crashed"] and "touchdown too fast" in truth["crash_reason"], truth
+
+
+def _fly_pushed_off_the_pad(deck_clearance_m: float | None) -> Flight:
+    """paper-4 with the tracker's setpoint, in the terminal descent below 0.6 m above the pad and
+    within 0.5 m of its centre (over the carrier), tilted 12 deg away from the centre (towards
+    where the vehicle already is off it, east if on it) and its thrust cut to 0.85: a starved
+    loop's swing off the centre and down, as the CI flight that hit the carrier 0.36 m from the
+    pad centre out of the alignment gate's hover."""
+    tilt = math.radians(12.0)
+
+    def pushing(core: Any, state: Any, sp: Any) -> Any:
+        rel_p = core._rel_now[0]
+        near = rel_p is not None and float(rel_p[2]) < 0.6 and math.hypot(rel_p[0], rel_p[1]) < 0.5
+        if core.terminal and rel_p is not None and near:
+            away = np.array([float(rel_p[0]), float(rel_p[1])])
+            n = float(np.linalg.norm(away))
+            away = away / n if n > 0.02 else np.array([1.0, 0.0])
+            z_axis = np.array([away[0] * math.sin(tilt), away[1] * math.sin(tilt), math.cos(tilt)])
+            q = quat_from_z_axis(z_axis, yaw_of(state[6:10]))
+            return dataclasses.replace(sp, q_enu_flu_wxyz=q, thrust_n=0.85 * sp.thrust_n)
+        return sp
+
+    lim = {} if deck_clearance_m is None else {"deck_clearance_m": deck_clearance_m}
+    return _fly_with_tracker_fault(lim, pushing)
+
+
+def test_a_tracker_pushing_off_the_pad_is_kept_off_the_deck_by_the_guard() -> None:
+    """Issue "Never crash when compute is short": whatever the tracker commands near the pad, off
+    it (over the carrier's deck) the touchdown guard keeps the vehicle limits.deck_clearance_m
+    (0.1 m) above the pad plane: the mock's truth sees no crash, and the service ends safely."""
+    f = _fly_pushed_off_the_pad(None)
+    r, truth = f.report, f.report["truth"]
+    assert r["deck_guard_ticks"] > 0
+    assert not truth["crashed"], truth
+    assert r["final_state"] in ("landed", "holding"), (f.transitions, r["events"][-12:])
+
+
+def test_without_the_deck_guard_the_same_push_hits_the_carrier_off_the_pad() -> None:
+    """The control case: the deck guard off (limits.deck_clearance_m = 0), the same push meets the
+    carrier's deck off the pad: the mock calls it a crash."""
+    f = _fly_pushed_off_the_pad(0.0)
+    r, truth = f.report, f.report["truth"]
+    assert r["deck_guard_ticks"] == 0
+    assert truth["crashed"] and "off the pad" in truth["crash_reason"], truth
