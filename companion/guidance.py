@@ -1558,10 +1558,10 @@ class GuidanceCore:
         its plane faster than ``DECK_GUARD_IMPACT_MPS`` and below it onto the deck at all (the deck
         is no place to land). On the state predicted to when the setpoint acts (``predicted``: the
         thrusts already sent included, as the tracker saw it) relative to the pad predicted then;
-        independent of the tracker's solution and a few closed-form evaluations. Returns (off the pad, (attitude, thrust N)); None when safe as it
-        is, off, not within ``HOLD_PAD_REACH_M`` of the pad or at or below its plane (the contact
-        logic's business there: a floor can do nothing about a speed the vehicle already has at
-        the surface)."""
+        independent of the tracker's solution and a few closed-form evaluations. Returns (off the
+        pad, (attitude, thrust N)); None when safe as it is, off, not within ``HOLD_PAD_REACH_M`` of
+        the pad or at or below its plane (the contact logic's business there: a floor can do
+        nothing about a speed the vehicle already has at the surface)."""
         pred = self._pred_now
         if predicted is None or self._pad_contact or pred is None:
             return None
