@@ -121,6 +121,10 @@ class DegradationLadder:
         self._healthy_since: float | None = None
         self._sinking_since: float | None = None
         self.history: list[tuple[float, Rung, str]] = []
+        # what the computer gave, counted whatever the rung (the report's "compute" block): ticks
+        # over gap_factor periods apart, and steps down the ladder for starved or overrun ticks
+        self.starved_ticks = 0
+        self.compute_drops = 0
 
     def _move(self, t_s: float, rung: Rung, why: str) -> LadderDecision:
         self.rung = rung
@@ -157,11 +161,13 @@ class DegradationLadder:
         starved = h.interval_s > c.gap_factor * h.period_s
         self._overruns = self._overruns + 1 if overran else 0
         self._gaps = self._gaps + 1 if starved else 0
+        self.starved_ticks += int(starved)
         if h.nmpc_ok is not None:
             self._nmpc_failures = 0 if h.nmpc_ok else self._nmpc_failures + 1
         if starved:  # starved ticks within the window: what drops the NMPC and holds the closed form
             self._gap_times = [t for t in self._gap_times if h.t_s - t < c.gap_window_s] + [h.t_s]
         if self.rung == Rung.CLOSED_FORM and self._gaps >= c.gaps_to_px4:
+            self.compute_drops += 1
             return self._move(
                 h.t_s,
                 Rung.PX4,
@@ -169,10 +175,12 @@ class DegradationLadder:
             )
         if self.rung == Rung.NMPC:
             if self._overruns >= c.overruns_to_drop:
+                self.compute_drops += 1
                 return self._move(h.t_s, Rung.CLOSED_FORM, f"{self._overruns} control ticks overran in a row")
             if self._nmpc_failures >= c.nmpc_failures_to_drop:
                 return self._move(h.t_s, Rung.CLOSED_FORM, f"{self._nmpc_failures} NMPC failures in a row")
             if starved and len(self._gap_times) >= c.gaps_to_drop:
+                self.compute_drops += 1
                 return self._move(
                     h.t_s,
                     Rung.CLOSED_FORM,

@@ -211,6 +211,14 @@ def report_dict(
         "setpoint_rate_hz": rec.setpoints_sent / rec.stream_time_s if rec.stream_time_s > 0 else None,
         "latency_ms": {"p50": pct(rec.latency_ms, 50), "p99": pct(rec.latency_ms, 99)},
         "tick_ms": {"p50": pct(rec.tick_ms, 50), "p99": pct(rec.tick_ms, 99)},
+        # whether the computer gave the service what it needs, as the service measured it: control
+        # ticks over 4 periods apart, steps down the degradation ladder for them (or for overrun
+        # ticks), and replans that missed their deadline (the smoke flights' outcome reads it)
+        "compute": {
+            "starved_ticks": core.ladder.starved_ticks,
+            "ladder_drops": core.ladder.compute_drops,
+            "replans_late": rec.replans_late,
+        },
         "malformed_messages": malformed,
         "failsafes": list(rec.failsafes),
         "setpoints_sent": rec.setpoints_sent,

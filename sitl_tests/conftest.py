@@ -74,6 +74,43 @@ def assert_setpoints_valid(sps: list[tuple[float, list[float], float, int]]) -> 
         assert tilt <= MAX_TILT_DEG + 0.05, (t, tilt)
 
 
+def compute_short(report: dict[str, Any]) -> str | None:
+    """Why the service judged its computer short of time during a flight, from its report's
+    ``compute`` block (steps down the degradation ladder for starved or overrun ticks, replans
+    past their deadline), or None when it had what it needs."""
+    c = report.get("compute") or {}
+    parts = []
+    if c.get("ladder_drops"):
+        parts.append(
+            f"{c['ladder_drops']} ladder step(s) down for starved ticks "
+            f"({c.get('starved_ticks')} ticks over 4 periods apart)"
+        )
+    if c.get("replans_late"):
+        parts.append(f"{c['replans_late']} replan(s) past their deadline")
+    return "; ".join(parts) or None
+
+
+def expect_landing(report: dict[str, Any], output: str) -> None:
+    """The outcome rule of a real-time flight against the mock. Never a crash, whatever the machine
+    gives: no crash text from the mock, and the end is landed or holding (PX4 holds, the documented
+    safe end). Landed is demanded unless the service itself measured its computer short of time
+    (:func:`compute_short`): then a holding end is the degradation working as designed and the
+    landing an expected failure, reported as xfail with the service's figures, not as a pass.
+    Why: CI ran these flights on a host 2.3x slower than this machine's quiet figures (the whole
+    wall-clock step 716 s against 308 s, NMPC p50 10-25 ms against 3): the service degraded
+    (closed-form rung, late replans, go-around, PX4 HOLD) in 2 flights and crashed in a third (the
+    deck guard's case, now tested in virtual time). Whether it lands when compute is short is the
+    business of ``bench/bench_cpu_budget.py`` (a rate over many flights), not of one flight."""
+    texts = [e["message"] for e in report["event_log"] if e["kind"] == "px4_text"]
+    assert not any("crash" in t.lower() for t in texts), output[-3000:]
+    state = report["final_state"]
+    if state == "landed":
+        return
+    short = compute_short(report)
+    assert short is not None and state == "holding", output[-3000:]
+    pytest.xfail(f"computer short of time ({short}); ended {state}, safely")
+
+
 def _stop(p: subprocess.Popen[Any], timeout_s: float = 8.0) -> None:
     stop_process(p, timeout_s)
 

@@ -123,7 +123,9 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     assert f.transitions[:4] == ["WAIT_CARRIER", "READY", "APPROACH", "DESCEND"]
     assert f.transitions[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
     assert f.kinds("terminal_descent"), "the last metres are the terminal descent"
-    # no guard had to act in this unhurried landing
+    # virtual time gives the loop every tick on time: nothing the real-time flights would read as
+    # a computer short of time, and no guard had to act in this unhurried landing
+    assert r["compute"] == {"starved_ticks": 0, "ladder_drops": 0, "replans_late": 0}, r["compute"]
     assert r["touchdown_guard_ticks"] == 0 and r["deck_guard_ticks"] == 0
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from sitl_tests.conftest import free_port
+from sitl_tests.conftest import expect_landing, free_port
 
 pytestmark = pytest.mark.sitl
 
@@ -90,7 +90,7 @@ INFO, WARNING, CRITICAL = 6, 4, 2
 
 def test_a_landing_shows_the_pilot_engagement_to_landed(fly, tmp_path: Path) -> None:
     f, gcs = _fly_watched(fly, tmp_path, scenario="paper-4")
-    assert f.report["final_state"] == "landed", f.output[-3000:]
+    expect_landing(f.report, f.output)
     info = [t for s, t in gcs.texts if s == INFO]
     expected = [
         "avc: ENGAGED, APPROACH to carrier",

@@ -16,6 +16,7 @@ import pytest
 
 from companion.launcher import service_airframe_for
 from mav_link.codec import Decoder, DecoderConfig
+from sitl_tests.conftest import expect_landing
 from sitl_tests.test_check import REPO, free_udp_port, mock, rows_named, run_check, stop
 
 WRAPPER = REPO / "deploy" / "mavproxy" / "avc-lander-mavproxy"
@@ -135,9 +136,10 @@ def test_service_lands_through_mavproxy(tmp_path: Path) -> None:
     finally:
         stop(router)
     mock_log = (tmp_path / "mock.log").read_text()
-    assert r.returncode == 0, r.stdout + r.stderr + mock_log
+    assert report.exists(), r.stdout + r.stderr + mock_log
     rep = json.loads(report.read_text())
-    assert rep["final_state"] == "landed", rep
+    expect_landing(rep, r.stdout + r.stderr + mock_log)
+    assert r.returncode == 0, r.stdout + r.stderr + mock_log
     # the hop must not starve the link: no telemetry watchdog, no lost OFFBOARD (replan faults
     # from CPU load on a shared machine may cost a go-around, which is part of landing)
     link_faults = {"vehicle_telemetry_lost", "carrier_telemetry_lost", "left_offboard"}

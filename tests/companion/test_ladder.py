@@ -114,6 +114,26 @@ def test_a_starved_loop_goes_closed_form_then_to_px4_which_is_final() -> None:
     assert d.rung == Rung.PX4 and "starved" in d.reason
     for k in range(200):  # healthy again: still PX4's
         assert lad.step(h(t + k * P)).rung == Rung.PX4
+    # what the report's "compute" block reads: six starved ticks, two steps down for them
+    assert lad.starved_ticks == 6 and lad.compute_drops == 2
+
+
+def test_compute_counters_count_starvation_and_overruns_not_nmpc_failures() -> None:
+    lad = DegradationLadder(LadderConfig(overruns_to_drop=3, nmpc_failures_to_drop=3))
+    for k in range(3):
+        lad.step(h(k * P, ok=False))
+    assert lad.rung == Rung.CLOSED_FORM and lad.compute_drops == 0 and lad.starved_ticks == 0
+    quiet = DegradationLadder()
+    for k in range(500):
+        quiet.step(h(k * P))
+    assert quiet.starved_ticks == 0 and quiet.compute_drops == 0
+    busy = DegradationLadder(LadderConfig(overruns_to_drop=3))
+    for k in range(3):
+        busy.step(h(k * P, compute=0.03))
+    assert busy.rung == Rung.CLOSED_FORM and busy.compute_drops == 1
+    one_gap = DegradationLadder()
+    one_gap.step(h(0.0, interval=0.1))
+    assert one_gap.starved_ticks == 1 and one_gap.compute_drops == 0 and one_gap.rung == Rung.NMPC
 
 
 @pytest.mark.parametrize(
