@@ -127,6 +127,11 @@ HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below t
 # the guard would push at full thrust); below the clearance it must not meet the deck at all
 DECK_GUARD_MARGIN_M = 0.05
 DECK_GUARD_IMPACT_MPS = 0.05
+# in the terminal descent, this far beyond mission.touchdown_max_offset_m from the pad centre and
+# lower than the alignment gate's look-ahead above it, no touchdown is left to fly: go around
+# (without it the descent waited out the touchdown detector's bound there; once, with five busy
+# processes beside it, the vehicle sank past the carrier's side onto the ground, OFF_PAD)
+OFF_PAD_GO_AROUND_M = 0.15
 POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto the pad at this
 # SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
 # attitude is given), so the attitude setpoint must lead the state: at 0 it is the state's own
@@ -218,7 +223,7 @@ class GuidanceEvent:
     old_state: State | None = None  # TRANSITION: the state left
     detail: str | None = None  # TRANSITION: why; FAILSAFE: the decision
     measured: float | None = None  # FAILSAFE: the quantity behind it (s, m, count or m/s)
-    offset_m: float | None = None  # TOUCHDOWN: horizontal offset from the pad centre
+    offset_m: float | None = None  # TOUCHDOWN, DESCENT_REFUSED (off the pad): offset from the pad centre
     speed_mps: float | None = None  # TOUCHDOWN: speed relative to the pad
 
     def as_json(self, t0_s: float) -> dict[str, Any]:
@@ -831,6 +836,7 @@ class GuidanceCore:
                     fault=Fault.DESCENT_UNSAFE,
                 )
                 faults.add(Fault.DESCENT_UNSAFE)
+            self._off_pad_low(now, rel_p, contact.phase, faults)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
             self.touchdown.reset()
         # supported by the pad or the ground, the vertical acceleration says nothing of the thrust:
@@ -963,6 +969,34 @@ class GuidanceCore:
         self._trace(now, x, pred, st, sp)
         req = self.plan_request(now)
         return TickOutput(sp, tuple(commands), req, tuple(self._out_events))
+
+    def _off_pad_low(self, now: float, rel_p: FloatArray, phase: ContactPhase, faults: set[Fault]) -> None:
+        """The terminal descent low beside the pad (``OFF_PAD_GO_AROUND_M`` beyond
+        ``mission.touchdown_max_offset_m``, below ``mission.align_height_m`` + ``ALIGN_LOOKAHEAD_M``,
+        airborne): ``Fault.DESCENT_UNSAFE`` at once, a go-around, not a wait for the touchdown
+        detector's bound with the deck or the carrier's side below."""
+        m = self.cfg.mission
+        off = float(np.linalg.norm(rel_p[0:2]))
+        h = float(rel_p[2])
+        if (
+            self.mission.state != State.DESCEND
+            or not self._terminal
+            or self.rehearsal_clearance_m > 0.0
+            or self._descent_fault is not None
+            or phase != ContactPhase.AIRBORNE
+            or off <= m.touchdown_max_offset_m + OFF_PAD_GO_AROUND_M
+            or h >= m.align_height_m + ALIGN_LOOKAHEAD_M
+        ):
+            return
+        self._descent_fault = Fault.DESCENT_UNSAFE
+        self.event(
+            now,
+            EventKind.DESCENT_REFUSED,
+            f"{off:.2f} m off the pad centre {h:+.2f} m above it in the terminal descent: no touchdown left",
+            fault=Fault.DESCENT_UNSAFE,
+            offset_m=off,
+        )
+        faults.add(Fault.DESCENT_UNSAFE)
 
     def _check_waits(self, now: float) -> None:
         """``timeouts.wait_vehicle_s`` / ``wait_carrier_s``: waiting longer in WAIT_VEHICLE /
