@@ -823,18 +823,13 @@ class GuidanceCore:
                 px4_on_ground,
             )
             if contact.timed_out and self.mission.state == State.DESCEND and self._descent_fault is None:
-                self._descent_fault = Fault.DESCENT_UNSAFE
                 what = (
                     "rehearsal point not reached"
                     if self.rehearsal_clearance_m > 0.0
                     else "no contact with the pad"
                 )
-                self.event(
-                    now,
-                    EventKind.DESCENT_REFUSED,
-                    f"{what} {self.touchdown.config.max_descent_s:.0f} s into the descent",
-                    fault=Fault.DESCENT_UNSAFE,
-                )
+                bound_s = self.touchdown.config.max_descent_s
+                self._refuse_descent(now, Fault.DESCENT_UNSAFE, f"{what} {bound_s:.0f} s into the descent")
                 faults.add(Fault.DESCENT_UNSAFE)
             self._off_pad_low(now, rel_p, contact.phase, faults)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
@@ -988,15 +983,18 @@ class GuidanceCore:
             or h >= m.align_height_m + ALIGN_LOOKAHEAD_M
         ):
             return
-        self._descent_fault = Fault.DESCENT_UNSAFE
-        self.event(
+        self._refuse_descent(
             now,
-            EventKind.DESCENT_REFUSED,
+            Fault.DESCENT_UNSAFE,
             f"{off:.2f} m off the pad centre {h:+.2f} m above it in the terminal descent: no touchdown left",
-            fault=Fault.DESCENT_UNSAFE,
             offset_m=off,
         )
         faults.add(Fault.DESCENT_UNSAFE)
+
+    def _refuse_descent(self, now: float, fault: Fault, text: str, **fields: Any) -> None:
+        """The descent cannot be flown (``fault``, an event saying why): the mission goes around."""
+        self._descent_fault = fault
+        self.event(now, EventKind.DESCENT_REFUSED, text, fault=fault, **fields)
 
     def _check_waits(self, now: float) -> None:
         """``timeouts.wait_vehicle_s`` / ``wait_carrier_s``: waiting longer in WAIT_VEHICLE /
@@ -1067,23 +1065,15 @@ class GuidanceCore:
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
         if refusal:
             # the pad is not known well enough relative to the vehicle: never descend blind
-            self._descent_fault = Fault.PAD_UNCERTAIN
-            self.event(
-                now,
-                EventKind.DESCENT_REFUSED,
-                f"terminal descent refused: {refusal}",
-                fault=Fault.PAD_UNCERTAIN,
-            )
+            self._refuse_descent(now, Fault.PAD_UNCERTAIN, f"terminal descent refused: {refusal}")
             return
         if violation > cfg.mission.terminal_violation_max:
             # coming in faster than the rotors can brake within the height left: go around
-            self._descent_fault = Fault.DESCENT_UNSAFE
-            self.event(
+            self._refuse_descent(
                 now,
-                EventKind.DESCENT_REFUSED,
+                Fault.DESCENT_UNSAFE,
                 f"terminal descent refused at {h:.2f} m above the pad: relative velocity "
                 f"{np.round(rel_v, 2).tolist()} m/s cannot be flown (limit violation {violation:.2f})",
-                fault=Fault.DESCENT_UNSAFE,
             )
             return
         self._terminal = True
