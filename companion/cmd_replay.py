@@ -34,6 +34,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--replan-hz", type=float, default=1.0, help="plan ticks per second of log time (default 1)"
     )
     parser.add_argument("--max-plans", type=int, default=20, help="at most this many plans (default 20)")
+    parser.add_argument(
+        "--compute-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="the guidance core's plans arrive this long after they are asked for, in log time "
+        "(default: each plan's measured compute time on this computer, as busy as it is)",
+    )
 
 
 def _pct(a: list[float], q: float) -> float | None:
@@ -64,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{path}: no such log")
     if not (0.0 < args.replan_hz <= 50.0):
         raise InputError(f"--replan-hz {args.replan_hz}: must be in (0, 50]")
+    if args.compute_ms is not None and not (0.0 <= args.compute_ms <= 10_000.0):
+        raise InputError(f"--compute-ms {args.compute_ms}: must be in [0, 10000]")
     vsys = args.vehicle_sysid if args.vehicle_sysid is not None else cfg.vehicle.system_id
     csys = args.carrier_sysid if args.carrier_sysid is not None else cfg.carrier.system_id
     if vsys == csys:
@@ -118,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
                     carrier=dataclasses.replace(cfg.carrier, system_id=csys),
                 ),
                 t,
+                compute_s=None if args.compute_ms is None else args.compute_ms / 1e3,
             )
         events = dec.feed_datagram(rec.data, t)
         for ev in events:

@@ -515,12 +515,20 @@ class CoreReplay:
     service hands it over, the core ticks as the service's control loop would (on attitude /
     odometry samples, at least at ``rates.control_hz``, on the log's clock), its PX4 commands and
     setpoints are counted, never sent, and its plan requests are answered in process after their
-    measured compute time (in log time). Feed :meth:`on_event` and :meth:`advance` in log order."""
+    measured compute time (in log time), or after ``compute_s`` of log time where given (then
+    unbudgeted, as :class:`VirtualFlight` with a modelled time: the same on every machine, however
+    busy). Feed :meth:`on_event` and :meth:`advance` in log order."""
 
     def __init__(
-        self, cfg: ServiceConfig, t0_s: float, planner: Any = None, compile_nmpc: bool = True
+        self,
+        cfg: ServiceConfig,
+        t0_s: float,
+        planner: Any = None,
+        compile_nmpc: bool = True,
+        compute_s: float | None = None,
     ) -> None:
         self.cfg = cfg
+        self.compute_s = compute_s
         self.core = GuidanceCore(cfg, auto_start=False, t0_s=t0_s, compile_nmpc=compile_nmpc)
         self._planner = planner
         self._period = CONTROL_PERIOD_MARGIN / cfg.rates.control_hz
@@ -552,7 +560,11 @@ class CoreReplay:
             self._planner = make_planner(self.cfg)
             self._planner.warm_up()
         self.plan_requests += 1
+        if self.compute_s is not None and req.budget_s is not None:
+            req = dataclasses.replace(req, budget_s=None)
         rep = answer(self._planner, req)
+        if self.compute_s is not None and rep.compute_ms > 0:
+            rep = dataclasses.replace(rep, compute_ms=self.compute_s * 1e3)
         self._reply = (t + rep.compute_ms / 1e3, rep)
 
     def advance(self, t: float) -> None:

@@ -72,8 +72,18 @@ def test_replay_of_a_genuine_px4_landing_runs_the_service_core_to_the_same_touch
     import math
 
     name = "px4_sih_static_landing"
+    # plans answered 60 ms after they are asked for, in log time (the flown replans' p50 was 59 ms):
+    # with their measured compute time, four busy processes beside it made them late and the
+    # replayed core went to HOLD where the flight had landed
     rc, out, r = replay(
-        f"{name}.tlog", tmp_path, "--config", str(DATA / f"{name}.service.toml"), "--max-plans", "4"
+        f"{name}.tlog",
+        tmp_path,
+        "--config",
+        str(DATA / f"{name}.service.toml"),
+        "--max-plans",
+        "4",
+        "--compute-ms",
+        "60",
     )
     assert rc == 0, out
     assert r["carrier_present"] is True

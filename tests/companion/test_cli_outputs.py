@@ -32,3 +32,12 @@ def test_run_and_demo_refuse_before_flying(tmp_path: Path, command: str) -> None
     assert p.returncode == 2, p.stdout + p.stderr
     assert f"--tlog {tmp_path / 'no' / 'x.tlog'}: folder {tmp_path / 'no'} does not exist" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_replay_refuses_a_negative_compute_time_naming_the_option() -> None:
+    log = Path(__file__).resolve().parents[2] / "sitl_tests" / "data" / "px4_sih_static_landing.tlog"
+    argv = [sys.executable, "-m", "companion.cli", "replay", str(log), "--compute-ms", "-5"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "--compute-ms -5.0: must be in [0, 10000]" in p.stderr
+    assert "Traceback" not in p.stderr
