@@ -104,17 +104,20 @@ class Plan:
         """
         n = len(self.t_s)
         if n < 2:
-            self._dense_t = np.asarray(self.t_s, dtype=float).copy()
-            self._dense_x = self.state.copy()
-            return
-        chain = _mapped_chain(self.params, n - 1)
-        dt = np.diff(self.t_s) / _SUBSTEPS
-        xs = chain(
-            self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :]
-        ).full()  # (13, (n-1) * substeps), interval-major
-        ts = (self.t_s[:-1, None] + dt[:, None] * np.arange(_SUBSTEPS)[None, :]).reshape(-1)
-        self._dense_t = np.append(ts, self.t_s[-1])
-        self._dense_x = np.vstack([xs.T, self.state[-1]])
+            dense_t, dense_x = np.asarray(self.t_s, dtype=float).copy(), self.state.copy()
+        else:
+            chain = _mapped_chain(self.params, n - 1)
+            dt = np.diff(self.t_s) / _SUBSTEPS
+            xs = chain(
+                self.state[:-1].T, self.rotor_thrust_n[:-1].T, self.rotor_thrust_n[1:].T, dt[None, :]
+            ).full()  # (13, (n-1) * substeps), interval-major
+            ts = (self.t_s[:-1, None] + dt[:, None] * np.arange(_SUBSTEPS)[None, :]).reshape(-1)
+            dense_t, dense_x = np.append(ts, self.t_s[-1]), np.vstack([xs.T, self.state[-1]])
+        # both at once, the table last: a build that fails half-way leaves no half table behind
+        # (one did, in a planner worker beside six busy processes: every later sample of that plan
+        # failed an assertion, and so did the replans warm-started from it)
+        self._dense_x = dense_x
+        self._dense_t = dense_t
 
     def sample(self, t_s: float) -> PlanSample:
         """State and FOH rotor thrusts at plan-relative time ``t_s`` (clamped to [0, t_f])."""
@@ -125,7 +128,7 @@ class Plan:
     def sample_many(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
         """States (K, 13) and FOH rotor thrusts (K, 4) at plan-relative times ``t_s`` (K,), each
         clamped to [0, t_f] (a non-finite time reads as 0): :meth:`sample`, vectorized."""
-        if self._dense_t is None:
+        if self._dense_t is None or self._dense_x is None:
             self._build_dense()
         assert self._dense_t is not None and self._dense_x is not None
         tq = np.asarray(t_s, dtype=float).reshape(-1)

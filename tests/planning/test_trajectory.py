@@ -67,6 +67,33 @@ def test_sample_many_is_sample_vectorized_and_the_table_is_the_numpy_rk4_chain(
         assert np.array_equal(s.state, xs[i]) and np.array_equal(s.rotor_thrust_n, us[i])
 
 
+def test_a_failed_table_build_leaves_nothing_half_built(
+    paper_case: tuple[Scenario, Planner, PlanResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sampling-table build that fails half-way (the RK4 chain raising) raises its own error and
+    leaves no half table: the next sample builds it whole and equals a fresh plan's. A plan that
+    arrives with half a table (a pickle of one) is rebuilt, not an assertion."""
+    import planning.trajectory as tr
+
+    p = paper_case[2].plan
+    fresh = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
+    ref = fresh.sample_many(np.linspace(0.0, p.t_f_s, 50))[0]
+    broken = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
+
+    def failing(*_a: object) -> object:
+        raise RuntimeError("chain failed")
+
+    monkeypatch.setattr(tr, "_mapped_chain", failing)
+    with pytest.raises(RuntimeError, match="chain failed"):
+        broken.sample(0.5)
+    assert broken._dense_t is None and broken._dense_x is None
+    monkeypatch.undo()
+    assert np.array_equal(broken.sample_many(np.linspace(0.0, p.t_f_s, 50))[0], ref)
+    half = Plan(p.t_s, p.state, p.rotor_thrust_n, p.t_l_s, p.t_f_s, p.status, p.params)
+    half._dense_t = fresh._dense_t
+    assert np.array_equal(half.sample_many(np.linspace(0.0, p.t_f_s, 50))[0], ref)
+
+
 def test_json_round_trip(tmp_path: Path) -> None:
     p = solved("paper-4")[2].plan
     f = tmp_path / "plan.json"
