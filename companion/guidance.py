@@ -526,6 +526,7 @@ class GuidanceCore:
         # rehearsal: the terminal descent ends this far above the pad and holds there (0 = land)
         self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
+        self._off_pad_m: float | None = None  # Fault.OFF_PAD_LOW: how far off the pad centre (m)
         self._terminal_refresh_s = 0.0
         self._gate_hold = False  # hovering at the alignment gate
         self._gate_passed = False  # aligned at the gate once: below it, looser limits
@@ -968,7 +969,7 @@ class GuidanceCore:
     def _off_pad_low(self, now: float, rel_p: FloatArray, phase: ContactPhase, faults: set[Fault]) -> None:
         """The terminal descent low beside the pad (``OFF_PAD_GO_AROUND_M`` beyond
         ``mission.touchdown_max_offset_m``, below ``mission.align_height_m`` + ``ALIGN_LOOKAHEAD_M``,
-        airborne): ``Fault.DESCENT_UNSAFE`` at once, a go-around, not a wait for the touchdown
+        airborne): ``Fault.OFF_PAD_LOW`` at once, a go-around, not a wait for the touchdown
         detector's bound with the deck or the carrier's side below."""
         m = self.cfg.mission
         off = float(np.linalg.norm(rel_p[0:2]))
@@ -983,13 +984,14 @@ class GuidanceCore:
             or h >= m.align_height_m + ALIGN_LOOKAHEAD_M
         ):
             return
+        self._off_pad_m = off
         self._refuse_descent(
             now,
-            Fault.DESCENT_UNSAFE,
+            Fault.OFF_PAD_LOW,
             f"{off:.2f} m off the pad centre {h:+.2f} m above it in the terminal descent: no touchdown left",
             offset_m=off,
         )
-        faults.add(Fault.DESCENT_UNSAFE)
+        faults.add(Fault.OFF_PAD_LOW)
 
     def _refuse_descent(self, now: float, fault: Fault, text: str, **fields: Any) -> None:
         """The descent cannot be flown (``fault``, an event saying why): the mission goes around."""
@@ -1301,6 +1303,8 @@ class GuidanceCore:
             return -float(self._prev_rel[1][2])  # sink speed onto the pad
         if fault == Fault.PAD_UNCERTAIN:
             return self.pad_uncertainty().vertical_m  # 1-sigma of the pad height
+        if fault == Fault.OFF_PAD_LOW:
+            return self._off_pad_m  # offset from the pad centre when it went around
         return None
 
     # ------------------------------------------------------------------ actions

@@ -339,7 +339,7 @@ class Mission:
                 if f in obs.faults:
                     self._abort(f, t, out)
                     return out
-            for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE, Fault.PAD_UNCERTAIN):
+            for f in (Fault.CARRIER_DEVIATION, Fault.DESCENT_UNSAFE, Fault.PAD_UNCERTAIN, Fault.OFF_PAD_LOW):
                 if s in (State.DESCEND, State.REHEARSE) and f in obs.faults:
                     self._abort(f, t, out)
                     return out

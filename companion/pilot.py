@@ -165,6 +165,8 @@ def failsafe_reason(fault: Fault, value: float | None = None, decision: str = ""
         return "no plan in" + (_num(value, ".1f", "s") or " time")
     if fault is Fault.DESCENT_UNSAFE:
         return "sink too fast" + _num(value, ".1f", "m/s")
+    if fault is Fault.OFF_PAD_LOW:
+        return "low beside pad" + _num(value, ".2f", "m")
     if fault is Fault.PAD_UNCERTAIN:
         return "pad height unknown" + _num(value, ".2f", "m")
     if fault is Fault.PILOT_OVERRIDE:

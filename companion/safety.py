@@ -40,6 +40,7 @@ class Fault(Enum):
     PILOT_OVERRIDE = "left_offboard"
     DESCENT_UNSAFE = "descent_too_fast"
     PAD_UNCERTAIN = "pad_height_unknown"  # the pad is not known well enough to descend onto it
+    OFF_PAD_LOW = "off_pad_low"  # the terminal descent low beside the pad: no touchdown left to fly
     TRACKER_FAILURES = "nmpc_failures"  # the NMPC fell back this many ticks in a row: PX4 takes over
 
 

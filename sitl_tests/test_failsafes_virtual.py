@@ -462,7 +462,7 @@ def test_a_tracker_pushing_off_the_pad_is_kept_off_the_deck_by_the_guard() -> No
     assert not truth["crashed"], truth
     # pushed further, beside the pad and low: a go-around at once (then, pushed again, PX4 HOLD)
     off = [e for e in r["event_log"] if e["kind"] == "descent_refused" and e.get("offset_m") is not None]
-    assert off and off[0]["offset_m"] > 0.4 and off[0]["fault"] == "descent_too_fast", r["events"][-12:]
+    assert off and off[0]["offset_m"] > 0.4 and off[0]["fault"] == "off_pad_low", r["events"][-12:]
     assert "GO_AROUND" in f.transitions
     assert r["final_state"] in ("landed", "holding"), (f.transitions, r["events"][-12:])
 

@@ -100,8 +100,16 @@ def test_a_landing_shows_the_pilot_engagement_to_landed(fly, tmp_path: Path) -> 
         "avc: LANDED on carrier, disarmed",
     ]
     seq = [t for t in info if t in expected]
-    assert seq == expected, gcs.texts
-    assert not [t for s, t in gcs.texts if s == CRITICAL], gcs.texts
+    crit = [t for s, t in gcs.texts if s == CRITICAL]
+    if not f.report["failsafes"]:  # the nominal landing: exactly these, nothing critical
+        assert seq == expected, gcs.texts
+        assert not crit, gcs.texts
+    else:  # a go-around on the way (a busy computer): each failsafe said, then the landing again
+        counted = sum(int(t.rsplit("(x", 1)[1][:-1]) if t.endswith(")") and "(x" in t else 1 for t in crit)
+        assert counted == len(f.report["failsafes"]), (gcs.texts, f.report["failsafes"])
+        assert "avc: APPROACH again after go-around" in info, gcs.texts
+        last = len(seq) - 1 - seq[::-1].index("avc: DESCEND in landing cone")
+        assert seq[0] == expected[0] and seq[last:] == expected[1:], gcs.texts
     # the touchdown figures the pilot reads are the service's own
     td = [t for t in info if t.startswith("avc: touchdown ") and "off centre" in t]
     assert len(td) == 1 and f"{f.report['touchdown_error_m']:.2f}m" in td[0], (

@@ -164,7 +164,7 @@ def test_a_failsafe_storm_cannot_flood_the_link() -> None:
     faults = list(Fault)
     for i in range(3000):
         t = i * 0.02
-        f = faults[i % len(faults)]
+        f = faults[(i // 3) % len(faults)]  # every kind, three in a row (the queue holds 8 kinds)
         pm.failsafe(t, f, "go-around 1/1", value=0.5 + 0.001 * i)
         pm.transition(t, State.ABORT, State.GO_AROUND)
         pm.transition(t, State.GO_AROUND, State.APPROACH)
