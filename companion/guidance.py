@@ -133,11 +133,11 @@ DECK_GUARD_IMPACT_MPS = 0.05
 # processes beside it, the vehicle sank past the carrier's side onto the ground, OFF_PAD)
 OFF_PAD_GO_AROUND_M = 0.15
 # the touchdown guard's reaction time grows by the longest control-tick gap (over two periods) of
-# the last GUARD_GAP_WINDOW_S, less one period (at most GUARD_GAP_MAX_S): a starved loop's
+# the ladder's last gap_window_s (2 s), less one period (DegradationLadder.late_by_s; at most
+# GUARD_GAP_MAX_S): a starved loop's
 # estimate is that much staler too. Why: beside six busy processes the estimate ran behind the
 # vehicle past the gate and every setpoint looked safe to a 0.2 s guard (0 guard ticks) while the
 # vehicle sank onto the pad at 0.66 m/s
-GUARD_GAP_WINDOW_S = 2.0
 GUARD_GAP_MAX_S = 0.3
 POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto the pad at this
 # SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
@@ -517,7 +517,6 @@ class GuidanceCore:
         self._pad_contact = False  # PX4 on the ground or the touchdown detector sees contact
         self._nmpc_fallbacks = 0  # in a row
         self._last_stream_s: float | None = None  # the last tick that streamed a tracked setpoint
-        self._tick_gaps: list[tuple[float, float]] = []  # (t, interval beyond the period) of late ticks
         self.carrier_state: CarrierState | None = None  # the latest (frame source, EKF 1-sigma)
         self.relative_cfg = RelativeStateConfig()
         self.touchdown = TouchdownDetector(TouchdownConfig())
@@ -1618,8 +1617,8 @@ class GuidanceCore:
             env = dataclasses.replace(self.deck_env, impact_mps=0.0)
         if env.hold_s <= 0.0:
             return None
-        if self._tick_gaps:  # a starved loop: its estimate is staler, the reaction later (GUARD_GAP_*)
-            gap = min(max(g for _, g in self._tick_gaps), GUARD_GAP_MAX_S)
+        gap = min(self.ladder.late_by_s, GUARD_GAP_MAX_S)
+        if gap > 0.0:  # a starved loop: its estimate is staler, the reaction later (GUARD_GAP_*)
             env = dataclasses.replace(env, hold_s=env.hold_s + gap)
         out = self._vertical_floor(h, float(rel_v[2]), x_est[3:6], q, thrust_n, thrust_max_n, yaw, env)
         return None if out is None else (off_pad, out)
@@ -1683,10 +1682,6 @@ class GuidanceCore:
             now - self._last_stream_s if self._last_stream_s is not None else 1.0 / self.cfg.rates.control_hz
         )
         self._last_stream_s = now
-        period = 1.0 / self.cfg.rates.control_hz
-        self._tick_gaps = [g for g in self._tick_gaps if now - g[0] < GUARD_GAP_WINDOW_S]
-        if interval > 2.0 * period:  # a tick missed, not the jitter of ticking on telemetry
-            self._tick_gaps.append((now, interval - period))
         sink = deficit = None
         if self.mission.state in LANDING and not self._terminal and now - plan.t0_s <= plan.t_f_s:
             # against the reference the tracker actually follows (blended across a plan switch)

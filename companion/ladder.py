@@ -125,6 +125,14 @@ class DegradationLadder:
         # over gap_factor periods apart, and steps down the ladder for starved or overrun ticks
         self.starved_ticks = 0
         self.compute_drops = 0
+        self._missed: list[tuple[float, float]] = []  # (t, interval beyond the period) of missed ticks
+
+    @property
+    def late_by_s(self) -> float:
+        """The longest a tick of the last ``gap_window_s`` came after its period, counting only
+        missed ticks (over two periods apart, not the jitter of ticking on telemetry); 0 when
+        none: how much staler than usual a starved loop's estimate may be (s)."""
+        return max((g for _, g in self._missed), default=0.0)
 
     def _move(self, t_s: float, rung: Rung, why: str) -> LadderDecision:
         self.rung = rung
@@ -136,6 +144,9 @@ class DegradationLadder:
 
     def step(self, h: TickHealth) -> LadderDecision:
         c = self.config
+        self._missed = [m for m in self._missed if h.t_s - m[0] < c.gap_window_s]
+        if h.interval_s > 2.0 * h.period_s:
+            self._missed.append((h.t_s, h.interval_s - h.period_s))
         if self.rung == Rung.PX4:
             return LadderDecision(Rung.PX4, False, "")
         vals = (h.compute_s, h.interval_s, h.state_age_s)

@@ -322,17 +322,10 @@ class VirtualFlight:
         if req is None:
             return
         fail_after = self.cfg.faults.planner_fail_after
-        if req.budget_s is not None:
-            # the budget is on the modelled clock: a fixed compute time keeps the iterations the
-            # same on every machine (deterministic); a measured one scales the wall budget
-            budget = None if self.compute_s is not None else req.budget_s / self.compute_factor
-            req = dataclasses.replace(req, budget_s=budget)
-        rep = answer(self.planner, req, injected_failure=0 <= fail_after <= self._served)
+        delay, rep = answer_on_modelled_clock(
+            self.planner, req, self.compute_s, self.compute_factor, 0 <= fail_after <= self._served
+        )
         self._served += 1
-        delay = self.compute_s if self.compute_s is not None else rep.compute_ms / 1e3 * self.compute_factor
-        delay = max(delay, 0.0)
-        if rep.compute_ms > 0:  # the core sees the compute time it waited for (modelled, scaled)
-            rep = dataclasses.replace(rep, compute_ms=delay * 1e3)
         self._reply = (self.t + delay, rep)
 
     def _planner_turn(self) -> None:
@@ -510,6 +503,28 @@ def mock_world(argv: list[str], log: Callable[[str], None] | None = None) -> Moc
     return build_world(parser.parse_args(argv), log or (lambda _s: None))
 
 
+def answer_on_modelled_clock(
+    planner: Any,
+    req: PlanRequest,
+    compute_s: float | None,
+    compute_factor: float = 1.0,
+    injected_failure: bool = False,
+) -> tuple[float, PlanReply]:
+    """A plan request answered in process, with the delay (s, on the modelled clock) after which
+    the reply is due: ``compute_s`` where given, else the measured compute time x
+    ``compute_factor``; the reply carries that delay as its compute time (what the core waited
+    for). The request's budget is on the same clock: dropped for a fixed compute time (the same
+    iterations on every machine: deterministic), divided by the factor for a measured one."""
+    if req.budget_s is not None:
+        budget = None if compute_s is not None else req.budget_s / compute_factor
+        req = dataclasses.replace(req, budget_s=budget)
+    rep = answer(planner, req, injected_failure=injected_failure)
+    delay = max(compute_s if compute_s is not None else rep.compute_ms / 1e3 * compute_factor, 0.0)
+    if rep.compute_ms > 0:
+        rep = dataclasses.replace(rep, compute_ms=delay * 1e3)
+    return delay, rep
+
+
 class CoreReplay:
     """The guidance core fed from a recorded log, nothing sent: every decoded state goes in as the
     service hands it over, the core ticks as the service's control loop would (on attitude /
@@ -560,12 +575,8 @@ class CoreReplay:
             self._planner = make_planner(self.cfg)
             self._planner.warm_up()
         self.plan_requests += 1
-        if self.compute_s is not None and req.budget_s is not None:
-            req = dataclasses.replace(req, budget_s=None)
-        rep = answer(self._planner, req)
-        if self.compute_s is not None and rep.compute_ms > 0:
-            rep = dataclasses.replace(rep, compute_ms=self.compute_s * 1e3)
-        self._reply = (t + rep.compute_ms / 1e3, rep)
+        delay, rep = answer_on_modelled_clock(self._planner, req, self.compute_s)
+        self._reply = (t + delay, rep)
 
     def advance(self, t: float) -> None:
         """Log time ``t`` reached: deliver a due plan, tick when the service would."""

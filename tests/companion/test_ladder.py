@@ -175,3 +175,16 @@ def test_config_names_the_bad_field() -> None:
         LadderConfig(gap_window_s=0.0)
     with pytest.raises(ValueError, match=r"ladder\.state_budget_s"):
         LadderConfig(state_budget_s=-1.0)
+
+
+def test_late_by_is_the_longest_missed_tick_of_the_window_not_the_jitter() -> None:
+    lad = DegradationLadder(LadderConfig(gap_window_s=2.0))
+    lad.step(h(0.0, interval=1.9 * P))  # jitter of ticking on telemetry: not a missed tick
+    assert lad.late_by_s == 0.0
+    lad.step(h(0.1, interval=0.1))
+    lad.step(h(0.5, interval=0.06))
+    assert abs(lad.late_by_s - (0.1 - P)) < 1e-12  # the longest, less one period
+    lad.step(h(2.11, interval=P))
+    assert abs(lad.late_by_s - (0.06 - P)) < 1e-12  # the 0.1 s one left the 2 s window
+    lad.step(h(2.6, interval=P))
+    assert lad.late_by_s == 0.0
