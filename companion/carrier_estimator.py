@@ -6,7 +6,12 @@ turn rate about +z. Motion models (``model``):
 - ``"cv"``: constant velocity (omega pinned to 0),
 - ``"ct"``: coordinated turn (horizontal velocity rotates at omega, vertical constant velocity),
 - ``"auto"``: the filter estimates omega; predictions use the turn only when it is significant
-  (|omega| > 2 sigma and > ``min_turn_radps``), else constant velocity.
+  (|omega| > ``min_turn_radps`` and either > 2 sigma or on one side of ``min_turn_radps`` for
+  ``turn_confirm_s``), else constant velocity. Why the second test: the random walk on omega keeps
+  its sigma at 0.22-0.27 rad/s, so a carrier circling at 0.36 rad/s (1 m/s on a 2.8 m circle) was
+  flown as a straight line: its 0.39 m/s^2 of centripetal acceleration was missing from the
+  terminal descent, and the lander hovered 0.12-0.2 m outside the pad centre (campaign); on
+  straight tracks the estimate stays within +-0.02 rad/s.
 
 The filter is an EKF (the CT model is nonlinear in omega), with white-acceleration process noise and
 a random walk on omega; measurements are position + velocity (6,), gated by Mahalanobis distance.
@@ -43,6 +48,7 @@ class CarrierFilterConfig:
     gate_sigma: float = 6.0
     reset_after_rejects: int = 8
     min_turn_radps: float = 0.05
+    turn_confirm_s: float = 0.5  # a turn rate beyond min_turn_radps with one sign this long is used
     model: str = "auto"  # "cv" | "ct" | "auto"
     offset_window_s: float = 2.0  # the clock offset is the lower envelope of receive - boot over this window
     clock_drift_max: float = 0.1  # the envelope's slope (s/s, the clocks' drift) is held within +- this
@@ -144,6 +150,8 @@ class CarrierEstimator:
         self._clock = BootClock(self.config.offset_window_s, self.config.clock_drift_max)
         self._last_boot_ms = -1
         self._consecutive_rejects = 0
+        self._turn_since_s: float | None = None  # filter time since which |omega| > min_turn, one sign
+        self._turn_sign = 0.0
         self._max_residuals = max_residuals
         self.stats = EstimatorStats()
 
@@ -191,6 +199,7 @@ class CarrierEstimator:
         if c.model == "cv":
             self.cov[6, 6] = 0.0
         self.t_s = t
+        self._turn_since_s = None
 
     def update(
         self, receive_s: float, pos_enu_m: FloatArray, vel_enu_mps: FloatArray, time_boot_ms: int = 0
@@ -254,6 +263,7 @@ class CarrierEstimator:
         if c.model == "cv":
             self.s[6] = 0.0
         self.t_s = t
+        self._track_turn(t)
         self.stats.updates += 1
         if len(self.stats.residual_pos_m) < self._max_residuals:
             self.stats.residual_pos_m.append(float(np.linalg.norm(innov[0:3])))
@@ -273,6 +283,16 @@ class CarrierEstimator:
     def turn_rate_radps(self) -> float:
         return 0.0 if self.s is None else float(self.s[6])
 
+    def _track_turn(self, t: float) -> None:
+        """Since when the turn-rate estimate has been beyond ``min_turn_radps`` on one side."""
+        assert self.s is not None
+        w = float(self.s[6])
+        sign = math.copysign(1.0, w)
+        if abs(w) <= self.config.min_turn_radps:
+            self._turn_since_s = None
+        elif self._turn_since_s is None or sign != self._turn_sign:
+            self._turn_since_s, self._turn_sign = t, sign
+
     def turn_used(self) -> bool:
         """Whether predictions use the coordinated turn (see module doc)."""
         c = self.config
@@ -281,8 +301,11 @@ class CarrierEstimator:
         w = float(self.s[6])
         if c.model == "ct":
             return True
+        if abs(w) <= c.min_turn_radps:
+            return False
         sd = math.sqrt(max(float(self.cov[6, 6]), 0.0))
-        return abs(w) > max(c.min_turn_radps, 2.0 * sd)
+        held = self._turn_since_s is not None and self.t_s - self._turn_since_s >= c.turn_confirm_s
+        return abs(w) > 2.0 * sd or held
 
     def prediction(self) -> CarrierPrediction:
         """The motion model from the current estimate (raises before the first sample)."""

@@ -86,6 +86,35 @@ def test_coordinated_turn_beats_constant_velocity_on_the_circle() -> None:
     assert err_ct < 0.2 * err_cv
 
 
+def test_a_slow_circle_is_flown_as_a_turn_once_its_turn_rate_has_held() -> None:
+    """1 m/s on a 2.8 m circle (0.36 rad/s): the filter's own sigma of omega stays ~0.2 (its random
+    walk), so 2 sigma never passes; a turn rate beyond min_turn_radps on one side for
+    turn_confirm_s does, and the prediction then carries the centripetal acceleration."""
+    motion = CircleCarrier((0.0, 0.0, 1.0), 2.8, 1.0, 0.0, -1)  # clockwise
+    est = CarrierEstimator()
+    feed(est, motion, 0.3, np.random.default_rng(5))
+    assert not est.turn_used()  # not yet held long enough
+    feed_from = 0.3
+    rng = np.random.default_rng(6)
+    for k in range(int(feed_from * 30) + 1, int(6.0 * 30) + 1):  # go on to 6 s
+        t = k / 30.0
+        est.update(
+            t,
+            motion.position_m(t) + rng.normal(0, 0.01, 3),
+            motion.velocity_mps(t) + rng.normal(0, 0.02, 3),
+            time_boot_ms=round((t + 100.0) * 1000),
+        )
+    sd = math.sqrt(est.cov[6, 6])
+    assert abs(est.turn_rate_radps) < 2.0 * sd  # the old test alone would not use it
+    assert est.turn_used() and est.turn_rate_radps == pytest.approx(-1.0 / 2.8, abs=0.05)
+    pred = est.prediction()
+    np.testing.assert_allclose(pred.acceleration_mps2(6.0), motion.acceleration_mps2(6.0), atol=0.06)
+    # the same filter on a straight track at the same speed never holds a turn
+    straight = CarrierEstimator()
+    feed(straight, ConstantVelocityCarrier((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)), 6.0, np.random.default_rng(7))
+    assert not straight.turn_used()
+
+
 def test_latency_compensated_with_timestamps() -> None:
     """Samples received 80-120 ms late (jitter): the track is placed at the send times."""
     motion = ConstantVelocityCarrier((0.0, 0.0, 1.0), (2.0, 0.0, 0.0))
