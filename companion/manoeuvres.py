@@ -23,10 +23,12 @@ DESCENT_MIN_DURATION_S = 0.4  # shortest terminal descent considered
 DESCENT_SEARCH_SPAN_S = 4.0  # durations tried: [t_min, t_min + this] in DESCENT_STEP_S steps
 DESCENT_STEP_S = 0.1
 ALIGN_FRACTION = 0.75  # the horizontal quintic ends this far into the descent: aligned, then down
+ALIGN_SETTLE_S = 0.4  # ... and this long before the vertical one passes ``align_above_m`` (the gate)
+ALIGN_MIN_FRACTION = 0.35  # ... but not earlier than this far into the descent
 UNDERSHOOT_WEIGHT = 10.0  # violation per metre below the pad plane (vs m/s^2 of the others)
 
 
-def _carrier_track(carrier: Any, t_abs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+def carrier_track(carrier: Any, t_abs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The carrier's position, velocity and acceleration (each (K, 3)) at the times ``t_abs``: in
     one pass where the motion offers it (``track``, the service's prediction), else node by node."""
     track = getattr(carrier, "track", None)
@@ -37,6 +39,24 @@ def _carrier_track(carrier: Any, t_abs: FloatArray) -> tuple[FloatArray, FloatAr
         np.array([carrier.velocity_mps(tk) for tk in t_abs]),
         np.array([carrier.acceleration_mps2(tk) for tk in t_abs]),
     )
+
+
+def _horizontal_end_s(
+    T: float, z0: float, vz0: float, z_end: float, vz_end: float, az0: float, align_above_m: float
+) -> float:
+    """When the horizontal quintic of a descent of duration ``T`` (s) ends: ``ALIGN_FRACTION`` of
+    it, or ``ALIGN_SETTLE_S`` before the vertical quintic (``z0``, ``vz0``, ``az0`` to ``z_end``,
+    ``vz_end``; m, m/s, m/s^2 relative to the pad) first passes ``align_above_m``, if earlier
+    (never before ``ALIGN_MIN_FRACTION`` of it)."""
+    t_h = ALIGN_FRACTION * T
+    if align_above_m <= z_end or z0 <= align_above_m:
+        return t_h
+    c = quintic_coeffs(z0, vz0, z_end, vz_end, T, az0)
+    ts = np.linspace(0.0, T, 101)
+    below = np.nonzero(np.vander(ts, 6, increasing=True) @ c <= align_above_m)[0]
+    if below.size == 0:
+        return t_h
+    return float(min(t_h, max(ts[below[0]] - ALIGN_SETTLE_S, ALIGN_MIN_FRACTION * T)))
 
 
 def quintic_plan(
@@ -85,6 +105,7 @@ def terminal_descent_plan(
     external_accel_mps2: FloatArray | None = None,
     end_height_m: float = 0.0,
     dwell_s: float = 0.0,
+    align_above_m: float = 0.0,
 ) -> tuple[Plan, float]:
     """The last metres, flown relative to the predicted pad (like PX4's land mode, but on a moving
     carrier): quintic in the relative position from (``rel_p0``, ``rel_v0``) to the pad centre,
@@ -119,7 +140,14 @@ def terminal_descent_plan(
 
     ``end_height_m`` > 0 with ``dwell_s`` > 0: the alignment gate instead of the touchdown: the
     quintic ends at rest ``end_height_m`` above the pad centre and the plan then holds there,
-    relative to the predicted pad, for ``dwell_s`` (the gate's hover while the vehicle aligns)."""
+    relative to the predicted pad, for ``dwell_s`` (the gate's hover while the vehicle aligns).
+
+    ``align_above_m`` > 0 (a descent to touchdown through the alignment gate at that height): the
+    horizontal quintic ends ``ALIGN_SETTLE_S`` before the vertical one passes it (at most
+    ``ALIGN_FRACTION`` into the descent, at least ``ALIGN_MIN_FRACTION``), so that the vehicle meets
+    the gate over the centre and at rest across the pad: ending at 0.75 T, the reference itself was
+    still 0.18 m off and 0.6 m/s across at the gate, the vehicle 0.33 m and 1.1 m/s (campaign,
+    circling carrier), and the gate's hover could not settle it."""
     from planning.model import quat_from_z_axis
 
     n = DESCENT_NODES
@@ -148,10 +176,13 @@ def terminal_descent_plan(
     for T in durations:
         t = np.linspace(0.0, T + dwell_s, n)
         prof = np.zeros((3, n, 3))  # rel position, velocity, acceleration
+        t_h = _horizontal_end_s(
+            float(T), float(rel_p0[2]), vz0, end_height_m, end_vz, float(acc0[2]), align_above_m
+        )
         for i in range(3):
             end_v = end_vz if i == 2 else 0.0
             end_p = end_height_m if i == 2 else 0.0
-            t_axis = float(T) if i == 2 else ALIGN_FRACTION * float(T)
+            t_axis = float(T) if i == 2 else t_h
             c = quintic_coeffs(float(rel_p0[i]), float(rel_v0[i]), end_p, end_v, t_axis, float(acc0[i]))
             dc = np.array([c[1], 2 * c[2], 3 * c[3], 4 * c[4], 5 * c[5], 0.0])
             ddc = np.array([2 * c[2], 6 * c[3], 12 * c[4], 20 * c[5], 0.0, 0.0])
@@ -161,7 +192,7 @@ def terminal_descent_plan(
             prof[0, :, i], prof[1, :, i], prof[2, :, i] = pwa @ c, pwa @ dc, pwa @ ddc
         undershoot = max(0.0, -float(np.min(prof[0, :-1, 2])))
         over_acc = max(0.0, float(np.max(np.linalg.norm(prof[2], axis=1))) - max_accel_mps2)
-        c_pos, c_vel, c_acc = _carrier_track(carrier, t0_s + t)
+        c_pos, c_vel, c_acc = carrier_track(carrier, t0_s + t)
         f_abs = c_acc + prof[2] + g_vec
         if params.drag_n_per_mps:  # the thrust also pushes against the drag
             f_abs = f_abs - params.drag_accel(c_vel + prof[1])

@@ -79,6 +79,41 @@ def test_terminal_descent_aligns_over_the_pad_then_descends_and_keeps_the_hold_e
     assert worst <= env.impact_mps + 0.05
 
 
+def test_through_the_alignment_gate_the_descent_is_over_the_centre_before_the_gate() -> None:
+    """``align_above_m``: the horizontal quintic ends ALIGN_SETTLE_S before the reference passes
+    the gate's check height, so the vehicle meets the gate over the centre and at rest across
+    the pad (without it, from this start, the reference itself is still off and moving there)."""
+    from companion.manoeuvres import ALIGN_SETTLE_S
+
+    t0, gate_h = 2.0, 0.3
+    rel_p, rel_v = np.array([0.7, 0.1, 1.3]), np.array([0.8, 0.0, -0.6])  # moving away from the centre
+    base, _ = terminal_descent_plan(P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3)
+    pl, violation = terminal_descent_plan(P, rel_p, rel_v, CIRCLE, np.zeros(3), t0, 0.3, align_above_m=gate_h)
+    assert violation == 0.0
+
+    def at_gate(plan):  # relative position and velocity where the reference first reaches gate_h
+        t_abs = t0 + plan.t_s
+        rel = plan.state[:, 0:3] - np.array([CIRCLE.position_m(t) for t in t_abs])
+        rel_vel = plan.state[:, 3:6] - np.array([CIRCLE.velocity_mps(t) for t in t_abs])
+        k = int(np.argmax(rel[:, 2] <= gate_h))
+        return plan.t_s[k], rel[k], rel_vel[k], plan.t_s, rel
+
+    tg, p_gate, v_gate, ts, rel = at_gate(pl)
+    np.testing.assert_allclose(p_gate[0:2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(v_gate[0:2], 0.0, atol=1e-6)
+    # over the centre already ALIGN_SETTLE_S before (up to one node of the plan's grid)
+    settled = ts >= tg - ALIGN_SETTLE_S + (ts[1] - ts[0])
+    np.testing.assert_allclose(rel[settled, 0:2], 0.0, atol=1e-6)
+    _, p_base, v_base, _, _ = at_gate(base)
+    assert np.linalg.norm(p_base[0:2]) > 0.02 and np.linalg.norm(v_base[0:2]) > 0.1
+    np.testing.assert_allclose(rel[-1], 0.0, atol=1e-9)  # and it still ends on the pad centre
+    # a start below the gate height keeps the usual horizontal end
+    low = np.array([0.1, 0.0, 0.25])
+    a, _ = terminal_descent_plan(P, low, np.zeros(3), CIRCLE, np.zeros(3), t0, 0.3, align_above_m=gate_h)
+    b, _ = terminal_descent_plan(P, low, np.zeros(3), CIRCLE, np.zeros(3), t0, 0.3)
+    np.testing.assert_allclose(a.state, b.state, atol=1e-12)
+
+
 def test_terminal_descent_prefers_a_duration_within_the_tilt_bound() -> None:
     """1 m behind a pad that moves at 0.84 m/s: the quickest flyable quintic tilts the thrust 14
     deg (paper-4's vehicle); with ``max_tilt_deg`` = 10 the chosen one stays within it (longer)."""
