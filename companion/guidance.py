@@ -36,7 +36,7 @@ import numpy as np
 from companion.config import MAX_TILT_DEG, ServiceConfig, flight_scenario
 from companion.ladder import DegradationLadder, LadderConfig, Rung, TickHealth
 from companion.link_latency import RoundTripEstimator, ThrustHistory
-from companion.manoeuvres import quintic_plan, terminal_descent_plan
+from companion.manoeuvres import carrier_track, quintic_plan, terminal_descent_plan
 from companion.mission import (
     LANDING,
     Failsafe,
@@ -115,6 +115,10 @@ ALIGN_DESCENT_MPS = 0.15
 # tips over above 20 deg): holding station in wind on SIH's drag (1 N per m/s of airspeed, 3 m/s
 # of wind plus a 1.4 m/s carrier: 24 deg) it would touch down tilted; it holds at the gate instead
 ALIGN_TILT_DEG = 15.0
+# ... and holding station over the pad needs at most this (the carrier's acceleration, drag and
+# the estimated wind: _tilt_needed_deg); the measured tilt swings a few degrees around it
+ALIGN_NEED_TILT_DEG = 17.0
+ALIGN_NEED_HORIZON_S = 2.0
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
@@ -839,7 +843,7 @@ class GuidanceCore:
                 bound_s = self.touchdown.config.max_descent_s
                 self._refuse_descent(now, Fault.DESCENT_UNSAFE, f"{what} {bound_s:.0f} s into the descent")
                 faults.add(Fault.DESCENT_UNSAFE)
-            self._off_pad_low(now, rel_p, contact.phase, faults)
+            self._off_pad_low(now, rel_p, rel_v, contact.phase, faults)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
             self.touchdown.reset()
         # supported by the pad or the ground, the vertical acceleration says nothing of the thrust:
@@ -973,13 +977,19 @@ class GuidanceCore:
         req = self.plan_request(now)
         return TickOutput(sp, tuple(commands), req, tuple(self._out_events))
 
-    def _off_pad_low(self, now: float, rel_p: FloatArray, phase: ContactPhase, faults: set[Fault]) -> None:
+    def _off_pad_low(
+        self, now: float, rel_p: FloatArray, rel_v: FloatArray, phase: ContactPhase, faults: set[Fault]
+    ) -> None:
         """The terminal descent low beside the pad (``OFF_PAD_GO_AROUND_M`` beyond
         ``mission.touchdown_max_offset_m``, below ``mission.align_height_m`` + ``ALIGN_LOOKAHEAD_M``,
-        airborne): ``Fault.OFF_PAD_LOW`` at once, a go-around, not a wait for the touchdown
-        detector's bound with the deck or the carrier's side below."""
+        airborne) and not coming back (where the drift across the pad takes it in
+        ``ALIGN_PREDICT_S`` is beyond too): ``Fault.OFF_PAD_LOW`` at once, a go-around, not a wait
+        for the touchdown detector's bound with the deck or the carrier's side below. (A vehicle
+        0.49 m off at 0.29 m but closing at 1.2 m/s was sent round, and the go-around from there
+        met the pad: campaign, static carrier, 2.9 m/s wind.)"""
         m = self.cfg.mission
         off = float(np.linalg.norm(rel_p[0:2]))
+        off_ahead = float(np.linalg.norm(rel_p[0:2] + ALIGN_PREDICT_S * rel_v[0:2]))
         h = float(rel_p[2])
         if (
             self.mission.state != State.DESCEND
@@ -987,7 +997,7 @@ class GuidanceCore:
             or self.rehearsal_clearance_m > 0.0
             or self._descent_fault is not None
             or phase != ContactPhase.AIRBORNE
-            or off <= m.touchdown_max_offset_m + OFF_PAD_GO_AROUND_M
+            or min(off, off_ahead) <= m.touchdown_max_offset_m + OFF_PAD_GO_AROUND_M
             or h >= m.align_height_m + ALIGN_LOOKAHEAD_M
         ):
             return
@@ -1069,6 +1079,7 @@ class GuidanceCore:
             external_accel_mps2=self.filter.bias if self.mission.engaged else None,
             end_height_m=end_h,
             dwell_s=dwell,
+            align_above_m=self._align_above_m(end_h),
         )
         h = float(rel_p[2])
         refusal = self.pad_uncertainty().descent_refusal(self.relative_cfg)
@@ -1098,6 +1109,30 @@ class GuidanceCore:
             f"terminal descent from {h:.2f} m above the pad ({plan.t_f_s:.2f} s, relative to the "
             f"predicted pad; limit violation {violation:.2f})",
         )
+
+    def _tilt_needed_deg(self, now: float, pred: Any) -> float:
+        """The largest tilt (deg) of the thrust that keeps the vehicle at rest over the pad from now
+        to ``ALIGN_NEED_HORIZON_S`` ahead (the sink from the gate): the carrier's predicted
+        acceleration, gravity, the model's drag at the carrier's predicted velocity and the state
+        filter's external acceleration (wind beyond the model, mostly). Why: the gate's tilt check
+        on the measured attitude alone passed a vehicle tilted 14 deg for an instant while holding
+        station needed 17 deg, and 20-22 by touchdown as the carrier circled on into the wind
+        (1.5 m/s, 2.4 m/s wind, SIH's drag): it touched down at 21 deg, where the mock's legs tip
+        over (20)."""
+        t = now + np.linspace(0.0, ALIGN_NEED_HORIZON_S, 9)
+        _, c_vel, c_acc = carrier_track(pred, t)
+        g = np.array([0.0, 0.0, self.params.gravity_mps2])
+        f = c_acc + g - self.filter.bias - self.params.drag_accel(c_vel)
+        return float(np.degrees(np.max(np.arctan2(np.linalg.norm(f[:, 0:2], axis=1), f[:, 2]))))
+
+    def _align_above_m(self, end_height_m: float) -> float:
+        """terminal_descent_plan's ``align_above_m``: a descent to touchdown with the alignment gate
+        on is aligned over the centre before its reference reaches the gate's check height (below it,
+        as past the gate, the plan keeps its usual horizontal end)."""
+        m = self.cfg.mission
+        if end_height_m > 0.0 or m.align_height_m <= 0.0:
+            return 0.0
+        return m.align_height_m + ALIGN_LOOKAHEAD_M
 
     def _align_gate(self, now: float, pred: Any, x: FloatArray, rel_p: FloatArray, rel_v: FloatArray) -> bool:
         """The alignment gate (``mission.align_*``): below ``align_height_m`` above the pad only
@@ -1130,12 +1165,14 @@ class GuidanceCore:
         dh = float(rel_p[2]) - ref_h
         dvz = float(rel_v[2] - (ref[5] - pred.velocity_mps(now)[2]))
         tilt = math.degrees(tilt_rad(x[6:10]))
+        need = self._tilt_needed_deg(now, pred)
         aligned = (
             off <= m.align_offset_m
             and spd <= m.align_speed_mps
             and abs(dh) <= ALIGN_HEIGHT_TOL_M
             and abs(dvz) <= ALIGN_VSPEED_MPS
             and tilt <= ALIGN_TILT_DEG
+            and need <= ALIGN_NEED_TILT_DEG
         )
         if self._gate_hold:
             self._aligned_since = (self._aligned_since or now) if aligned else None
@@ -1169,9 +1206,10 @@ class GuidanceCore:
             now,
             EventKind.TERMINAL_DESCENT,
             f"alignment gate: {off:.2f} m off the pad centre at {spd:.2f} m/s across it, {dh:+.2f} m "
-            f"and {dvz:+.2f} m/s off the reference vertically, tilted {tilt:.0f} deg (within "
+            f"and {dvz:+.2f} m/s off the reference vertically, tilted {tilt:.0f} deg and "
+            f"{need:.0f} deg to stay over the pad (within "
             f"{m.align_offset_m:.2f} m, {m.align_speed_mps:.2f} m/s, {ALIGN_HEIGHT_TOL_M:.2f} m, "
-            f"{ALIGN_VSPEED_MPS:.2f} m/s, {ALIGN_TILT_DEG:.0f} deg): "
+            f"{ALIGN_VSPEED_MPS:.2f} m/s, {ALIGN_TILT_DEG:.0f} deg, {ALIGN_NEED_TILT_DEG:.0f} deg): "
             f"hovering {m.align_height_m:.2f} m above the pad until aligned",
         )
         return True
@@ -1217,6 +1255,7 @@ class GuidanceCore:
             dwell_s=dwell_s if dwell_s is not None else (ALIGN_DWELL_S if gate else 0.0),
             mean_descent_mps=ALIGN_DESCENT_MPS,
             duration_s=duration_s,
+            align_above_m=0.0 if gate else self._align_above_m(end_height_m or 0.0),
         )
         self.plans.landing_carrier = pred
         self._terminal_refresh_s = now
@@ -1394,9 +1433,11 @@ class GuidanceCore:
         pad_z = float(base[2] + self.pad_offset[2])
         d_xy = x[0:2] - (base[0:2] + self.pad_offset[0:2])
         dist = float(np.linalg.norm(d_xy))
-        if x[2] < pad_z + GO_AROUND_MIN_CLIMB_M and dist < m.go_around_clearance_m:
+        if x[2] < pad_z and dist < m.go_around_clearance_m:
             # below the carrier: a climb would hit it from below; first step out sideways, same
-            # height (the re-approach then plans around it)
+            # height (the re-approach then plans around it). Above the pad plane a climb is what is
+            # left: a vehicle 0.26 m above the deck, 0.45 m off the centre and sinking, was sent
+            # sideways at its height and its quintic dipped onto the pad (campaign, 0.83 m/s)
             away = d_xy / dist if dist > 1e-3 else np.array([1.0, 0.0])
             target = np.array([*(x[0:2] + away * (m.go_around_clearance_m - dist)), x[2]])
         self.plans.go_around_target = target

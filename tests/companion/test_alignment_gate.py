@@ -8,7 +8,8 @@ from pathlib import Path
 from companion.campaign.adapter import run_one
 from companion.campaign.spec import load_case
 
-CASE = Path(__file__).parent / "data" / "gusty_sliding_touchdown.toml"
+DATA = Path(__file__).parent / "data"
+CASE = DATA / "gusty_sliding_touchdown.toml"
 
 
 def test_a_gust_near_the_pad_stops_the_descent_at_the_gate_instead_of_a_sliding_touchdown() -> None:
@@ -18,3 +19,24 @@ def test_a_gust_near_the_pad_stops_the_descent_at_the_gate_instead_of_a_sliding_
     out = run_one(load_case(CASE))
     assert out.outcome != "crashed", out.detail
     assert any("alignment gate" in e for e in out.events), out.events[-10:]
+
+
+def test_a_slowly_circling_carrier_is_landed_on_with_its_turn_predicted() -> None:
+    """A carrier circling at 0.37 rad/s: flown as a straight line (the filter's 2-sigma test) the
+    lander hovered outside the pad centre at the gate until the run timed out; with the turn held
+    for turn_confirm_s the prediction carries the centripetal acceleration and it lands."""
+    out = run_one(load_case(DATA / "circling_carrier_slow_turn.toml"))
+    assert out.outcome == "landed", (out.cause, out.detail, out.events[-10:])
+    assert out.touchdown_error_m < 0.15
+    assert out.relative_speed_mps < 0.5
+
+
+def test_no_touchdown_where_holding_station_over_the_pad_needs_more_tilt_than_the_legs_take() -> None:
+    """A carrier circling into a 2.4 m/s wind on SIH's drag: holding station over the pad needs
+    17-22 deg of tilt over the next 2 s. The gate does not let it descend (at most
+    ALIGN_NEED_TILT_DEG over ALIGN_NEED_HORIZON_S): no crash (it touched down at 21 deg before,
+    where the mock's legs tip over), and the gate's event says what it needed."""
+    out = run_one(load_case(DATA / "tilted_touchdown_circle_wind.toml"))
+    assert out.outcome != "crashed", (out.cause, out.detail)
+    gate = [e for e in out.events if "alignment gate" in e]
+    assert gate and "to stay over the pad" in gate[0], out.events[-10:]

@@ -166,3 +166,63 @@ def test_the_setpoint_tilt_limit_bounds_both_the_plans_and_their_acceptance() ->
     assert core.policy.max_tilt_deg == 20.0
     planner = flight_planner(flight_scenario(cfg), cfg.limits, cfg.mission.min_plan_height_m)
     assert planner.scenario.max_attitude_tilt_deg == pytest.approx(20.0 - PLAN_TILT_MARGIN_DEG)
+
+
+def _core_with_carrier_at(pad_enu_m: np.ndarray) -> GuidanceCore:
+    """A paper-4 core whose carrier filter has a second of samples of a carrier at rest whose pad
+    centre is at ``pad_enu_m`` (ENU, m)."""
+    cfg = config_from_dict({"scenario": "paper-4"})
+    core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
+    carrier = pad_enu_m - core.pad_offset
+    for k in range(31):
+        core.carrier_est.update(k / 30.0, carrier, np.zeros(3), time_boot_ms=1000 + round(k * 1000 / 30))
+    return core
+
+
+@pytest.mark.parametrize(("above_m", "climbs"), [(0.26, True), (-0.3, False)])
+def test_a_go_around_climbs_from_just_above_the_pad_and_steps_out_only_from_below_it(
+    above_m: float, climbs: bool
+) -> None:
+    """From 0.26 m above the pad plane, 0.45 m off its centre and sinking at 0.6 m/s, the
+    go-around climbs and its plan never meets the pad plane (it was sent sideways at its height
+    and its quintic dipped onto the pad: a crash). From below the pad plane (under the carrier)
+    it steps out sideways at its height first."""
+    pad = np.array([1.0, -2.0, 2.0])
+    core = _core_with_carrier_at(pad)
+    now = 1.0
+    x = np.zeros(13)
+    x[0:3] = pad + np.array([0.45, 0.0, above_m])
+    x[5] = -0.6
+    x[6] = 1.0
+    core._start_go_around(now, x, core.carrier_est.prediction())
+    target = core.plans.go_around_target
+    plan = core.plans.go_around
+    assert target is not None and plan is not None
+    if climbs:
+        assert target[2] >= x[2] + 0.3
+        assert float(np.min(plan.state[:, 2])) > pad[2] + 0.1  # the dip never reaches the pad
+    else:
+        assert target[2] == pytest.approx(x[2])
+        assert np.linalg.norm(target[0:2] - pad[0:2]) >= core.cfg.mission.go_around_clearance_m - 1e-9
+
+
+@pytest.mark.parametrize(
+    ("rel_v_xy", "fires"), [((0.0, 0.0), True), ((0.3, 0.0), True), ((-1.2, 0.0), False)]
+)
+def test_low_beside_the_pad_goes_around_unless_it_is_closing_on_the_centre(
+    rel_v_xy: tuple[float, float], fires: bool
+) -> None:
+    """0.49 m off the pad centre 0.25 m above it in the terminal descent: off_pad_low (a go-around)
+    when staying there or drifting away, not when closing at 1.2 m/s (where the drift takes it in
+    ALIGN_PREDICT_S is over the pad: it was sent round from there and the go-around met the pad)."""
+    from companion.safety import Fault
+    from companion.touchdown import ContactPhase
+
+    core = _core_with_carrier_at(np.array([0.0, 0.0, 2.0]))
+    core.mission.state = State.DESCEND
+    core._terminal = True
+    faults: set[Fault] = set()
+    rel_p, rel_v = np.array([0.49, 0.0, 0.25]), np.array([*rel_v_xy, -0.1])
+    core._off_pad_low(5.0, rel_p, rel_v, ContactPhase.AIRBORNE, faults)
+    assert (Fault.OFF_PAD_LOW in faults) is fires
+    assert (core._descent_fault == Fault.OFF_PAD_LOW) is fires
