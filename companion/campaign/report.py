@@ -50,6 +50,8 @@ CONDITIONS: dict[str, tuple[Callable[[CaseSpec], Any], tuple[float, ...] | None]
     "carrier_motion": (lambda c: c.carrier_motion, None),
     "carrier_speed_mps": (lambda c: c.carrier_speed_nominal_mps, (0.0, 0.5, 1.0, 1.5, 2.0)),
     "wind_mps": (lambda c: c.wind_speed_mps, (0.0, 1.0, 2.0, 3.0, 4.0)),
+    # the gusts around the mean wind (Ornstein-Uhlenbeck std per axis): the edge found so far
+    "gust_std_mps": (lambda c: c.gust_std_mps, (0.0, 0.3, 0.6, 1.0)),
     "latency_ms": (_latency, (0.0, 20.0, 40.0, 60.0)),
     "compute_factor": (lambda c: c.compute_factor, (1.0, 2.0, 3.0, 4.0)),
     "estimate": (lambda c: c.estimate, None),
@@ -307,13 +309,15 @@ def report_md(summary: dict[str, Any], pairs: Sequence[Pair], meta: dict[str, An
         lines.append("None.")
     else:
         lines.append(
-            "| case | outcome | cause | carrier | speed m/s | wind m/s | latency ms | compute x | detail |"
+            "| case | outcome | cause | carrier | speed m/s | wind m/s | gust std m/s | latency ms "
+            "| compute x | detail |"
         )
-        lines.append("|---|---|---|---|---|---|---|---|---|")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|")
         for c, o in failed:
             lines.append(
                 f"| [{c.case_id}](cases/{c.case_id}.toml) | {o.outcome} | {o.cause} | {c.carrier_motion} |"
-                f" {c.carrier_speed_nominal_mps:.2f} | {c.wind_speed_mps:.2f} | {_latency(c):.0f} |"
+                f" {c.carrier_speed_nominal_mps:.2f} | {c.wind_speed_mps:.2f} | {c.gust_std_mps:.2f} |"
+                f" {_latency(c):.0f} |"
                 f" {c.compute_factor:.2f} | {o.detail.replace('|', '/')} |"
             )
         lines += ["", "Replay one: `avc-lander sim --case DIR/cases/<id>.toml`."]

@@ -287,6 +287,14 @@ def test_envelope_edges_find_where_the_success_stops() -> None:
     ]
     edges = summarize(pairs)["envelope_edges"]
     assert edges["wind_mps"] == {"good_up_to": "1-2", "first_failing": "2-3"}
+    gusty = [
+        (c, RunOutcome(c.case_id, c.spec_hash, "landed" if c.gust_std_mps <= 0.3 else "holding", "", ""))
+        for c in cases
+    ]
+    assert summarize(gusty)["envelope_edges"]["gust_std_mps"] == {
+        "good_up_to": "0-0.3",
+        "first_failing": "0.3-0.6",
+    }
     # marginal over wind, every carrier-speed bin holds some of the crashes
     assert edges["carrier_speed_mps"]["good_up_to"] is None
 
