@@ -117,6 +117,10 @@ class TimeoutsConfig:
     ``max_replan_failures`` late or failed in a row -> ABORT."""
 
     vehicle_s: float = 0.3
+    # far from the pad (APPROACH, GO_AROUND) a telemetry gap is ridden out on the last setpoint
+    # (the hold envelope made it safe to be the last) until the telemetry is this old, then HOLD:
+    # below PX4's COM_OF_LOSS_T (1 s) and the hold envelope's limits.hold_s (1.2 s)
+    vehicle_hold_s: float = 0.8
     carrier_s: float = 0.5
     replan_deadline_s: float = 0.25
     max_replan_failures: int = 3

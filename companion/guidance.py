@@ -111,13 +111,14 @@ ALIGN_VSPEED_MPS = 0.2
 # 0.2: 6; 0.15: 2-3; at 0.5 the paper-2 demo touched down at 0.53-0.65 m/s). On genuine PX4 SIH
 # the static case touched down 10-19 cm off the centre at all three (the gate hover's drift)
 ALIGN_DESCENT_MPS = 0.15
-# ... and the vehicle tilted at most this (the mock's contact model, like a vehicle on its legs,
-# tips over above 20 deg): holding station in wind on SIH's drag (1 N per m/s of airspeed, 3 m/s
-# of wind plus a 1.4 m/s carrier: 24 deg) it would touch down tilted; it holds at the gate instead
-ALIGN_TILT_DEG = 15.0
-# ... and holding station over the pad needs at most this (the carrier's acceleration, drag and
-# the estimated wind: _tilt_needed_deg); the measured tilt swings a few degrees around it
-ALIGN_NEED_TILT_DEG = 17.0
+# ... and the vehicle tilted at most this, both measured and needed to hold station over the pad
+# over the next ALIGN_NEED_HORIZON_S (the carrier's acceleration, drag and the estimated wind:
+# _tilt_needed_deg): the mock's contact model, like a vehicle on its legs, tips over above 20 deg.
+# Holding station in wind on SIH's drag (1 N per m/s of airspeed, 3 m/s of wind plus a 1.4 m/s
+# carrier: 24 deg) it would touch down tilted; it holds at the gate instead. At 15 deg measured
+# alone a circling carrier's lander passed at 14 deg and touched down at 21; 17 on both landed two
+# more of the campaign's calm runs than 15, none tipping over
+ALIGN_TILT_DEG = 17.0
 ALIGN_NEED_HORIZON_S = 2.0
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
@@ -131,6 +132,18 @@ HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below t
 # the guard would push at full thrust); below the clearance it must not meet the deck at all
 DECK_GUARD_MARGIN_M = 0.05
 DECK_GUARD_IMPACT_MPS = 0.05
+# over the pad and sliding across it at v, the touchdown guard lets the vehicle meet the pad at no
+# more than sqrt(SLIDE_CONTACT_MPS^2 - v^2) (within [DECK_GUARD_IMPACT_MPS, touchdown_impact_mps]):
+# the contact speed is the slide and the sink together (the mock's crash: 0.5 m/s). Why: gusts in
+# the sink from the gate touched down at 0.51-0.53 m/s, 0.42 of it across (campaign, gust std
+# 0.5-1.0 m/s)
+SLIDE_CONTACT_MPS = 0.45
+# over the pad and this close above it, a setpoint tilts at most this (the gate lets a descent
+# through needing at most ALIGN_TILT_DEG; the mock's legs tip over above 20 deg). At 18 deg the cap
+# kept a gust's offset from being corrected and that touchdown met the pad's edge (0.25 m:
+# tests/companion/data/gusty_sliding_touchdown.toml); at 19 both land
+TOUCHDOWN_TILT_CAP_HEIGHT_M = 0.1
+TOUCHDOWN_TILT_CAP_DEG = 19.0
 # in the terminal descent, this far beyond mission.touchdown_max_offset_m from the pad centre and
 # lower than the alignment gate's look-ahead above it, no touchdown is left to fly: go around
 # (without it the descent waited out the touchdown detector's bound there; once, with five busy
@@ -538,6 +551,7 @@ class GuidanceCore:
         self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._off_pad_m: float | None = None  # Fault.OFF_PAD_LOW: how far off the pad centre (m)
+        self._gap_since_s: float | None = None  # a telemetry gap ridden out since (_telemetry_lost)
         self._terminal_refresh_s = 0.0
         self._gate_hold = False  # hovering at the alignment gate
         self._gate_passed = False  # aligned at the gate once: below it, looser limits
@@ -790,7 +804,7 @@ class GuidanceCore:
         v_age = v.age_s(now) if v is not None else math.inf
         faults: set[Fault] = set()
         vehicle_fresh = x is not None and not vehicle_stale(v_age, self.limits)
-        if not vehicle_fresh:
+        if self._telemetry_lost(now, vehicle_fresh, v_age):
             faults.add(Fault.VEHICLE_STALE)
         c_age = self.carrier_est.age_s(now)
         c_ok = self.carrier_est.initialized and self.carrier_est.stats.updates >= CARRIER_MIN_UPDATES
@@ -976,6 +990,39 @@ class GuidanceCore:
         self._trace(now, x, pred, st, sp)
         req = self.plan_request(now)
         return TickOutput(sp, tuple(commands), req, tuple(self._out_events))
+
+    def _telemetry_lost(self, now: float, vehicle_fresh: bool, age_s: float) -> bool:
+        """Whether the vehicle's telemetry is lost for the mission (``Fault.VEHICLE_STALE``: HOLD).
+        Older than ``timeouts.vehicle_s`` no setpoint leaves (the estimate is not trusted); far
+        from the pad (APPROACH, GO_AROUND) the gap is ridden out on the last setpoint until
+        ``timeouts.vehicle_hold_s``, and the landing goes on if the telemetry comes back by then
+        (events "telemetry gap"). Why: link dropouts of 0.3-0.5 s ended a quarter of the
+        campaign's dropout runs in HOLD high in the approach, where nothing was near."""
+        if vehicle_fresh:
+            if self._gap_since_s is not None:
+                self.event(
+                    now,
+                    EventKind.NOTICE,
+                    f"telemetry gap: vehicle telemetry back after {now - self._gap_since_s:.2f} s, "
+                    "the landing goes on",
+                )
+                self._gap_since_s = None
+            return False
+        far = self.mission.state in (State.APPROACH, State.GO_AROUND)
+        hold_s = max(self.cfg.timeouts.vehicle_hold_s, self.cfg.timeouts.vehicle_s)
+        if not far or not age_s <= hold_s:
+            self._gap_since_s = None
+            return True
+        if self._gap_since_s is None:
+            self._gap_since_s = now
+            self.rec.telemetry_gaps += 1
+            self.event(
+                now,
+                EventKind.NOTICE,
+                f"telemetry gap: vehicle telemetry {age_s:.2f} s old in {self.mission.state.value}: "
+                f"no setpoint until it is back, PX4 flies the last one; HOLD at {hold_s:.2f} s",
+            )
+        return False
 
     def _off_pad_low(
         self, now: float, rel_p: FloatArray, rel_v: FloatArray, phase: ContactPhase, faults: set[Fault]
@@ -1172,7 +1219,7 @@ class GuidanceCore:
             and abs(dh) <= ALIGN_HEIGHT_TOL_M
             and abs(dvz) <= ALIGN_VSPEED_MPS
             and tilt <= ALIGN_TILT_DEG
-            and need <= ALIGN_NEED_TILT_DEG
+            and need <= ALIGN_TILT_DEG
         )
         if self._gate_hold:
             self._aligned_since = (self._aligned_since or now) if aligned else None
@@ -1209,7 +1256,7 @@ class GuidanceCore:
             f"and {dvz:+.2f} m/s off the reference vertically, tilted {tilt:.0f} deg and "
             f"{need:.0f} deg to stay over the pad (within "
             f"{m.align_offset_m:.2f} m, {m.align_speed_mps:.2f} m/s, {ALIGN_HEIGHT_TOL_M:.2f} m, "
-            f"{ALIGN_VSPEED_MPS:.2f} m/s, {ALIGN_TILT_DEG:.0f} deg, {ALIGN_NEED_TILT_DEG:.0f} deg): "
+            f"{ALIGN_VSPEED_MPS:.2f} m/s, {ALIGN_TILT_DEG:.0f} deg): "
             f"hovering {m.align_height_m:.2f} m above the pad until aligned",
         )
         return True
@@ -1573,6 +1620,11 @@ class GuidanceCore:
                 self.rec.sq_track_err.append(float(np.sum((x[0:3] - ref) ** 2)))
         lo, hi = 4.0 * self.params.rotor_thrust_min_n, 4.0 * self.params.rotor_thrust_max_n
         if stream != Stream.IDLE and in_air:
+            capped = self._touchdown_tilt_cap(predicted, q, thrust_n, hi)
+            if capped is not None:
+                self.rec.touchdown_tilt_cap_ticks += 1
+                q, thrust_n = capped
+                thr = thr_map.normalized_from_newtons(thrust_n)
             held = self._hold_floor(x, q, thrust_n, hi, yaw_of(q))
             if held is not None:
                 self.rec.hold_floor_ticks += 1
@@ -1619,6 +1671,35 @@ class GuidanceCore:
                 height = float(x[2]) - min(pad_z, 0.0)
         return self._vertical_floor(height, vz, x[3:6], q, thrust_n, thrust_max_n, yaw, self.hold_env)
 
+    def _touchdown_tilt_cap(
+        self, predicted: tuple[FloatArray, float] | None, q: FloatArray, thrust_n: float, thrust_max_n: float
+    ) -> tuple[FloatArray, float] | None:
+        """Over the pad and less than ``TOUCHDOWN_TILT_CAP_HEIGHT_M`` above it (the state predicted
+        to when the setpoint acts, relative to the pad predicted then), the setpoint's tilt at most
+        ``TOUCHDOWN_TILT_CAP_DEG``: its thrust axis is tilted back in the same vertical plane and
+        the thrust raised to keep its vertical part (at most ``thrust_max_n``). None when it is
+        within the cap or not there. Why: a tracker correcting a gust's 0.22 m offset in the last
+        0.1 m tilted the vehicle from 13 (the tilt needed) to 20 deg, and it touched down at 20.0,
+        where the mock's legs tip over (campaign, gust std 0.55 m/s)."""
+        pred = self._pred_now
+        if predicted is None or pred is None or self._pad_contact or not self._terminal:
+            return None
+        x_est, t_ctrl = predicted
+        rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
+        h = float(rel_p[2])
+        over = math.hypot(float(rel_p[0]), float(rel_p[1])) <= self.cfg.mission.touchdown_max_offset_m
+        if not (over and 0.0 < h < TOUCHDOWN_TILT_CAP_HEIGHT_M):
+            return None
+        z_axis = quat_to_rotmat(q)[:, 2]
+        tilt = math.acos(min(max(float(z_axis[2]), -1.0), 1.0))
+        cap = math.radians(TOUCHDOWN_TILT_CAP_DEG)
+        if tilt <= cap:
+            return None
+        d = z_axis[0:2] / max(float(np.linalg.norm(z_axis[0:2])), 1e-9)
+        z_new = np.array([d[0] * math.sin(cap), d[1] * math.sin(cap), math.cos(cap)])
+        thrust = min(thrust_n * math.cos(tilt) / math.cos(cap), thrust_max_n)
+        return quat_from_z_axis(z_new, yaw_of(q)), thrust
+
     def _touchdown_guard(
         self,
         predicted: tuple[FloatArray, float] | None,
@@ -1652,6 +1733,12 @@ class GuidanceCore:
         off_pad = float(np.linalg.norm(ahead)) > self.cfg.mission.touchdown_max_offset_m + DECK_GUARD_MARGIN_M
         if not off_pad:
             env = self.touchdown_env
+            across = float(np.linalg.norm(rel_v[0:2]))
+            if across > 0.0 and env.impact_mps > 0.0:  # sliding: less of the contact speed is left
+                left = math.sqrt(max(SLIDE_CONTACT_MPS**2 - across**2, 0.0))
+                env = dataclasses.replace(
+                    env, impact_mps=max(min(env.impact_mps, left), DECK_GUARD_IMPACT_MPS)
+                )
         elif h > lim.deck_clearance_m:
             env, h = self.deck_env, h - lim.deck_clearance_m
         else:

@@ -10,6 +10,7 @@ The real-UDP flights in ``test_service.py`` stay as smoke tests of the asyncio s
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -183,16 +184,53 @@ def test_paper3_real_flight_vehicle_lands(fly) -> None:
     _landed_well(f)
 
 
-def test_vehicle_telemetry_cut_half_a_second_holds(fly) -> None:
+def test_vehicle_telemetry_cut_half_a_second_in_the_approach_is_ridden_out(fly) -> None:
+    """Far from the pad a gap shorter than timeouts.vehicle_hold_s (0.8 s) is ridden out: no
+    setpoint leaves while the telemetry is older than timeouts.vehicle_s (0.3 s), PX4 flies the
+    last one, and the landing goes on when it is back (the campaign's 0.3-0.5 s dropouts high in
+    the approach ended in HOLD)."""
     f = fly(faults=Faults(cut_vehicle=(0.6, 0.5)))
+    r = f.report
+    assert r["faults"]["dropped_vehicle"] > 0
+    assert r["telemetry_gaps"] == 1
+    notes = [
+        e["message"] for e in r["event_log"] if e["kind"] == "notice" and "telemetry gap" in e["message"]
+    ]
+    assert len(notes) == 2 and "APPROACH" in notes[0] and "back after" in notes[1], notes
+    assert "vehicle_telemetry_lost" not in f.failsafe_faults
+    # the stream paused for the gap (0.5 s cut less the 0.3 s the estimate is trusted)
+    ts = sorted(sp.t_s for sp in f.setpoints)
+    assert max(b - a for a, b in itertools.pairwise(ts)) >= 0.15
+    _landed_well(f)
+
+
+def test_vehicle_telemetry_cut_one_second_holds(fly) -> None:
+    """Beyond timeouts.vehicle_hold_s the gap is not ridden out: HOLD, and nothing is streamed
+    after the decision (the HOLD command is lost in the cut; PX4's own offboard-loss failsafe,
+    1 s after the last setpoint, ends it as surely)."""
+    f = fly(faults=Faults(cut_vehicle=(0.6, 1.0)))
     r = f.report
     assert r["faults"]["dropped_vehicle"] > 0
     assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
     assert "vehicle_telemetry_lost" in f.failsafe_faults
-    assert _commanded(f, "hold")
-    # streaming stopped when the watchdog fired: nothing sent after the HOLD decision
+    assert r["telemetry_gaps"] == 1
+    assert not r["truth"]["crashed"]
     t_fs = next(x["t_s"] for x in r["failsafes"] if x["fault"] == "vehicle_telemetry_lost")
     assert max(sp.t_s for sp in f.setpoints) - r["faults"]["trigger_offboard_s"] <= t_fs
+
+
+def test_vehicle_telemetry_cut_in_the_descent_holds_at_once(fly) -> None:
+    """Near the pad (DESCEND) no gap is ridden out: telemetry older than timeouts.vehicle_s
+    (0.3 s) is HOLD, as before."""
+    nominal = fly()
+    moves = {m["to"]: m["t_s"] for m in reversed(nominal.report["mission"])}
+    delay = moves["DESCEND"] - moves["APPROACH"] + 0.2  # 0.2 s into the descent
+    f = fly(faults=Faults(cut_vehicle=(delay, 0.5)))
+    r = f.report
+    assert "vehicle_telemetry_lost" in f.failsafe_faults, (f.transitions, r["events"][-12:])
+    assert r["final_state"] == "holding"
+    assert r["telemetry_gaps"] == 0
+    assert not r["truth"]["crashed"]
 
 
 def test_vehicle_telemetry_cut_five_seconds_holds(fly) -> None:

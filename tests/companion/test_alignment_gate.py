@@ -34,7 +34,7 @@ def test_a_slowly_circling_carrier_is_landed_on_with_its_turn_predicted() -> Non
 def test_no_touchdown_where_holding_station_over_the_pad_needs_more_tilt_than_the_legs_take() -> None:
     """A carrier circling into a 2.4 m/s wind on SIH's drag: holding station over the pad needs
     17-22 deg of tilt over the next 2 s. The gate does not let it descend (at most
-    ALIGN_NEED_TILT_DEG over ALIGN_NEED_HORIZON_S): no crash (it touched down at 21 deg before,
+    ALIGN_TILT_DEG over ALIGN_NEED_HORIZON_S): no crash (it touched down at 21 deg before,
     where the mock's legs tip over), and the gate's event says what it needed."""
     out = run_one(load_case(DATA / "tilted_touchdown_circle_wind.toml"))
     assert out.outcome != "crashed", (out.cause, out.detail)

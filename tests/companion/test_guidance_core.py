@@ -226,3 +226,58 @@ def test_low_beside_the_pad_goes_around_unless_it_is_closing_on_the_centre(
     core._off_pad_low(5.0, rel_p, rel_v, ContactPhase.AIRBORNE, faults)
     assert (Fault.OFF_PAD_LOW in faults) is fires
     assert (core._descent_fault == Fault.OFF_PAD_LOW) is fires
+
+
+def _touchdown_core(rel_p: np.ndarray, rel_v: np.ndarray) -> tuple[GuidanceCore, tuple[np.ndarray, float]]:
+    """A paper-4 core in its terminal descent over a carrier at rest, and the state predicted to
+    when the next setpoint acts (``rel_p``, ``rel_v`` relative to the pad centre, level)."""
+    pad = np.array([0.0, 0.0, 2.0])
+    core = _core_with_carrier_at(pad)
+    core._pred_now = core.carrier_est.prediction()
+    core._terminal = True
+    x = np.zeros(13)
+    x[0:3], x[3:6], x[6] = pad + rel_p, rel_v, 1.0
+    return core, (x, 1.0)
+
+
+def test_sliding_across_the_pad_leaves_less_of_the_contact_speed_to_the_sink() -> None:
+    """The touchdown guard over the pad: a 0.4 m/s sink 0.1 m above the pad at hover thrust meets
+    it at ~0.2 m/s should the loop stall (within touchdown_impact_mps, 0.35: left alone); sliding
+    across it at 0.42 m/s as well, only sqrt(0.45^2 - 0.42^2) = 0.16 m/s is left: the thrust is
+    raised (gusts in the sink touched down at 0.51-0.53 m/s, 0.42 of it across)."""
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    core, predicted = _touchdown_core(np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, -0.4]))
+    hover = core.params.mass_kg * core.params.gravity_mps2
+    hi = 4.0 * core.params.rotor_thrust_max_n
+    assert core._touchdown_guard(predicted, level, hover, hi, 0.0) is None
+    core, predicted = _touchdown_core(np.array([0.0, 0.0, 0.1]), np.array([0.42, 0.0, -0.4]))
+    out = core._touchdown_guard(predicted, level, hover, hi, 0.0)
+    assert out is not None
+    off_pad, (_, thrust) = out
+    assert not off_pad and thrust > hover
+
+
+def test_just_above_the_pad_the_setpoint_tilts_at_most_the_touchdown_cap() -> None:
+    """Over the pad within TOUCHDOWN_TILT_CAP_HEIGHT_M: a 22 deg setpoint is tilted back to
+    TOUCHDOWN_TILT_CAP_DEG in the same vertical plane, its vertical thrust kept; higher up, off
+    the pad, or within the cap, it is left alone."""
+    from companion.guidance import TOUCHDOWN_TILT_CAP_DEG
+    from planning.geometry import quat_to_rotmat
+    from planning.model import quat_from_z_axis
+
+    tilt = math.radians(22.0)
+    q = quat_from_z_axis(np.array([-math.sin(tilt) * 0.6, math.sin(tilt) * 0.8, math.cos(tilt)]), 0.4)
+    core, predicted = _touchdown_core(np.array([0.05, 0.0, 0.05]), np.zeros(3))
+    out = core._touchdown_tilt_cap(predicted, q, 10.0, 40.0)
+    assert out is not None
+    q2, thrust2 = out
+    z2 = quat_to_rotmat(q2)[:, 2]
+    assert math.degrees(math.acos(z2[2])) == pytest.approx(TOUCHDOWN_TILT_CAP_DEG, abs=1e-6)
+    np.testing.assert_allclose(z2[0:2] / np.linalg.norm(z2[0:2]), [-0.6, 0.8], atol=1e-9)  # same plane
+    assert thrust2 * z2[2] == pytest.approx(10.0 * math.cos(tilt), rel=1e-9)  # vertical thrust kept
+    for rel_p in ([0.05, 0.0, 0.3], [0.4, 0.0, 0.05]):  # too high; off the pad
+        core, predicted = _touchdown_core(np.array(rel_p), np.zeros(3))
+        assert core._touchdown_tilt_cap(predicted, q, 10.0, 40.0) is None
+    small = quat_from_z_axis(np.array([math.sin(0.2), 0.0, math.cos(0.2)]), 0.0)
+    core, predicted = _touchdown_core(np.array([0.05, 0.0, 0.05]), np.zeros(3))
+    assert core._touchdown_tilt_cap(predicted, small, 10.0, 40.0) is None
