@@ -99,7 +99,7 @@ def test_a_long_link_dropout_ends_in_the_services_hold() -> None:
         carrier_motion="static",
         start_horizontal_m=2.5,
         dropout_at_s=1.0,
-        dropout_s=0.6,
+        dropout_s=1.2,  # beyond timeouts.vehicle_hold_s (0.8 s): not ridden out wherever it falls
         estimate="mocap",
         max_time_s=10.0,
     )
