@@ -26,7 +26,12 @@ class FilterConfig:
     pos_std_m: float = 0.02
     vel_std_mps: float = 0.02
     accel_std_mps2: float = 0.6
-    bias_rw_std_mps2_per_sqrt_s: float = 0.3  # random walk of the external acceleration
+    # random walk of the external acceleration. Gusts of std s (m/s, time constant 2 s) on SIH's
+    # drag (1 N per m/s on 1 kg) are an acceleration walking at about s m/s^2/sqrt(s); at 0.3 the
+    # estimate lagged the campaign's 0.6-1.0 m/s gusts (40 % landed of 15 there, 72.5 % of 40 in all,
+    # seeds 0 and 1), at 0.6 80-82.5 % in all (seed 0: 66.7 % in the gusty bin) with the calm runs
+    # as before; at 1.0 worse again (77.5 %, two crashes)
+    bias_rw_std_mps2_per_sqrt_s: float = 0.6
     estimate_bias: bool = True
     initial_pos_std_m: float = 0.05
     initial_vel_std_mps: float = 0.1
