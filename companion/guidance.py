@@ -1322,10 +1322,18 @@ class GuidanceCore:
         """Every TERMINAL_REAIM_PERIOD_S the rehearsal's plan is re-aimed at the newest carrier
         prediction, continuing the current reference to the point above the pad (as the gate's
         hover is): on a turning carrier the prediction made at the cone entry drifts over seconds."""
-        if self.plans.landing is None or now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S:
+        tp = self.plans.landing
+        if tp is None or now - self._terminal_refresh_s < TERMINAL_REAIM_PERIOD_S:
             return
         end_h, dwell = self._rehearsal_end()
-        self._terminal_from_reference(now, pred, x, gate=True, end_height_m=end_h, dwell_s=dwell)
+        # on the way to the point the re-aim keeps the time it arrives (searched anew each time,
+        # the arrival slid on with every re-aim: the point reached 7.2 s into the descent, or not
+        # within the touchdown detector's 8 s); at the point, a fresh short hold
+        t_rem = tp.t0_s + tp.t_f_s - dwell - now
+        duration = t_rem if t_rem > TERMINAL_REAIM_MIN_LEFT_S else None
+        self._terminal_from_reference(
+            now, pred, x, gate=True, end_height_m=end_h, dwell_s=dwell, duration_s=duration
+        )
 
     def _at_rehearsal_point(
         self, now: float, pred: Any, rel_p: FloatArray | None, rel_v: FloatArray | None

@@ -281,3 +281,23 @@ def test_just_above_the_pad_the_setpoint_tilts_at_most_the_touchdown_cap() -> No
     small = quat_from_z_axis(np.array([math.sin(0.2), 0.0, math.cos(0.2)]), 0.0)
     core, predicted = _touchdown_core(np.array([0.05, 0.0, 0.05]), np.zeros(3))
     assert core._touchdown_tilt_cap(predicted, small, 10.0, 40.0) is None
+
+
+def test_the_tilt_needed_to_hold_station_over_the_pad() -> None:
+    """_tilt_needed_deg: over a carrier at rest it is the tilt that cancels the estimated external
+    acceleration (wind); over a circling carrier it adds the centripetal acceleration and the
+    model's drag at the carrier's velocity (constant around the circle: |a_c| and |drag| are)."""
+    from companion.carrier_estimator import CarrierPrediction
+
+    core, _ = _touchdown_core(np.array([0.0, 0.0, 0.2]), np.zeros(3))
+    g = core.params.gravity_mps2
+    core.filter.bias = np.array([-2.0, 0.5, 0.0])
+    assert core._tilt_needed_deg(1.0, core._pred_now) == pytest.approx(
+        math.degrees(math.atan2(math.hypot(2.0, 0.5), g)), abs=1e-9
+    )
+    core.filter.bias = np.zeros(3)
+    circle = CarrierPrediction(1.0, (0.0, 0.0, 2.0), (1.2, 0.0, 0.0), omega_radps=0.6)
+    a_c = 1.2 * 0.6  # centripetal, perpendicular to the velocity
+    drag = core.params.drag_n_per_mps / core.params.mass_kg * 1.2  # against the velocity
+    expected = math.degrees(math.atan2(math.hypot(a_c, drag), g))
+    assert core._tilt_needed_deg(1.0, circle) == pytest.approx(expected, abs=1e-6)
