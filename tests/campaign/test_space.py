@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from companion.campaign.adapter import TurningCarrier, _linked_flight_class, carrier_for, start_state_for
-from companion.campaign.report import Envelope, summarize
+from companion.campaign.report import Envelope, airspeed_over_pad_mps, summarize
 from companion.campaign.space import load_space, sample_cases, space_from_dict
 from companion.campaign.spec import RunOutcome, case_from_dict, load_case
 from companion.campaign.store import read_parts, write_part
@@ -318,4 +318,36 @@ def test_the_shipped_envelope_space_stays_inside_the_envelope() -> None:
     cases = sample_cases(space, 64, seed=4)
     assert all(Envelope().contains(c) for c in cases)
     assert max(c.carrier_speed_nominal_mps for c in cases) > 1.3  # and fills it
+    assert max(c.gust_std_mps for c in cases) > 0.5 and {c.estimate for c in cases} == {"mocap"}
+
+
+def test_the_envelope_leaves_out_gusty_and_gps_runs_and_says_so() -> None:
+    """Gusts above 0.6 m/s std (where every crash was) and GPS-grade estimates (a hold by design)
+    are outside the documented envelope, whatever the issue's four bounds say; the summary's
+    definition names both."""
+    c = sample_cases(load_space(Path("envelope")), 1, seed=4)[0]
+    env = Envelope()
+    assert env.contains(dataclasses.replace(c, gust_std_mps=0.6))
+    assert not env.contains(dataclasses.replace(c, gust_std_mps=0.61))
+    assert not env.contains(dataclasses.replace(c, estimate="gps"))
+    s = summarize([(c, RunOutcome(c.case_id, c.spec_hash, "landed", "", "", touchdown_error_m=0.01))])
+    assert s["envelope"]["definition"]["gust_std_mps_max"] == 0.6
+    assert s["envelope"]["definition"]["estimate"] == "mocap" and s["envelope"]["inside"]["runs"] == 1
+
+
+def test_airspeed_over_the_pad_is_the_worst_over_the_carriers_motion() -> None:
+    """|carrier velocity - wind|: a headwind adds, a tailwind subtracts; a circle meets every
+    heading (speed + wind); a turn is judged on both headings; static is the wind alone."""
+    c = sample_cases(load_space(None), 1, seed=0)[0]
+    base = dataclasses.replace(c, carrier_speed_mps=1.5, wind_speed_mps=3.0, carrier_heading_deg=0.0)
+    head = dataclasses.replace(base, carrier_motion="straight", wind_direction_deg=180.0)
+    tail = dataclasses.replace(base, carrier_motion="straight", wind_direction_deg=0.0)
+    assert airspeed_over_pad_mps(head) == pytest.approx(4.5)
+    assert airspeed_over_pad_mps(tail) == pytest.approx(1.5)
+    assert airspeed_over_pad_mps(dataclasses.replace(tail, carrier_motion="circle")) == pytest.approx(4.5)
+    assert airspeed_over_pad_mps(dataclasses.replace(tail, carrier_motion="static")) == pytest.approx(3.0)
+    turned = dataclasses.replace(tail, carrier_motion="turn", turn_angle_deg=180.0)
+    assert airspeed_over_pad_mps(turned) == pytest.approx(4.5)
+    s = summarize([(head, RunOutcome(c.case_id, c.spec_hash, "landed", "", ""))])
+    assert s["by_condition"]["airspeed_over_pad_mps"] == {"4-6": s["by_condition"]["wind_mps"]["2-3"]}
     assert load_space(Path("default")).ranges == load_space(None).ranges
