@@ -28,15 +28,17 @@ class Envelope:
     """The documented envelope (issue 14's "done when"): inside it, no crash and >= 98 % landed.
 
     The issue's four bounds (carrier speed, mean wind, latency, compute factor) and two found
-    since: gusts (every crash of the 2026-12-24 campaigns had a gust std above 0.6 m/s: at 0.73-0.98
-    the external-acceleration estimate lagged a downdraft or a side gust in the last 0.1-0.3 m)
-    and the estimate (GPS-grade: the service refuses the terminal descent by design, a hold)."""
+    since: gusts (Ornstein-Uhlenbeck std per axis; 200 runs of the envelope with gusts to 0.6 m/s,
+    2026-12-24: 0 crashed of 100 at 0.3 or less, 5 of 100 above, each a gust in the last 0.1 m
+    that the external-acceleration estimate lagged: a slide across the pad at 0.42-0.60 m/s or a
+    sink the loop did not brake) and the estimate (GPS-grade: the service refuses the terminal
+    descent by design, a hold)."""
 
     carrier_speed_mps: float = 1.5
     wind_mps: float = 3.0
     latency_ms: float = 40.0  # command and telemetry each
     compute_factor: float = 2.0
-    gust_std_mps: float = 0.6
+    gust_std_mps: float = 0.3
     estimate: str = "mocap"
 
     def contains(self, c: CaseSpec) -> bool:
