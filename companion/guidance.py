@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import TYPE_CHECKING, Any
@@ -138,6 +139,12 @@ DECK_GUARD_IMPACT_MPS = 0.05
 # the sink from the gate touched down at 0.51-0.53 m/s, 0.42 of it across (campaign, gust std
 # 0.5-1.0 m/s)
 SLIDE_CONTACT_MPS = 0.45
+# ... with the slide taken limits.touchdown_react_s ahead on its trend over the last
+# SLIDE_TREND_S (a gust in the last 0.1 m grew it 0.2 -> 0.6 m/s in 0.3 s: campaign, gust std
+# 0.4-0.6 m/s, four crashes at 0.42-0.60 m/s across); where that leaves no contact speed the
+# vehicle must not meet the pad at all until the slide is less (the touchdown detector's bound
+# still ends a descent that never calms)
+SLIDE_TREND_S = 0.1
 # over the pad and this close above it, a setpoint tilts at most this (the gate lets a descent
 # through needing at most ALIGN_TILT_DEG; the mock's legs tip over above 20 deg). At 18 deg the cap
 # kept a gust's offset from being corrected and that touchdown met the pad's edge (0.25 m:
@@ -529,6 +536,7 @@ class GuidanceCore:
         self._offboard_ack_s = -math.inf
         self._on_ground_since: float | None = None
         self._prev_rel: tuple[FloatArray, FloatArray] | None = None
+        self._slide_hist: deque[tuple[float, float]] = deque()  # (t s, slide across the pad m/s)
         self._vz_accel = VerticalAccelEstimator(HOVER_WINDOW, min_span_s=0.01, max_gap_s=HOVER_MAX_GAP_S)
         self._hover_ok = False  # the last setpoint was an NMPC solution (the estimate may learn)
         self._pad_contact = False  # PX4 on the ground or the touchdown detector sees contact
@@ -1739,13 +1747,15 @@ class GuidanceCore:
         lim = self.cfg.limits
         ahead = rel_p[0:2] + lim.touchdown_react_s * rel_v[0:2]
         off_pad = float(np.linalg.norm(ahead)) > self.cfg.mission.touchdown_max_offset_m + DECK_GUARD_MARGIN_M
+        across_now = float(np.linalg.norm(rel_v[0:2]))
+        across = across_now + lim.touchdown_react_s * self._slide_trend(t_ctrl, across_now)
         if not off_pad:
             env = self.touchdown_env
-            across = float(np.linalg.norm(rel_v[0:2]))
             if across > 0.0 and env.impact_mps > 0.0:  # sliding: less of the contact speed is left
                 left = math.sqrt(max(SLIDE_CONTACT_MPS**2 - across**2, 0.0))
                 env = dataclasses.replace(
-                    env, impact_mps=max(min(env.impact_mps, left), DECK_GUARD_IMPACT_MPS)
+                    env,
+                    impact_mps=0.0 if left <= 0.0 else max(min(env.impact_mps, left), DECK_GUARD_IMPACT_MPS),
                 )
         elif h > lim.deck_clearance_m:
             env, h = self.deck_env, h - lim.deck_clearance_m
@@ -1758,6 +1768,18 @@ class GuidanceCore:
             env = dataclasses.replace(env, hold_s=env.hold_s + gap)
         out = self._vertical_floor(h, float(rel_v[2]), x_est[3:6], q, thrust_n, thrust_max_n, yaw, env)
         return None if out is None else (off_pad, out)
+
+    def _slide_trend(self, t_s: float, across_mps: float) -> float:
+        """How fast (m/s^2) the slide across the pad grew over the last SLIDE_TREND_S (0 when it
+        shrank or there is no history yet): the slide speeds at ``t_s`` kept in ``_slide_hist``."""
+        hist = self._slide_hist
+        hist.append((t_s, across_mps))
+        while len(hist) > 1 and hist[0][0] < t_s - SLIDE_TREND_S:
+            hist.popleft()
+        t0, a0 = hist[0]
+        if t_s - t0 < 0.5 * SLIDE_TREND_S:
+            return 0.0
+        return max((across_mps - a0) / (t_s - t0), 0.0)
 
     def _vertical_floor(
         self,

@@ -257,6 +257,29 @@ def test_sliding_across_the_pad_leaves_less_of_the_contact_speed_to_the_sink() -
     assert not off_pad and thrust > hover
 
 
+def test_a_slide_growing_towards_the_contact_limit_keeps_the_vehicle_off_the_pad() -> None:
+    """Sliding across the pad at 0.36 m/s 5 cm above it, sinking at 0.25 m/s: alone that leaves
+    sqrt(0.45^2 - 0.36^2) = 0.27 m/s to the sink, and the guard lets a hover-thrust setpoint be
+    (held limits.touchdown_react_s it meets the pad at 0.25 m/s).
+    The same slide grown from 0.2 m/s over the last 0.1 s (a gust) is taken
+    limits.touchdown_react_s ahead on that trend: 0.68 m/s, nothing of the contact speed left, so
+    the vehicle must not meet the pad at all and the thrust is raised above the weight (slides of
+    0.2 -> 0.6 m/s in the last 0.1 m ended in four crashes at 0.42-0.60 m/s across)."""
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    rel_p, rel_v = np.array([0.0, 0.0, 0.05]), np.array([0.36, 0.0, -0.25])
+    core, predicted = _touchdown_core(rel_p, rel_v)
+    hover = core.params.mass_kg * core.params.gravity_mps2
+    hi = 4.0 * core.params.rotor_thrust_max_n
+    assert core._touchdown_guard(predicted, level, hover, hi, 0.0) is None  # steady: left alone
+    core, predicted = _touchdown_core(rel_p, rel_v)
+    for k in range(6):  # the slide's history: 0.2 -> 0.36 m/s over the last 0.1 s
+        core._slide_trend(predicted[1] - 0.1 + 0.02 * k - 1e-9, 0.2 + 0.032 * k)
+    out = core._touchdown_guard(predicted, level, hover, hi, 0.0)
+    assert out is not None
+    off_pad, (_, thrust) = out
+    assert not off_pad and thrust > hover
+
+
 def test_just_above_the_pad_the_setpoint_tilts_at_most_the_touchdown_cap() -> None:
     """Over the pad within TOUCHDOWN_TILT_CAP_HEIGHT_M: a 22 deg setpoint is tilted back to
     TOUCHDOWN_TILT_CAP_DEG in the same vertical plane, its vertical thrust kept; higher up, off
