@@ -319,6 +319,7 @@ def test_the_shipped_envelope_space_stays_inside_the_envelope() -> None:
     assert all(Envelope().contains(c) for c in cases)
     assert max(c.carrier_speed_nominal_mps for c in cases) > 1.3  # and fills it
     assert max(c.gust_std_mps for c in cases) > 0.25 and {c.estimate for c in cases} == {"mocap"}
+    assert load_space(Path("default")).ranges == load_space(None).ranges
 
 
 def test_the_envelope_leaves_out_gusty_and_gps_runs_and_says_so() -> None:
@@ -350,4 +351,3 @@ def test_airspeed_over_the_pad_is_the_worst_over_the_carriers_motion() -> None:
     assert airspeed_over_pad_mps(turned) == pytest.approx(4.5)
     s = summarize([(head, RunOutcome(c.case_id, c.spec_hash, "landed", "", ""))])
     assert s["by_condition"]["airspeed_over_pad_mps"] == {"4-6": s["by_condition"]["wind_mps"]["2-3"]}
-    assert load_space(Path("default")).ranges == load_space(None).ranges
