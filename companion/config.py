@@ -119,7 +119,10 @@ class TimeoutsConfig:
     vehicle_s: float = 0.3
     # far from the pad (APPROACH, GO_AROUND) a telemetry gap is ridden out on the last setpoint
     # (the hold envelope made it safe to be the last) until the telemetry is this old, then HOLD:
-    # below PX4's COM_OF_LOSS_T (1 s) and the hold envelope's limits.hold_s (1.2 s)
+    # below PX4's COM_OF_LOSS_T (1 s) and the hold envelope's limits.hold_s (1.2 s). Near the pad
+    # the HOLD is asked at vehicle_s; the telemetry back by vehicle_hold_s with PX4's last word
+    # OFFBOARD (the request maybe lost in the same gap), the mission takes the vehicle back with a
+    # go-around (companion.mission.Mission._resume_after_gap)
     vehicle_hold_s: float = 0.8
     carrier_s: float = 0.5
     replan_deadline_s: float = 0.25

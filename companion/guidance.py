@@ -74,7 +74,7 @@ from companion.safety import (
 )
 from companion.status import FlightRecord, rehearsal_summary
 from companion.touchdown import ContactPhase, SupportWitness, TouchdownConfig, TouchdownDetector
-from mav_link.px4_modes import Px4MainMode
+from mav_link.px4_modes import HOLD_MODE, Px4MainMode
 from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText, VehicleState
 from planning.geometry import quat_to_rotmat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad
@@ -517,6 +517,7 @@ class GuidanceCore:
                 command_retry_s=max(cfg.timeouts.command_ack_s, 0.5),
                 force_disarm_after_s=m.force_disarm_after_s,
                 rehearsal_hold_s=m.rehearsal_hold_s if m.rehearsal_clearance_m > 0.0 else 0.0,
+                telemetry_resume_s=max(cfg.timeouts.vehicle_hold_s - cfg.timeouts.vehicle_s, 0.0),
             )
         )
         self.policy = AcceptancePolicy(
@@ -631,6 +632,14 @@ class GuidanceCore:
         self.event(ev.time_s, EventKind.PX4_TEXT, f"PX4[{ev.system_id}] {ev.text}", severity=ev.severity)
         if ev.system_id == self.cfg.vehicle.system_id and ev.severity <= 2 and "crash" in ev.text.lower():
             self.crashed = True  # the vehicle says it crashed (the mock does; PX4 may not)
+
+    def command_wanted(self, command: Px4Command) -> bool:
+        """Whether a command issued earlier is still wanted: a driver asks before each re-send of
+        one not yet acknowledged (a HOLD request lost in a link gap is not re-sent once the
+        mission has taken the vehicle back, :meth:`companion.mission.Mission.wants_hold`)."""
+        if command == Px4Command.HOLD:
+            return self.mission.wants_hold
+        return True
 
     def on_command_result(self, t_s: float, command: Px4Command, accepted: bool, detail: str = "") -> None:
         """The outcome of a command from :attr:`TickOutput.commands` (``t_s``: when it was known)."""
@@ -927,6 +936,7 @@ class GuidanceCore:
             rel_pos_m=rel_p,
             supported=supported,
             at_rehearsal_point=at_point,
+            px4_hold=self._px4_hold(),
         )
         prev_state = self.mission.state
         for act in self.mission.step(obs):
@@ -1099,6 +1109,10 @@ class GuidanceCore:
         if self._offboard_ack_s > hb:
             return True  # our accepted request is newer than the last heartbeat
         return v.mode is not None and v.mode.main == Px4MainMode.OFFBOARD
+
+    def _px4_hold(self) -> bool:
+        v = self.vehicle
+        return v is not None and v.mode is not None and (v.mode.main, v.mode.sub) == HOLD_MODE
 
     def _committed(self, now: float, rel_p: FloatArray | None) -> bool:
         """In the last part of the descent (plan ends within ``commit_s`` or the feet are within

@@ -7,7 +7,9 @@
     faults while landing -> ABORT -> GO_AROUND (bounded attempts) -> APPROACH ...   or   -> HOLD
     rehearsal (``rehearsal_hold_s`` > 0): ... DESCEND -> REHEARSE (station keeping above the pad)
         -> CLIMB_AWAY -> REHEARSED (PX4 asked to HOLD)
-    vehicle telemetry lost -> HOLD (request PX4 hold, stop streaming)
+    vehicle telemetry lost -> HOLD (request PX4 hold, stop streaming); back within
+        ``telemetry_resume_s`` with PX4's last word OFFBOARD (the request maybe lost in the same
+        gap) -> ABORT -> GO_AROUND ... (PX4 then seen in HOLD: the HOLD it took after all)
     PX4 leaves OFFBOARD while engaged -> PILOT (stop commanding at once, never re-engage)
 
 Final states: LANDED ("landed"), HOLD ("holding"), PILOT ("aborted"), REHEARSED ("rehearsed").
@@ -70,6 +72,12 @@ ENGAGED = frozenset(
     }
 )
 LANDING = frozenset({State.APPROACH, State.DESCEND})
+# after taking the vehicle back from a HOLD for lost telemetry, PX4 seen in HOLD within this long
+# (s) is the HOLD we asked for in the gap, taken after all (PX4 sends its mode at 1 Hz), not a pilot
+RESUME_ATTRIBUTION_S = 2.0
+# states flying the vehicle in OFFBOARD from which a HOLD for lost telemetry may be taken back
+# (Mission._resume_after_gap); not TOUCHDOWN: on the pad a go-around would be a take-off
+RESUMABLE = frozenset({State.APPROACH, State.DESCEND, State.GO_AROUND, State.REHEARSE, State.CLIMB_AWAY})
 
 
 class Stream(Enum):
@@ -106,6 +114,7 @@ class Observation:
     rel_pos_m: FloatArray | None = None
     supported: bool = False  # the pad carries the vehicle (companion.touchdown.SupportWitness)
     at_rehearsal_point: bool = False  # rehearsal: the vehicle holds the point above the pad
+    px4_hold: bool = False  # PX4's last heartbeat says HOLD (AUTO.LOITER)
 
 
 # ----------------------------------------------------------------------------- actions
@@ -197,6 +206,10 @@ class MissionSettings:
     touchdown_unsafe_s: float = 5.0  # on the pad but unsafe to disarm this long -> HOLD
     force_disarm_after_s: float = 2.0  # see companion.config.MissionConfig (0 = never)
     rehearsal_hold_s: float = 0.0  # > 0: a rehearsal, the point above the pad held this long
+    # HOLD for lost vehicle telemetry, the telemetry back within this long and PX4's last word
+    # OFFBOARD (the HOLD request maybe lost in the same link gap): the mission takes the vehicle
+    # back with a go-around instead of leaving PX4 on the last setpoint (0 = never)
+    telemetry_resume_s: float = 0.0
 
 
 @dataclass
@@ -212,6 +225,9 @@ class Mission:
     _cmd_tries: dict[str, int] = field(default_factory=dict)
     _ready_stream_since: float | None = None
     _reached_target_s: float | None = None
+    # why the mission is in HOLD for lost telemetry, and from which state (a resume: step)
+    _stale_hold_from: State | None = None
+    _resumed_s: float | None = None  # when the mission last took the vehicle back (resume)
     # PX4 seen outside OFFBOARD since start-up: without auto_start only a switch *into* OFFBOARD
     # engages (a service restarted while PX4 is still in OFFBOARD must not take over by itself)
     _seen_outside_offboard: bool = False
@@ -243,6 +259,7 @@ class Mission:
         self.entered_s = t
         self._last_cmd_s.clear()
         self._cmd_tries.clear()
+        self._stale_hold_from = None
         if new == State.GO_AROUND:
             self._reached_target_s = None
 
@@ -269,8 +286,50 @@ class Mission:
 
     def _hold_now(self, fault: Fault, t: float, out: list[Action]) -> None:
         out.append(Failsafe(fault, "request HOLD, stop streaming"))
+        was = self.state
         self._go(State.HOLD, t, fault.value, out)
+        if fault == Fault.VEHICLE_STALE and was in RESUMABLE:
+            self._stale_hold_from = was
         self._request_hold(t, out)
+
+    @property
+    def wants_hold(self) -> bool:
+        """Whether PX4's HOLD is still wanted (a retry of a HOLD request still in flight is
+        dropped once the mission has taken the vehicle back)."""
+        return self.state in (State.HOLD, State.REHEARSED)
+
+    def _resume_after_gap(self, obs: Observation, out: list[Action]) -> bool:
+        """In HOLD for lost vehicle telemetry (from a state flying the vehicle in OFFBOARD): the
+        telemetry back within ``telemetry_resume_s`` and PX4's last word OFFBOARD, armed and in the
+        air -- our HOLD request may never have reached it, lost in the same link gap, and PX4 then
+        flies the last setpoint, the descent's -- the mission takes the vehicle back: ABORT ->
+        GO_AROUND (or HOLD when no go-around is left). PX4 heartbeats its mode once a second: if
+        it took the HOLD after all, its next heartbeat says so and the mission ends in that HOLD
+        (``RESUME_ATTRIBUTION_S``); our setpoints meanwhile are ignored by PX4 in HOLD. Why: two campaign landings inside the envelope crashed on the
+        pad after 0.46-0.50 s link cuts in the terminal descent, the telemetry back 0.3 s before
+        the impact and the service streaming nothing."""
+        t = obs.t_s
+        c = self.config
+        if obs.vehicle_fresh and not obs.offboard:
+            self._stale_hold_from = None  # PX4 took the HOLD (or the pilot took over): never again
+        if (
+            self._stale_hold_from is None
+            or not (t - self.entered_s <= c.telemetry_resume_s)
+            or not (obs.vehicle_fresh and obs.offboard and obs.armed and obs.in_air)
+            or obs.crashed
+        ):
+            return False
+        was = self._stale_hold_from
+        out.append(
+            Notice(
+                f"telemetry gap: vehicle telemetry back {t - self.entered_s:.2f} s after the HOLD "
+                f"request, PX4's last word OFFBOARD (the request lost in the gap?): taking the "
+                f"vehicle back from {was.value}"
+            )
+        )
+        self._abort(Fault.VEHICLE_STALE, t, out)
+        self._resumed_s = t
+        return True
 
     def _request_hold(self, t: float, out: list[Action]) -> None:
         """Ask PX4 for HOLD now, counted as the first try (HOLD / REHEARSED re-ask while PX4
@@ -295,6 +354,8 @@ class Mission:
                 self._command("disarm", RequestDisarm(), t, out)
             return out
         if s in (State.HOLD, State.REHEARSED):
+            if s == State.HOLD and self._resume_after_gap(obs, out):
+                return out
             if obs.vehicle_fresh and obs.offboard:
                 self._command("hold", RequestHold(), t, out)  # our HOLD request not taken yet
             return out
@@ -327,6 +388,14 @@ class Mission:
                 return out
             if not obs.armed and s != State.TOUCHDOWN:
                 self._go(State.DISARMED, t, "vehicle disarmed while engaged", out)
+                return out
+            if not obs.offboard and (
+                obs.px4_hold and self._resumed_s is not None and t - self._resumed_s <= RESUME_ATTRIBUTION_S
+            ):
+                # PX4 had taken the HOLD after all (only its acknowledgement and heartbeat were
+                # lost; PX4 says its mode once a second): the hold we asked for, not a pilot's
+                self._resumed_s = None
+                self._go(State.HOLD, t, "PX4 had taken the HOLD asked for in the telemetry gap", out)
                 return out
             if not obs.offboard:
                 out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))

@@ -401,7 +401,11 @@ class GuidanceService:
     async def _command(self, cmd: Px4Command) -> None:
         from mav_link import px4_commands as px4
 
-        kw: dict[str, Any] = dict(timeout_s=self.cfg.timeouts.command_ack_s, retries=1)
+        kw: dict[str, Any] = dict(
+            timeout_s=self.cfg.timeouts.command_ack_s,
+            retries=1,
+            still_wanted=lambda: self.core.command_wanted(cmd),
+        )
         calls: dict[Px4Command, Callable[..., Awaitable[Any]]] = {
             Px4Command.ARM: px4.arm,
             Px4Command.OFFBOARD: px4.set_offboard,

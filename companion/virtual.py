@@ -303,7 +303,10 @@ class VirtualFlight:
         for c in list(self._commands):
             if self.t - c.sent_s < timeout:
                 continue
-            if c.attempts < 2:  # one retry, as the service's commands
+            if not self.core.command_wanted(c.command):
+                self._commands.remove(c)
+                self.core.on_command_result(self.t, c.command, False, f"command {c.msg_id}: no longer wanted")
+            elif c.attempts < 2:  # one retry, as the service's commands
                 c.attempts += 1
                 c.sent_s = self.t
                 msg = self.encoder.command_long(c.msg_id, c.params, confirmation=c.attempts - 1)

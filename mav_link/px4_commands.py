@@ -5,6 +5,7 @@ tables and numbers they use are in :mod:`mav_link.px4_modes`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from mav_link.px4_modes import (
@@ -52,6 +53,14 @@ class CommandTimeout(CommandError):
         self.attempts = attempts
 
 
+class CommandCancelled(CommandError):
+    """Not re-sent: the caller no longer wanted it (``still_wanted`` said so) before an ACK."""
+
+    def __init__(self, command: int, attempts: int):
+        super().__init__(command, f"command {command}: no longer wanted after {attempts} attempt(s)")
+        self.attempts = attempts
+
+
 async def command_long(
     link: Link,
     command: int,
@@ -62,12 +71,15 @@ async def command_long(
     timeout_s: float = 1.0,
     retries: int = 3,
     in_progress_timeout_s: float = 5.0,
+    still_wanted: Callable[[], bool] | None = None,
 ) -> CommandAck:
     """Send COMMAND_LONG to PX4 (system = the link's vehicle, component 1 by default) and wait for
     its COMMAND_ACK (any matching ACK after the first send counts, so a late answer to an earlier
     attempt is accepted). Re-sends (confirmation 1, 2, ...) after each ``timeout_s``, ``retries`` re-sends
-    at most; MAV_RESULT_IN_PROGRESS extends the wait. Returns the accepting CommandAck; raises
-    CommandRejected (with the MAV_RESULT) or CommandTimeout."""
+    at most; MAV_RESULT_IN_PROGRESS extends the wait. ``still_wanted`` (optional) is asked before
+    each re-send: False ends it with CommandCancelled (a HOLD lost in a link gap must not reach
+    PX4 after the mission took the vehicle back). Returns the accepting CommandAck; raises
+    CommandRejected (with the MAV_RESULT), CommandTimeout or CommandCancelled."""
     from mav_link.states import CommandAck as _Ack
 
     if retries < 0 or not timeout_s > 0:
@@ -88,6 +100,8 @@ async def command_long(
             return ev if isinstance(ev, _Ack) else None
 
         for attempt in range(retries + 1):
+            if attempt > 0 and still_wanted is not None and not still_wanted():
+                raise CommandCancelled(command, attempt)
             await link.send(
                 link.encoder.command_long(command, params, sysid, target_component, confirmation=attempt)
             )

@@ -219,17 +219,31 @@ def test_vehicle_telemetry_cut_one_second_holds(fly) -> None:
     assert max(sp.t_s for sp in f.setpoints) - r["faults"]["trigger_offboard_s"] <= t_fs
 
 
-def test_vehicle_telemetry_cut_in_the_descent_holds_at_once(fly) -> None:
+def test_vehicle_telemetry_cut_in_the_descent_holds_at_once_then_takes_the_vehicle_back(fly) -> None:
     """Near the pad (DESCEND) no gap is ridden out: telemetry older than timeouts.vehicle_s
-    (0.3 s) is HOLD, as before."""
+    (0.3 s) is a HOLD request at once. The telemetry back within timeouts.vehicle_hold_s with
+    PX4's last word OFFBOARD, the mission takes the vehicle back at once (a go-around: where the
+    cut swallowed the request too, PX4 is still flying the descent's last setpoint; the campaign's
+    two-way cut lands, tests/campaign/test_adapter.py). Here only the telemetry is cut: PX4 took
+    the HOLD, its next heartbeat says so, and the mission ends in that HOLD (not a pilot's
+    override)."""
     nominal = fly()
     moves = {m["to"]: m["t_s"] for m in reversed(nominal.report["mission"])}
     delay = moves["DESCEND"] - moves["APPROACH"] + 0.2  # 0.2 s into the descent
     f = fly(faults=Faults(cut_vehicle=(delay, 0.5)))
     r = f.report
     assert "vehicle_telemetry_lost" in f.failsafe_faults, (f.transitions, r["events"][-12:])
-    assert r["final_state"] == "holding"
     assert r["telemetry_gaps"] == 0
+    notes = [e for e in r["event_log"] if e["kind"] == "notice" and "taking the vehicle back" in e["message"]]
+    assert len(notes) == 1 and "from DESCEND" in notes[0]["message"], r["events"][-20:]
+    hold_s = next(x["t_s"] for x in r["failsafes"] if x["fault"] == "vehicle_telemetry_lost")
+    # back 0.5 s after the cut began, 0.2 s after the HOLD decision (+ the telemetry latency)
+    assert notes[0]["t_s"] - hold_s <= 0.3
+    ga = f.kinds("go_around")
+    assert ga and abs(ga[0]["t_s"] - notes[0]["t_s"]) < 1e-6
+    assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
+    assert f.transitions[-1] == "HOLD" and "left_offboard" not in f.failsafe_faults
+    assert any("PX4 had taken the HOLD" in e for e in r["events"]), r["events"][-12:]
     assert not r["truth"]["crashed"]
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from companion.campaign.adapter import TurningCarrier, _world, run_one, unsupported_for
 from companion.campaign.space import load_space, sample_cases
-from companion.campaign.spec import CaseSpec
+from companion.campaign.spec import CaseSpec, load_case
 from planning.carrier import CircleCarrier, StaticCarrier
 from planning.scenario import load_scenario
 
@@ -107,3 +107,20 @@ def test_a_long_link_dropout_ends_in_the_services_hold() -> None:
     assert o.outcome == "holding" and o.cause == "hold:vehicle_telemetry_lost", o
     assert any(f.startswith("vehicle_telemetry_lost") for f in o.failsafes)
     assert o.unsupported == ()
+
+
+@pytest.mark.slow
+def test_a_link_cut_in_the_terminal_descent_is_taken_back_and_lands() -> None:
+    """A 0.46 s cut of both directions of the vehicle's link 3.4 s into the terminal descent
+    (campaign case c00170): the HOLD asked for at 0.3 s is lost with the link, PX4 flies the
+    descent's last setpoint; the telemetry back, the mission takes the vehicle back (a go-around)
+    and lands. Before, it streamed nothing and the vehicle met the pad at 0.96 m/s."""
+    case = load_case(Path(__file__).parent / "data" / "dropout_in_descent.toml")
+    assert case.dropout_s == pytest.approx(0.463, abs=1e-3)
+    o = run_one(case)
+    assert o.outcome == "landed", (o.cause, o.detail, o.events[-12:])
+    assert o.failsafes and o.failsafes[0].startswith("vehicle_telemetry_lost")
+    back = [e for e in o.events if "taking the vehicle back from DESCEND" in e]
+    assert len(back) == 1, o.events
+    assert any("go-around" in e for e in o.events)
+    assert o.relative_speed_mps is not None and o.relative_speed_mps < 0.5

@@ -122,6 +122,91 @@ def test_vehicle_stale_while_engaged_requests_hold() -> None:
     assert m.state == State.HOLD and m.stream == Stream.NONE
 
 
+STALE = frozenset({Fault.VEHICLE_STALE})
+
+
+def stale_hold(m: Mission, t: float = 3.0) -> None:
+    m.step(replace(BASE, t_s=t, offboard=True, vehicle_fresh=False, faults=STALE))
+    assert m.state == State.HOLD and m.wants_hold
+
+
+def test_telemetry_back_soon_with_px4_still_in_offboard_takes_the_vehicle_back() -> None:
+    """The HOLD request went out in the link gap and never reached PX4 (still OFFBOARD when the
+    telemetry is back within telemetry_resume_s): the mission takes the vehicle back with a
+    go-around instead of leaving PX4 on the last setpoint; the HOLD is no longer wanted."""
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    stale_hold(m)
+    acts = m.step(replace(BASE, t_s=3.3, offboard=True))
+    assert m.state == State.GO_AROUND and StartGoAround in kinds(acts), m.history
+    assert RequestHold not in kinds(acts) and not m.wants_hold
+    assert any(isinstance(a, Failsafe) and a.fault == Fault.VEHICLE_STALE for a in acts)
+    assert any(isinstance(a, Notice) and "taking the vehicle back from APPROACH" in a.text for a in acts)
+
+
+def test_px4_seen_holding_after_the_take_back_is_the_hold_it_took_not_a_pilot() -> None:
+    """PX4 heartbeats its mode once a second: the take-back may come before the heartbeat that
+    says PX4 took the HOLD after all. HOLD seen within RESUME_ATTRIBUTION_S: the mission ends
+    in that HOLD; another mode (or HOLD later): a pilot's override, as always."""
+    for mode_s, px4_hold, final in ((3.9, True, State.HOLD), (3.9, False, State.PILOT), (5.5, True, State.PILOT)):
+        m = Mission(MissionSettings(telemetry_resume_s=0.5))
+        engaged(m)
+        stale_hold(m)
+        m.step(replace(BASE, t_s=3.3, offboard=True))
+        assert m.state == State.GO_AROUND
+        acts = m.step(replace(BASE, t_s=mode_s, offboard=False, px4_hold=px4_hold))
+        assert m.state == final, (mode_s, px4_hold, m.history[-1])
+        assert (Failsafe in kinds(acts)) == (final == State.PILOT)
+
+
+def test_telemetry_back_late_or_px4_holding_leaves_the_hold() -> None:
+    """Back after telemetry_resume_s: HOLD stays and is asked again; PX4 out of OFFBOARD (it took
+    the HOLD): nothing to take back; resume off (0, the default): HOLD as before."""
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    stale_hold(m)
+    assert kinds(m.step(replace(BASE, t_s=3.6, offboard=True))) == []  # too late to take back
+    assert RequestHold in kinds(m.step(replace(BASE, t_s=4.1, offboard=True)))  # asked again
+    assert m.state == State.HOLD
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    stale_hold(m)
+    assert kinds(m.step(replace(BASE, t_s=3.2, offboard=False))) == []
+    assert m.state == State.HOLD
+    m.step(replace(BASE, t_s=3.3, offboard=True))  # PX4 back in OFFBOARD later: not ours again
+    assert m.state == State.HOLD
+    m = Mission()
+    engaged(m)
+    stale_hold(m)
+    m.step(replace(BASE, t_s=3.2, offboard=True))
+    assert m.state == State.HOLD
+    assert RequestHold in kinds(m.step(replace(BASE, t_s=4.1, offboard=True)))
+
+
+def test_only_a_hold_for_lost_telemetry_in_flight_is_taken_back() -> None:
+    """A HOLD for the tracker's failures (the companion cannot compute) or from TOUCHDOWN (on the
+    pad: a go-around would be a take-off) is never taken back; no go-around left: the HOLD is
+    asked again at once, now that the link carries it."""
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    m.step(replace(BASE, t_s=3.0, offboard=True, faults=frozenset({Fault.TRACKER_FAILURES})))
+    assert m.state == State.HOLD
+    m.step(replace(BASE, t_s=3.2, offboard=True))
+    assert m.state == State.HOLD
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, on_ground=True, on_pad=True))
+    assert m.state == State.TOUCHDOWN
+    stale_hold(m)
+    m.step(replace(BASE, t_s=3.2, offboard=True, on_ground=True, on_pad=True))
+    assert m.state == State.HOLD
+    m = Mission(MissionSettings(telemetry_resume_s=0.5, go_around_attempts=0))
+    engaged(m)
+    stale_hold(m)
+    acts = m.step(replace(BASE, t_s=3.2, offboard=True))
+    assert m.state == State.HOLD and RequestHold in kinds(acts) and m.wants_hold
+
+
 def test_vehicle_stale_before_engagement_only_waits() -> None:
     m = Mission()
     to_ready(m)

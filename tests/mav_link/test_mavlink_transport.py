@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mav_link import px4_commands as px4cmd
 from mav_link.codec import DecoderConfig
 from mav_link.connection import ConnectionSpec
-from mav_link.px4_commands import CommandRejected, CommandTimeout
+from mav_link.px4_commands import CommandCancelled, CommandRejected, CommandTimeout
 from mav_link.px4_modes import Px4MainMode
 from mav_link.states import CommandAck, StatusText
 from mav_link.testkit import Px4Packer
@@ -476,6 +476,31 @@ async def test_command_retries_then_times_out() -> None:
         await until(lambda: len(px4.of_type("COMMAND_LONG")) == 3)
         assert [m.confirmation for m in px4.of_type("COMMAND_LONG")] == [0, 1, 2]
         assert all(m.param1 == 0 for m in px4.of_type("COMMAND_LONG"))
+    finally:
+        px4.close()
+        await link.close()
+
+
+@pytest.mark.asyncio
+async def test_a_command_no_longer_wanted_is_not_re_sent() -> None:
+    """``still_wanted`` turning False before a re-send ends the command (CommandCancelled) with
+    only the first send on the wire: a HOLD lost in a link gap must not reach PX4 after the
+    mission took the vehicle back."""
+    px4, addr = await fake_px4()
+    px4.policy = lambda m: []  # silent
+    link = await open_link(f"udpout://{addr[0]}:{addr[1]}")
+    asked: list[int] = []
+
+    def still_wanted() -> bool:
+        asked.append(1)
+        return False
+
+    try:
+        with pytest.raises(CommandCancelled) as info:
+            await px4cmd.set_hold(link, timeout_s=0.05, retries=2, still_wanted=still_wanted)
+        assert info.value.attempts == 1 and asked == [1]
+        await asyncio.sleep(0.1)
+        assert [m.confirmation for m in px4.of_type("COMMAND_LONG")] == [0]
     finally:
         px4.close()
         await link.close()
