@@ -54,6 +54,7 @@ from companion.mission import (
     StartLanding,
     State,
     Stream,
+    TakeBack,
     Transition,
 )
 from companion.relative import RelativeStateConfig, pad_uncertainty
@@ -222,6 +223,9 @@ class EventKind(Enum):
     PLANNER = "planner"  # planner worker ready / failed
     SERVICE = "service"  # driver-level: timeout, shutdown, tick errors
     TOUCHDOWN = "touchdown"  # contact: offset_m from the pad centre, speed_mps relative to it
+    # a HOLD for lost telemetry taken back: old_state where the landing was, measured s after the
+    # HOLD request the telemetry was back
+    TAKE_BACK = "take_back"
 
 
 QUIET_KINDS = frozenset({EventKind.NMPC, EventKind.SETPOINT_REPLACED})
@@ -1474,6 +1478,17 @@ class GuidanceCore:
                 self._start_go_around(now, x, pred)
         elif isinstance(act, Notice):
             self.event(now, EventKind.NOTICE, act.text)
+        elif isinstance(act, TakeBack):
+            self.rec.take_backs += 1
+            self.event(
+                now,
+                EventKind.TAKE_BACK,
+                f"telemetry gap: vehicle telemetry back {act.after_s:.2f} s after the HOLD request, "
+                f"PX4's last word OFFBOARD (the request maybe lost in the gap): taking the vehicle "
+                f"back from {act.from_state.value}",
+                old_state=act.from_state,
+                measured=act.after_s,
+            )
         elif isinstance(act, RequestArm):
             return Px4Command.ARM
         elif isinstance(act, RequestOffboard):

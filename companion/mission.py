@@ -166,6 +166,15 @@ class Failsafe:
 
 
 @dataclass(frozen=True)
+class TakeBack:
+    """The mission takes the vehicle back from a HOLD for lost telemetry (``from_state``: where
+    the landing was; ``after_s``: how long after the HOLD request the telemetry was back)."""
+
+    from_state: State
+    after_s: float
+
+
+@dataclass(frozen=True)
 class Notice:
     """Something the operator should read (an event in the report), no change of state."""
 
@@ -190,6 +199,7 @@ Action = (
     | Failsafe
     | Transition
     | Notice
+    | TakeBack
 )
 
 
@@ -305,9 +315,10 @@ class Mission:
         flies the last setpoint, the descent's -- the mission takes the vehicle back: ABORT ->
         GO_AROUND (or HOLD when no go-around is left). PX4 heartbeats its mode once a second: if
         it took the HOLD after all, its next heartbeat says so and the mission ends in that HOLD
-        (``RESUME_ATTRIBUTION_S``); our setpoints meanwhile are ignored by PX4 in HOLD. Why: two campaign landings inside the envelope crashed on the
-        pad after 0.46-0.50 s link cuts in the terminal descent, the telemetry back 0.3 s before
-        the impact and the service streaming nothing."""
+        (``RESUME_ATTRIBUTION_S``); our setpoints meanwhile are ignored by PX4 in HOLD. Why: two
+        campaign landings inside the envelope crashed on the pad after 0.46-0.50 s link cuts in
+        the terminal descent, the telemetry back 0.3 s before the impact and the service
+        streaming nothing."""
         t = obs.t_s
         c = self.config
         if obs.vehicle_fresh and not obs.offboard:
@@ -319,14 +330,7 @@ class Mission:
             or obs.crashed
         ):
             return False
-        was = self._stale_hold_from
-        out.append(
-            Notice(
-                f"telemetry gap: vehicle telemetry back {t - self.entered_s:.2f} s after the HOLD "
-                f"request, PX4's last word OFFBOARD (the request lost in the gap?): taking the "
-                f"vehicle back from {was.value}"
-            )
-        )
+        out.append(TakeBack(self._stale_hold_from, t - self.entered_s))
         self._abort(Fault.VEHICLE_STALE, t, out)
         self._resumed_s = t
         return True

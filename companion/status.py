@@ -117,6 +117,7 @@ class FlightRecord:
     touchdown_guard_ticks: int = 0  # ticks whose thrust the touchdown guard raised (limits.touchdown_*)
     deck_guard_ticks: int = 0  # ... off the pad, kept limits.deck_clearance_m above the deck
     telemetry_gaps: int = 0  # vehicle telemetry gaps ridden out far from the pad (timeouts.vehicle_hold_s)
+    take_backs: int = 0  # HOLDs for lost telemetry taken back near the pad (Mission._resume_after_gap)
     touchdown_tilt_cap_ticks: int = 0  # setpoints tilted back to TOUCHDOWN_TILT_CAP_DEG just above the pad
     stream_time_s: float = 0.0
     replans_ok: int = 0
@@ -231,6 +232,7 @@ def report_dict(
         "deck_guard_ticks": rec.deck_guard_ticks,
         "touchdown_tilt_cap_ticks": rec.touchdown_tilt_cap_ticks,
         "telemetry_gaps": rec.telemetry_gaps,
+        "take_backs": rec.take_backs,
         "align_holds": rec.align_holds,
         "rehearsal": rehearsal_summary(rec, core.cfg.mission.rehearsal_clearance_m),
         "round_trip_ms": {  # the setpoint round trip measured from PX4's ATTITUDE_TARGET echo

@@ -234,16 +234,19 @@ def test_vehicle_telemetry_cut_in_the_descent_holds_at_once_then_takes_the_vehic
     r = f.report
     assert "vehicle_telemetry_lost" in f.failsafe_faults, (f.transitions, r["events"][-12:])
     assert r["telemetry_gaps"] == 0
-    notes = [e for e in r["event_log"] if e["kind"] == "notice" and "taking the vehicle back" in e["message"]]
-    assert len(notes) == 1 and "from DESCEND" in notes[0]["message"], r["events"][-20:]
+    back = f.kinds("take_back")
+    assert len(back) == 1 and back[0]["old_state"] == "DESCEND", r["events"][-20:]
+    assert r["take_backs"] == 1
     hold_s = next(x["t_s"] for x in r["failsafes"] if x["fault"] == "vehicle_telemetry_lost")
     # back 0.5 s after the cut began, 0.2 s after the HOLD decision (+ the telemetry latency)
-    assert notes[0]["t_s"] - hold_s <= 0.3
+    assert back[0]["t_s"] - hold_s == pytest.approx(back[0]["measured"], abs=1e-3)
+    assert back[0]["measured"] <= 0.3
     ga = f.kinds("go_around")
-    assert ga and abs(ga[0]["t_s"] - notes[0]["t_s"]) < 1e-6
+    assert ga and abs(ga[0]["t_s"] - back[0]["t_s"]) < 1e-6
     assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
     assert f.transitions[-1] == "HOLD" and "left_offboard" not in f.failsafe_faults
-    assert any("PX4 had taken the HOLD" in e for e in r["events"]), r["events"][-12:]
+    last = f.kinds("transition")[-1]
+    assert last["old_state"] == "GO_AROUND" and "PX4 had taken the HOLD" in last["detail"], last
     assert not r["truth"]["crashed"]
 
 

@@ -120,7 +120,7 @@ def test_a_link_cut_in_the_terminal_descent_is_taken_back_and_lands() -> None:
     o = run_one(case)
     assert o.outcome == "landed", (o.cause, o.detail, o.events[-12:])
     assert o.failsafes and o.failsafes[0].startswith("vehicle_telemetry_lost")
-    back = [e for e in o.events if "taking the vehicle back from DESCEND" in e]
+    back = [e for e in o.events if "taking the vehicle back from DESCEND" in e]  # events: text only
     assert len(back) == 1, o.events
     assert any("go-around" in e for e in o.events)
     assert o.relative_speed_mps is not None and o.relative_speed_mps < 0.5

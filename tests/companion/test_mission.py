@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
+
 from companion.mission import (
     Failsafe,
     Mission,
@@ -19,6 +21,7 @@ from companion.mission import (
     StartLanding,
     State,
     Stream,
+    TakeBack,
 )
 from companion.safety import Fault
 
@@ -141,14 +144,18 @@ def test_telemetry_back_soon_with_px4_still_in_offboard_takes_the_vehicle_back()
     assert m.state == State.GO_AROUND and StartGoAround in kinds(acts), m.history
     assert RequestHold not in kinds(acts) and not m.wants_hold
     assert any(isinstance(a, Failsafe) and a.fault == Fault.VEHICLE_STALE for a in acts)
-    assert any(isinstance(a, Notice) and "taking the vehicle back from APPROACH" in a.text for a in acts)
+    assert [a for a in acts if isinstance(a, TakeBack)] == [TakeBack(State.APPROACH, pytest.approx(0.3))]
 
 
 def test_px4_seen_holding_after_the_take_back_is_the_hold_it_took_not_a_pilot() -> None:
     """PX4 heartbeats its mode once a second: the take-back may come before the heartbeat that
     says PX4 took the HOLD after all. HOLD seen within RESUME_ATTRIBUTION_S: the mission ends
     in that HOLD; another mode (or HOLD later): a pilot's override, as always."""
-    for mode_s, px4_hold, final in ((3.9, True, State.HOLD), (3.9, False, State.PILOT), (5.5, True, State.PILOT)):
+    for mode_s, px4_hold, final in (
+        (3.9, True, State.HOLD),
+        (3.9, False, State.PILOT),
+        (5.5, True, State.PILOT),
+    ):
         m = Mission(MissionSettings(telemetry_resume_s=0.5))
         engaged(m)
         stale_hold(m)
