@@ -75,9 +75,12 @@ LANDING = frozenset({State.APPROACH, State.DESCEND})
 # after taking the vehicle back from a HOLD for lost telemetry, PX4 seen in HOLD within this long
 # (s) is the HOLD we asked for in the gap, taken after all (PX4 sends its mode at 1 Hz), not a pilot
 RESUME_ATTRIBUTION_S = 2.0
-# states flying the vehicle in OFFBOARD from which a HOLD for lost telemetry may be taken back
-# (Mission._resume_after_gap); not TOUCHDOWN: on the pad a go-around would be a take-off
-RESUMABLE = frozenset({State.APPROACH, State.DESCEND, State.GO_AROUND, State.REHEARSE, State.CLIMB_AWAY})
+# states near the pad from which a HOLD for lost telemetry may be taken back
+# (Mission._resume_after_gap): there the HOLD is asked at timeouts.vehicle_s. Not APPROACH or
+# GO_AROUND: far from the pad the gap is ridden out to timeouts.vehicle_hold_s already, and a
+# HOLD after that is for a gap too long to take back (PX4's own offboard-loss failsafe is 1 s);
+# not TOUCHDOWN: on the pad a go-around would be a take-off
+RESUMABLE = frozenset({State.DESCEND, State.REHEARSE, State.CLIMB_AWAY})
 
 
 class Stream(Enum):

@@ -128,6 +128,12 @@ def test_vehicle_stale_while_engaged_requests_hold() -> None:
 STALE = frozenset({Fault.VEHICLE_STALE})
 
 
+def descending(m: Mission) -> None:
+    engaged(m)
+    m.step(replace(BASE, t_s=2.5, offboard=True, has_landing_plan=True, inside_cone=True))
+    assert m.state == State.DESCEND
+
+
 def stale_hold(m: Mission, t: float = 3.0) -> None:
     m.step(replace(BASE, t_s=t, offboard=True, vehicle_fresh=False, faults=STALE))
     assert m.state == State.HOLD and m.wants_hold
@@ -138,13 +144,13 @@ def test_telemetry_back_soon_with_px4_still_in_offboard_takes_the_vehicle_back()
     telemetry is back within telemetry_resume_s): the mission takes the vehicle back with a
     go-around instead of leaving PX4 on the last setpoint; the HOLD is no longer wanted."""
     m = Mission(MissionSettings(telemetry_resume_s=0.5))
-    engaged(m)
+    descending(m)
     stale_hold(m)
     acts = m.step(replace(BASE, t_s=3.3, offboard=True))
     assert m.state == State.GO_AROUND and StartGoAround in kinds(acts), m.history
     assert RequestHold not in kinds(acts) and not m.wants_hold
     assert any(isinstance(a, Failsafe) and a.fault == Fault.VEHICLE_STALE for a in acts)
-    assert [a for a in acts if isinstance(a, TakeBack)] == [TakeBack(State.APPROACH, pytest.approx(0.3))]
+    assert [a for a in acts if isinstance(a, TakeBack)] == [TakeBack(State.DESCEND, pytest.approx(0.3))]
 
 
 def test_px4_seen_holding_after_the_take_back_is_the_hold_it_took_not_a_pilot() -> None:
@@ -157,7 +163,7 @@ def test_px4_seen_holding_after_the_take_back_is_the_hold_it_took_not_a_pilot() 
         (5.5, True, State.PILOT),
     ):
         m = Mission(MissionSettings(telemetry_resume_s=0.5))
-        engaged(m)
+        descending(m)
         stale_hold(m)
         m.step(replace(BASE, t_s=3.3, offboard=True))
         assert m.state == State.GO_AROUND
@@ -170,20 +176,20 @@ def test_telemetry_back_late_or_px4_holding_leaves_the_hold() -> None:
     """Back after telemetry_resume_s: HOLD stays and is asked again; PX4 out of OFFBOARD (it took
     the HOLD): nothing to take back; resume off (0, the default): HOLD as before."""
     m = Mission(MissionSettings(telemetry_resume_s=0.5))
-    engaged(m)
+    descending(m)
     stale_hold(m)
     assert kinds(m.step(replace(BASE, t_s=3.6, offboard=True))) == []  # too late to take back
     assert RequestHold in kinds(m.step(replace(BASE, t_s=4.1, offboard=True)))  # asked again
     assert m.state == State.HOLD
     m = Mission(MissionSettings(telemetry_resume_s=0.5))
-    engaged(m)
+    descending(m)
     stale_hold(m)
     assert kinds(m.step(replace(BASE, t_s=3.2, offboard=False))) == []
     assert m.state == State.HOLD
     m.step(replace(BASE, t_s=3.3, offboard=True))  # PX4 back in OFFBOARD later: not ours again
     assert m.state == State.HOLD
     m = Mission()
-    engaged(m)
+    descending(m)
     stale_hold(m)
     m.step(replace(BASE, t_s=3.2, offboard=True))
     assert m.state == State.HOLD
@@ -191,13 +197,19 @@ def test_telemetry_back_late_or_px4_holding_leaves_the_hold() -> None:
 
 
 def test_only_a_hold_for_lost_telemetry_in_flight_is_taken_back() -> None:
-    """A HOLD for the tracker's failures (the companion cannot compute) or from TOUCHDOWN (on the
+    """A HOLD for the tracker's failures (the companion cannot compute), from APPROACH (far from
+    the pad the gap was ridden out to timeouts.vehicle_hold_s already) or from TOUCHDOWN (on the
     pad: a go-around would be a take-off) is never taken back; no go-around left: the HOLD is
     asked again at once, now that the link carries it."""
     m = Mission(MissionSettings(telemetry_resume_s=0.5))
-    engaged(m)
+    descending(m)
     m.step(replace(BASE, t_s=3.0, offboard=True, faults=frozenset({Fault.TRACKER_FAILURES})))
     assert m.state == State.HOLD
+    m.step(replace(BASE, t_s=3.2, offboard=True))
+    assert m.state == State.HOLD
+    m = Mission(MissionSettings(telemetry_resume_s=0.5))
+    engaged(m)
+    stale_hold(m)
     m.step(replace(BASE, t_s=3.2, offboard=True))
     assert m.state == State.HOLD
     m = Mission(MissionSettings(telemetry_resume_s=0.5))
@@ -208,7 +220,7 @@ def test_only_a_hold_for_lost_telemetry_in_flight_is_taken_back() -> None:
     m.step(replace(BASE, t_s=3.2, offboard=True, on_ground=True, on_pad=True))
     assert m.state == State.HOLD
     m = Mission(MissionSettings(telemetry_resume_s=0.5, go_around_attempts=0))
-    engaged(m)
+    descending(m)
     stale_hold(m)
     acts = m.step(replace(BASE, t_s=3.2, offboard=True))
     assert m.state == State.HOLD and RequestHold in kinds(acts) and m.wants_hold
