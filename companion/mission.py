@@ -312,7 +312,7 @@ class Mission:
         return self.state in (State.HOLD, State.REHEARSED)
 
     def _resume_after_gap(self, obs: Observation, out: list[Action]) -> bool:
-        """In HOLD for lost vehicle telemetry (from a state flying the vehicle in OFFBOARD): the
+        """In HOLD for lost vehicle telemetry asked near the pad (from ``RESUMABLE``): the
         telemetry back within ``telemetry_resume_s`` and PX4's last word OFFBOARD, armed and in the
         air -- our HOLD request may never have reached it, lost in the same link gap, and PX4 then
         flies the last setpoint, the descent's -- the mission takes the vehicle back: ABORT ->
