@@ -396,17 +396,16 @@ class Mission:
             if not obs.armed and s != State.TOUCHDOWN:
                 self._go(State.DISARMED, t, "vehicle disarmed while engaged", out)
                 return out
-            if not obs.offboard and (
-                obs.px4_hold and self._resumed_s is not None and t - self._resumed_s <= RESUME_ATTRIBUTION_S
-            ):
-                # PX4 had taken the HOLD after all (only its acknowledgement and heartbeat were
-                # lost; PX4 says its mode once a second): the hold we asked for, not a pilot's
-                self._resumed_s = None
-                self._go(State.HOLD, t, "PX4 had taken the HOLD asked for in the telemetry gap", out)
-                return out
             if not obs.offboard:
-                out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))
-                self._go(State.PILOT, t, "PX4 left OFFBOARD", out)
+                resumed = self._resumed_s is not None and t - self._resumed_s <= RESUME_ATTRIBUTION_S
+                if obs.px4_hold and resumed:
+                    # PX4 had taken the HOLD after all (only its acknowledgement and heartbeat were
+                    # lost; PX4 says its mode once a second): the hold we asked for, not a pilot's
+                    self._resumed_s = None
+                    self._go(State.HOLD, t, "PX4 had taken the HOLD asked for in the telemetry gap", out)
+                else:
+                    out.append(Failsafe(Fault.PILOT_OVERRIDE, "stop commanding, never re-engage"))
+                    self._go(State.PILOT, t, "PX4 left OFFBOARD", out)
                 return out
         if s in LANDING or s == State.REHEARSE:
             for f in (Fault.CARRIER_STALE, Fault.REPLAN_FAILURES):
