@@ -177,6 +177,8 @@ ATTITUDE_LOOKAHEAD_S = 0.15
 # reference at rest there and the vehicle this close to it, this slow relative to the pad
 REHEARSAL_REACHED_M = 0.15
 REHEARSAL_REACHED_MPS = 0.2
+REHEARSAL_REF_AT_REST_M = 0.03
+REHEARSAL_REF_AT_REST_MPS = 0.05
 HOVER_WINDOW = 6  # velocity samples differentiated for the hover-thrust estimate
 HOVER_MAX_GAP_S = 0.2  # velocity samples further apart (PX4 time) restart the window
 LEAD_S_COLD = 0.6  # a cold plan starts this far ahead of its request (until compute is measured)
@@ -562,6 +564,9 @@ class GuidanceCore:
         self._terminal = False  # flying the terminal descent (no more replans)
         # rehearsal: the terminal descent ends this far above the pad and holds there (0 = land)
         self.rehearsal_clearance_m = cfg.mission.rehearsal_clearance_m
+        # the tick of this descent closest to counting as at the rehearsal point: (worst of the
+        # four checks as a fraction of its bound, the four values); said when it is never reached
+        self._rehearsal_closest: tuple[float, tuple[float, float, float, float]] | None = None
         self._descent_fault: Fault | None = None  # the terminal descent cannot be flown: go around
         self._off_pad_m: float | None = None  # Fault.OFF_PAD_LOW: how far off the pad centre (m)
         self._gap_since_s: float | None = None  # a telemetry gap ridden out since (_telemetry_lost)
@@ -876,7 +881,10 @@ class GuidanceCore:
                     else "no contact with the pad"
                 )
                 bound_s = self.touchdown.config.max_descent_s
-                self._refuse_descent(now, Fault.DESCENT_UNSAFE, f"{what} {bound_s:.0f} s into the descent")
+                why = f"{what} {bound_s:.0f} s into the descent"
+                if self.rehearsal_clearance_m > 0.0:
+                    why += f" ({self._rehearsal_miss()})"
+                self._refuse_descent(now, Fault.DESCENT_UNSAFE, why)
                 faults.add(Fault.DESCENT_UNSAFE)
             self._off_pad_low(now, rel_p, rel_v, contact.phase, faults)
         elif self.mission.state not in (State.DESCEND, State.TOUCHDOWN):
@@ -1170,6 +1178,7 @@ class GuidanceCore:
             )
             return
         self._terminal = True
+        self._rehearsal_closest = None
         self._gate_hold = self._gate_passed = False
         self._aligned_since = None
         self.plans.landing = plan
@@ -1375,11 +1384,33 @@ class GuidanceCore:
         ref = tp.sample(now - tp.t0_s).state
         ref_rel = ref[0:3] - (pred.position_m(now) + self.pad_offset) - point
         ref_rel_v = ref[3:6] - pred.velocity_mps(now)
-        return bool(
-            np.linalg.norm(ref_rel) < 0.03
-            and np.linalg.norm(ref_rel_v) < 0.05
-            and np.linalg.norm(rel_p - point) < REHEARSAL_REACHED_M
-            and np.linalg.norm(rel_v) < REHEARSAL_REACHED_MPS
+        values = (
+            float(np.linalg.norm(ref_rel)),
+            float(np.linalg.norm(ref_rel_v)),
+            float(np.linalg.norm(rel_p - point)),
+            float(np.linalg.norm(rel_v)),
+        )
+        bounds = (
+            REHEARSAL_REF_AT_REST_M,
+            REHEARSAL_REF_AT_REST_MPS,
+            REHEARSAL_REACHED_M,
+            REHEARSAL_REACHED_MPS,
+        )
+        worst = max(v / b for v, b in zip(values, bounds, strict=True))
+        if self._rehearsal_closest is None or worst < self._rehearsal_closest[0]:
+            self._rehearsal_closest = (worst, values)
+        return worst < 1.0
+
+    def _rehearsal_miss(self) -> str:
+        """Why the rehearsal point was not reached: the descent's closest tick, each check against
+        its bound (a user tuning the rehearsal on genuine PX4 needs to know which one held it)."""
+        if self._rehearsal_closest is None:
+            return "never checked: the reference did not reach the point"
+        ref_m, ref_mps, off_m, spd_mps = self._rehearsal_closest[1]
+        return (
+            f"closest: reference {ref_m:.3f} m / {ref_mps:.3f} m/s off the point at rest "
+            f"(bounds {REHEARSAL_REF_AT_REST_M} / {REHEARSAL_REF_AT_REST_MPS}), vehicle {off_m:.3f} m / "
+            f"{spd_mps:.3f} m/s (bounds {REHEARSAL_REACHED_M} / {REHEARSAL_REACHED_MPS})"
         )
 
     def _refresh_terminal(self, now: float, pred: Any, x: FloatArray) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -150,12 +151,13 @@ def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_an
 
 
 def test_a_rehearsal_point_never_reached_is_bounded_like_a_descent(fly, monkeypatch) -> None:
-    """The rehearsal point never counts as reached (injected): 8 s into the terminal descent (the
-    touchdown detector's bound for a landing) the descent is refused; with no go-around left the
-    end is PX4's HOLD, in the air, the pad never touched."""
-    from companion.guidance import GuidanceCore
+    """The rehearsal point never counts as reached (injected: a vehicle speed bound no vehicle
+    meets): 8 s into the terminal descent (the touchdown detector's bound for a landing) the descent
+    is refused, saying how close each check came; with no go-around left the end is PX4's HOLD, in
+    the air, the pad never touched."""
+    import companion.guidance
 
-    monkeypatch.setattr(GuidanceCore, "_at_rehearsal_point", lambda self, *a: False)
+    monkeypatch.setattr(companion.guidance, "REHEARSAL_REACHED_MPS", 1e-9)
     cfg = {"mission": {"rehearsal_clearance_m": 0.5, "go_around_attempts": 0}}
     f = fly("paper-4", config=cfg, max_time_s=40.0)
     r = f.report
@@ -163,6 +165,15 @@ def test_a_rehearsal_point_never_reached_is_bounded_like_a_descent(fly, monkeypa
     assert "REHEARSE" not in f.transitions and f.transitions[-2:] == ["ABORT", "HOLD"], f.transitions
     refused = f.kinds("descent_refused")
     assert refused and "rehearsal point not reached 8 s into the descent" in refused[0]["message"]
+    # the closest tick: reference at rest at the point, vehicle near it, held only by the speed bound
+    m = re.search(
+        r"closest: reference ([0-9.]+) m / ([0-9.]+) m/s off the point at rest \(bounds 0.03 / 0.05\), "
+        r"vehicle ([0-9.]+) m / ([0-9.]+) m/s \(bounds 0.15 / 1e-09\)",
+        refused[0]["message"],
+    )
+    assert m, refused[0]["message"]
+    ref_m, ref_mps, off_m, spd_mps = (float(g) for g in m.groups())
+    assert ref_m < 0.03 and ref_mps < 0.05 and off_m < 0.15 and 0.0 < spd_mps < 0.2, m.groups()
     t_terminal = f.kinds("terminal_descent")[0]["t_s"]
     assert 8.0 <= refused[0]["t_s"] - t_terminal < 8.2
     assert _commanded(f, "hold")
