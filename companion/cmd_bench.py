@@ -76,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
         )
         print(
             f"{'':8} an iteration (p50 ms): discretization {d['discretize_ms']['p50']:.1f}, Clarabel data +"
-            f" solve {d['solver_ms']['p50']:.1f} (base: CVXPY + Clarabel {base['solver_ms']['p50']:.1f})"
+            f" solve {d['solver_ms']['p50']:.1f} (base: CVXPY + Clarabel {base['solver_ms']['p50']:.1f});"
+            f" interior-point iterations per subproblem {d['interior_point_iterations']['p50']:.0f}"
+            f" (base {base['interior_point_iterations']['p50']:.0f})"
         )
     if not args.no_replans:
         out["replans"] = _replans(args, compile_discretization)

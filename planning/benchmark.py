@@ -51,6 +51,9 @@ class CaseFigures:
     baseline_scp_ms: list[float] = field(default_factory=list)
     baseline_iteration_ms: list[float] = field(default_factory=list)
     baseline_solver_ms: list[float] = field(default_factory=list)
+    # Clarabel's interior-point iterations per subproblem, ours and the baseline's
+    ipm_iterations: list[int] = field(default_factory=list)
+    baseline_ipm_iterations: list[int] = field(default_factory=list)
     scp_iterations: int = 0
     baseline_iterations: int = 0
     setup_ms: float = 0.0
@@ -65,6 +68,7 @@ class CaseFigures:
             "scp_iteration_ms": it,
             "discretize_ms": percentiles(self.discretize_ms),
             "solver_ms": percentiles(self.solver_ms),
+            "interior_point_iterations": percentiles([float(i) for i in self.ipm_iterations]),
             "baseline": {
                 "what": "the CVXPY formulations (planning.lossless / planning.scp), Clarabel's defaults",
                 "lc_ms": percentiles(self.baseline_lc_ms),
@@ -72,6 +76,7 @@ class CaseFigures:
                 "scp_iterations": self.baseline_iterations,
                 "scp_iteration_ms": bit,
                 "solver_ms": percentiles(self.baseline_solver_ms),
+                "interior_point_iterations": percentiles([float(i) for i in self.baseline_ipm_iterations]),
             },
             "iteration_ratio_p50": it["p50"] / bit["p50"],
             "setup_ms": self.setup_ms,
@@ -102,6 +107,7 @@ def bench_case(name: str, repeat: int) -> CaseFigures:
         fig.scp_iteration_ms += r.scp.iteration_ms
         fig.discretize_ms += r.scp.discretize_ms
         fig.solver_ms += r.scp.solver_ms
+        fig.ipm_iterations += r.scp.interior_point_iterations
         fig.scp_iterations = r.scp.iterations
         ref = init_from_lc(r.lc, sc)
         blc = baseline.lc.solve(x0[0:3], x0[3:6], r.lc.t_l_s, r.lc.t_f_s, sc.scp.objective)
@@ -110,6 +116,7 @@ def bench_case(name: str, repeat: int) -> CaseFigures:
         fig.baseline_scp_ms.append(b.solve_ms)
         fig.baseline_iteration_ms += b.iteration_ms
         fig.baseline_solver_ms += b.solver_ms
+        fig.baseline_ipm_iterations += b.interior_point_iterations
         fig.baseline_iterations = b.iterations
     for init in ("lc", "straight", "zero"):
         ri = planner.plan(x0, 0.0, init=init)

@@ -452,9 +452,9 @@ class DirectScpProblem(ScpIterations):
         if status not in ("Solved", "AlmostSolved"):
             return f"clarabel {status}", None
         z = np.asarray(sol.x)
-        return "optimal", self._unpack(z, data)
+        return "optimal", self._unpack(z, data, int(sol.iterations))
 
-    def _unpack(self, z: FloatArray, d: SubproblemData) -> SubproblemSolution:
+    def _unpack(self, z: FloatArray, d: SubproblemData, ipm_iterations: int = 0) -> SubproblemSolution:
         lay, n, l = self.lay, self.n, self.l
         x = z[: n * NX].reshape(n, NX).copy()
         u = z[lay.u(0, 0) : lay.u(0, 0) + n * NU].reshape(n, NU).copy()
@@ -471,4 +471,4 @@ class DirectScpProblem(ScpIterations):
         vc = float(np.sum(np.abs(x[1:] - pred)))
         if self.nz:
             vc += float(np.sum(np.maximum(z[lay.slack(0, 0) : lay.slack(0, 0) + self.nz * (l - 1)], 0.0)))
-        return SubproblemSolution(x, u, t1, t1 + t2, vc)
+        return SubproblemSolution(x, u, t1, t1 + t2, vc, ipm_iterations)

@@ -57,6 +57,7 @@ class ScpResult:
     iteration_ms: list[float] = field(default_factory=list)
     discretize_ms: list[float] = field(default_factory=list)
     solver_ms: list[float] = field(default_factory=list)
+    interior_point_iterations: list[int] = field(default_factory=list)  # per solved subproblem
     virtual_control_l1: float = math.nan
     trust_region: float = math.nan
     message: str = ""
@@ -249,6 +250,9 @@ class SubproblemSolution:
     t_l_s: float
     t_f_s: float
     virtual_control_l1: float
+    # Clarabel's interior-point iterations for this subproblem (its cost is about that many KKT
+    # factorizations: what a leaner or better-scaled subproblem reduces); 0 where not reported
+    interior_point_iterations: int = 0
 
 
 class ScpIterations:
@@ -334,6 +338,7 @@ class ScpIterations:
                 res.status = "infeasible" if status == "infeasible" else "failed"
                 res.message = f"subproblem {status} at iteration {it}"
                 return self._best_or(res, best)
+            res.interior_point_iterations.append(sol.interior_point_iterations)
             x, u, t1, tf = sol.x, sol.u, sol.t_l_s, sol.t_f_s
             vc_l1 = sol.virtual_control_l1
             tr = float(np.sum(np.linalg.norm(x - ref.x, axis=1)) + abs(t1 - ref.t_l_s) + abs(tf - ref.t_f_s))
@@ -555,8 +560,10 @@ class ScpProblem(ScpIterations):
         assert self.nfz_slack.value is not None
         t1 = float(self.T1.value)
         vc_l1 = float(np.sum(np.abs(self.nu.value)) + np.sum(self.nfz_slack.value))
+        stats = self.problem.solver_stats
+        ipm = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
         sol = SubproblemSolution(
-            np.array(self.X.value), np.array(self.U.value), t1, t1 + float(self.T2.value), vc_l1
+            np.array(self.X.value), np.array(self.U.value), t1, t1 + float(self.T2.value), vc_l1, ipm
         )
         return "optimal", sol
 

@@ -27,6 +27,12 @@ def test_bench_writes_ours_beside_the_baseline(tmp_path: Path, capsys: pytest.Ca
     assert case["scp_iterations"] == case["baseline"]["scp_iterations"] == 4  # the paper's Table I count
     assert case["scp_iteration_ms"]["n"] == case["baseline"]["scp_iteration_ms"]["n"] == 8
     assert case["iteration_ratio_p50"] > 0
+    # Clarabel's interior-point iterations, per solved subproblem, for both paths (the same problem:
+    # about as many iterations; the per-iteration cost is where the two differ)
+    ours, base = case["interior_point_iterations"], case["baseline"]["interior_point_iterations"]
+    assert ours["n"] == base["n"] == 8
+    assert 5 <= ours["p50"] <= 60 and 5 <= base["p50"] <= 60, (ours, base)
+    assert 0.7 <= ours["p50"] / base["p50"] <= 1.4, (ours, base)
     assert case["iterations_by_init"] == {"lc": 4, "straight": 4, "zero": 5}
     for label, rep in d["replans"].items():
         assert rep["replans"] > 10, label
