@@ -48,6 +48,9 @@ class VehicleConfig:
     # ... and over the setpoint round trip measured in flight from PX4's ATTITUDE_TARGET echo
     # (companion.link_latency): the link's latency both ways, which the receive times do not show
     measure_round_trip: bool = True
+    # PX4's attitude P gain (1/s; MC_ROLL_P = MC_PITCH_P, 4.0 by default): the attitude setpoint
+    # leads the NMPC's predicted attitude by 1 / this, so that PX4's P loop asks for the NMPC's rate
+    attitude_p_gain: float = 4.0
     # the vehicle the service models (planner, NMPC, filter): a shipped airframe name or a TOML
     # path (planning.scenario.load_airframe); "" = the scenario's own [vehicle]
     airframe: str = ""
@@ -215,6 +218,7 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("vehicle", "motor_curve_k"): (lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]"),
     ("vehicle", "hover_thrust_band"): (lambda v: 0.01 <= v <= 0.5, "must be in [0.01, 0.5]"),
     ("vehicle", "command_latency_s"): (lambda v: 0.0 <= v <= 0.2, "must be in [0, 0.2]"),
+    ("vehicle", "attitude_p_gain"): (lambda v: 1.0 <= v <= 12.0, "must be in [1, 12] (PX4's MC_ROLL_P)"),
     ("carrier", "system_id"): (lambda v: 1 <= v <= 255, "must be in 1..255"),
     ("carrier", "frame"): (lambda v: v in ("auto", "local", "global"), 'must be "auto", "local" or "global"'),
     ("carrier", "model"): (lambda v: v in ("auto", "cv", "ct"), 'must be "auto", "cv" or "ct"'),

@@ -17,8 +17,8 @@ The core owns: the vehicle state filter (with its external-acceleration estimate
 NMPC, and the latency prediction :func:`tracking.estimator.predict_ahead`), the hover-thrust
 estimate, the carrier estimator, the mission state machine, the ONE plan-acceptance policy
 (:func:`judge_plan`: failed, too low, postponing the touchdown, unflyable; late by timing), the
-terminal descent, the go-around, the NMPC (compiled linearization, ``attitude_lookahead_s`` = 0)
-and the safety gate.
+terminal descent, the go-around, the NMPC (compiled linearization, ``attitude_lookahead_s`` =
+1 / ``vehicle.attitude_p_gain``) and the safety gate.
 
 Frames: ENU z-up, body FLU, quaternions ``[w, x, y, z]`` body -> ENU; normalized thrust [0, 1].
 """
@@ -168,11 +168,14 @@ POST_PLAN_DESCENT_MPS = 0.2  # past a plan's end the reference presses down onto
 # SET_ATTITUDE_TARGET type_mask 7 carries no body-rate feed-forward (PX4 ignores the rates when an
 # attitude is given), so the attitude setpoint must lead the state: at 0 it is the state's own
 # attitude and the vehicle cannot be steered (measured in virtual time on the mock, paper-4: 0 ->
-# tracking RMSE 0.9 m and no landing; 0.10 / 0.15 / 0.20 s -> 6-10 / 4.1-4.8 / 5.2-6.0 cm). 0.15 s
-# is 1 / MC_ROLL_P (6.5): the lead that makes PX4's attitude P loop ask for the NMPC's rate (an
-# explicit q (x) exp(omega / P) gave the same 3.8 cm). tracking/nmpc.py's "must be 0" holds for a
-# vehicle that receives the rate feed-forward (the old in-process sim), not for what PX4 is sent.
-ATTITUDE_LOOKAHEAD_S = 0.15
+# tracking RMSE 0.9 m and no landing). The lead is 1 / PX4's attitude P gain
+# (``vehicle.attitude_p_gain``, MC_ROLL_P / MC_PITCH_P): the lead that makes PX4's attitude P loop
+# ask for the NMPC's rate (an explicit q (x) exp(omega / P) gave the same). It was a fixed 0.15 s,
+# 1 / 6.5, the ideal mock's gain; genuine PX4 (main 02e73e3b) and the px4-sih mock run 4.0, where
+# 0.15 s lagged: px4-sih, virtual time, paper-4 seeds 0-2 truth RMSE 9.2-10.3 cm at 0.15 s, 5.4-5.7
+# at 0.20, 4.7-5.6 at 0.25 (1 / 4.0), 4.8-5.5 at 0.30; paper-2 6.2-6.8 -> 5.3-5.6 cm at 0.25.
+# tracking/nmpc.py's "must be 0" holds for a vehicle that receives the rate feed-forward (the old
+# in-process sim), not for what PX4 is sent.
 # rehearsal (mission.rehearsal_clearance_m): the point above the pad counts as reached with the
 # reference at rest there and the vehicle this close to it, this slow relative to the pad
 REHEARSAL_REACHED_M = 0.15
@@ -456,7 +459,7 @@ class GuidanceCore:
             self.params,
             NmpcConfig(
                 post_plan_descent_mps=POST_PLAN_DESCENT_MPS,
-                attitude_lookahead_s=ATTITUDE_LOOKAHEAD_S,
+                attitude_lookahead_s=1.0 / cfg.vehicle.attitude_p_gain,
                 max_tilt_deg=cfg.limits.max_tilt_deg,
                 max_rate_radps=cfg.limits.max_rate_radps,
             ),

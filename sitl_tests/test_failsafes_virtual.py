@@ -283,12 +283,16 @@ def test_carrier_telemetry_cut_goes_around_and_lands(fly) -> None:
 
 def test_carrier_swerving_during_descent_aborts(fly) -> None:
     """The carrier leaves the path the plan assumed while the vehicle descends: ABORT; with no
-    go-around configured the documented end is HOLD."""
+    go-around configured the documented end is HOLD. Which of the two carrier-motion faults ends
+    the descent is a race: the carrier leaving the path the plan assumed, or, where the terminal
+    descent's re-aims (every 0.25 s, at the newest carrier estimate) have followed the swerve, the
+    vehicle left low beside the pad (0.59 m off 0.29 m above it, seen here since the attitude lead
+    follows PX4's gain and the descent keeps its pace)."""
     f = fly(faults=Faults(swerve=(0.8, 2.0)), config={"mission": {"go_around_attempts": 0}})
     r = f.report
     assert r["faults"]["swerved"] > 0 and r["faults"]["trigger_near_s"] is not None, f.transitions
     assert r["final_state"] == "holding", (f.transitions, r["events"][-12:])
-    assert "carrier_left_predicted_path" in f.failsafe_faults
+    assert {"carrier_left_predicted_path", "off_pad_low"} & set(f.failsafe_faults), f.failsafe_faults
     assert f.transitions[-2:] == ["ABORT", "HOLD"]
     assert not r["truth"]["crashed"]
 

@@ -3,6 +3,7 @@ guidance core against the px4-sih mock in virtual time (the campaign's run_one).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from companion.campaign.adapter import run_one
@@ -15,8 +16,11 @@ CASE = DATA / "gusty_sliding_touchdown.toml"
 def test_a_gust_near_the_pad_stops_the_descent_at_the_gate_instead_of_a_sliding_touchdown() -> None:
     """Without the gate this case touched down 0.27 m off the centre sliding at 0.56 m/s (a crash
     on the mock). With it the descent stops at the gate until aligned: never a crash, and the
-    event says why."""
-    out = run_one(load_case(CASE))
+    event says why. (Since the attitude setpoint leads by 1 / PX4's attitude gain the case's own
+    gusts, std 0.78 m/s, no longer push the vehicle off the centre at the gate: it lands without
+    stopping there; at std 1.0 m/s they do, and that is the case the gate is tested on.)"""
+    assert run_one(load_case(CASE)).outcome == "landed"
+    out = run_one(dataclasses.replace(load_case(CASE), gust_std_mps=1.0))
     assert out.outcome != "crashed", out.detail
     assert any("alignment gate" in e for e in out.events), out.events[-10:]
 
