@@ -85,7 +85,12 @@ class NmpcConfig:
     # carrier's tangent and 0.2 m/s down for 60 s, the lander 28 m away and onto the ground)
     post_plan_max_s: float = 2.0
     rate_time_constant_s: float = 0.07  # model "rate_lag": commanded -> actual body rate lag
-    max_bias_mps2: float = 2.0  # bound on the external-acceleration estimate used by the model
+    # bound on the external-acceleration estimate used by the model (per axis). Wind w adds k w / m
+    # of drag the model (still air) lacks: on SIH's 1 N/(m/s) on 1 kg, 1 m/s^2 per m/s of wind. At
+    # 2.0 the estimate was clipped in winds above 2 m/s and the vehicle hovered 0.18-0.20 m off the
+    # pad centre at the alignment gate until the run timed out (campaign, envelope, wind 2.1-3 m/s:
+    # 9 of its 22 holds land at 4.0); 4.0 covers the envelope's 3 m/s plus gusts
+    max_bias_mps2: float = 4.0
 
 
 @dataclass(frozen=True)
