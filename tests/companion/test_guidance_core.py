@@ -145,6 +145,15 @@ def test_hover_estimate_is_frozen_while_the_nmpc_falls_back(core_factory) -> Non
     assert core.hover_est.hover_thrust_normalized == 0.5
 
 
+@pytest.mark.parametrize("gain", [4.0, 6.5])
+def test_the_attitude_setpoint_leads_by_one_over_pxs_attitude_gain(gain: float) -> None:
+    """SET_ATTITUDE_TARGET carries no rate feed-forward: the NMPC's attitude is sent 1 / P ahead
+    (vehicle.attitude_p_gain, PX4's MC_ROLL_P), so that PX4's P loop asks for the planned rate."""
+    cfg = config_from_dict({"scenario": "paper-1", "vehicle": {"attitude_p_gain": gain}})
+    core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
+    assert core.tracker.config.attitude_lookahead_s == pytest.approx(1.0 / gain)
+
+
 def test_waiting_too_long_for_the_vehicle_gives_up(core_factory) -> None:
     cfg = config_from_dict({"scenario": "paper-1", "timeouts": {"wait_vehicle_s": 2.0}})
     core = GuidanceCore(cfg, auto_start=True, t0_s=10.0, compile_nmpc=False)
