@@ -135,6 +135,7 @@ class Expectations:
     signing: bool = False
     scenario: str = "paper-4"
     hold_s: float = 1.2
+    attitude_p_gain: float = 4.0  # vehicle.attitude_p_gain: the attitude lead is 1 / this
 
 
 def expectations_from_config(cfg: Any, vehicle: QuadrotorParams) -> Expectations:
@@ -156,6 +157,7 @@ def expectations_from_config(cfg: Any, vehicle: QuadrotorParams) -> Expectations
         setpoint_rate_hz=float(cfg.rates.control_hz),
         signing=bool(cfg.signing.key_file),
         scenario=str(cfg.scenario),
+        attitude_p_gain=float(cfg.vehicle.attitude_p_gain),
     )
 
 
@@ -686,6 +688,7 @@ def decode_param_value(wire_value: float, param_type: int) -> float:
 
 
 # PX4 parameters read by the check; required ones FAIL when missing.
+ATTITUDE_GAIN_TOLERANCE = 0.1  # MC_ROLL_P / MC_PITCH_P within this fraction of vehicle.attitude_p_gain
 HOLD_LATENCY_MARGIN_S = 0.2  # COM_OF_LOSS_T at most limits.hold_s less this (link latency, PX4 loop)
 REQUIRED_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER", "MAV_SYS_ID")
 OPTIONAL_PARAMS = (
@@ -702,6 +705,8 @@ OPTIONAL_PARAMS = (
     "MC_ROLLRATE_MAX",
     "MC_PITCHRATE_MAX",
     "MC_YAWRATE_MAX",
+    "MC_ROLL_P",
+    "MC_PITCH_P",
     "COM_RCL_EXCEPT",
     "COM_DISARM_LAND",
     "SYS_HITL",
@@ -895,6 +900,27 @@ def check_params(params: Mapping[str, float], exp: Expectations) -> list[CheckRo
                 if ok
                 else f"raise {pname} or lower the vehicle's body_rate_max_radps: PX4 cannot follow "
                 "the planned rotations",
+            )
+        )
+
+    # the attitude setpoint leads the NMPC's attitude by 1 / vehicle.attitude_p_gain, which is right
+    # only for PX4's own gain (px4-sih, paper-4: 9-10 cm tracking RMSE at the lead of 6.5 on 4.0)
+    for pname in ("MC_ROLL_P", "MC_PITCH_P"):
+        v = params.get(pname)
+        if v is None:
+            continue
+        ok = abs(v - exp.attitude_p_gain) <= ATTITUDE_GAIN_TOLERANCE * exp.attitude_p_gain
+        rows.append(
+            CheckRow(
+                g,
+                f"{pname} vs vehicle.attitude_p_gain",
+                Status.OK if ok else Status.WARN,
+                f"{v:.2f} (config {exp.attitude_p_gain:.2f})",
+                f"within {ATTITUDE_GAIN_TOLERANCE:.0%}",
+                ""
+                if ok
+                else f"set vehicle.attitude_p_gain = {v:.2f} in the config: the attitude setpoint "
+                "leads by 1 / that gain, and with another the vehicle lags or overshoots its reference",
             )
         )
 

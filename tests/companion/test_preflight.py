@@ -25,6 +25,8 @@ GOOD_PARAMS: dict[str, float] = {
     "MC_YAWRATE_MAX": 200.0,
     "COM_RCL_EXCEPT": 4,
     "COM_DISARM_LAND": 2.0,
+    "MC_ROLL_P": 4.0,
+    "MC_PITCH_P": 4.0,
 }
 
 
@@ -102,6 +104,20 @@ def test_hover_thrust_against_mpc_thr_hover(hover: float, status: str) -> None:
         assert "hover_thrust_normalized = 0.50" in r.fix
         acc = 9.81 * abs(hover - 0.5) / 0.5
         assert f"~{acc:.1f} m/s^2" in r.fix
+
+
+@pytest.mark.parametrize(("gain", "status"), [(4.0, "OK"), (4.3, "OK"), (6.5, "WARN"), (3.0, "WARN")])
+def test_attitude_gain_against_the_configured_lead(gain: float, status: str) -> None:
+    """The attitude setpoint leads by 1 / vehicle.attitude_p_gain: PX4's MC_ROLL_P / MC_PITCH_P
+    more than 10 % from it is a WARN whose fix names the value to configure."""
+    rows = pf.check_params({**GOOD_PARAMS, "MC_ROLL_P": gain, "MC_PITCH_P": gain}, EXP)
+    for name in ("MC_ROLL_P vs", "MC_PITCH_P vs"):
+        r = row(rows, name)
+        assert r.status.value == status, r
+        assert r.found == f"{gain:.2f} (config 4.00)"
+        if status == "WARN":
+            assert f"vehicle.attitude_p_gain = {gain:.2f}" in r.fix
+    assert pf.flight_ok(rows)  # it flies, less precisely: never a FAIL
 
 
 def test_missing_required_param_fails_missing_optional_is_info() -> None:
