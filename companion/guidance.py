@@ -1377,7 +1377,8 @@ class GuidanceCore:
         self, now: float, pred: Any, rel_p: FloatArray | None, rel_v: FloatArray | None
     ) -> bool:
         """Rehearsal: the reference is at rest at the point above the pad and the vehicle within
-        REHEARSAL_REACHED_M of it, slower than REHEARSAL_REACHED_MPS relative to the pad."""
+        REHEARSAL_REACHED_M of it, slower than REHEARSAL_REACHED_MPS relative to the pad. Also keeps
+        the descent's closest tick so far (``_rehearsal_closest``, said by :meth:`_rehearsal_miss`)."""
         tp = self.plans.landing
         if self.rehearsal_clearance_m <= 0.0 or not self._terminal or tp is None or pred is None:
             return False

@@ -454,7 +454,7 @@ class DirectScpProblem(ScpIterations):
         z = np.asarray(sol.x)
         return "optimal", self._unpack(z, data, int(sol.iterations))
 
-    def _unpack(self, z: FloatArray, d: SubproblemData, ipm_iterations: int = 0) -> SubproblemSolution:
+    def _unpack(self, z: FloatArray, d: SubproblemData, ipm_iterations: int) -> SubproblemSolution:
         lay, n, l = self.lay, self.n, self.l
         x = z[: n * NX].reshape(n, NX).copy()
         u = z[lay.u(0, 0) : lay.u(0, 0) + n * NU].reshape(n, NU).copy()
