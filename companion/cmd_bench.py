@@ -16,7 +16,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cases", nargs="*", default=None, help="subset of scenarios (default paper-1..4)")
     p.add_argument("--no-nmpc", action="store_true", help="skip the NMPC timing")
     p.add_argument("--no-replans", action="store_true", help="skip the warm-replan sequence")
-    p.add_argument("--no-compile", action="store_true", help="keep the SCP discretization interpreted")
+    p.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="keep the SCP discretization and the NMPC linearization interpreted (no gcc)",
+    )
 
 
 def _fmt(v: int | None) -> str:
@@ -88,10 +92,23 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             print("NMPC timing: tracking.benchmark not available")
         else:
-            out["nmpc_ms"] = nmpc_timing(max(200, args.repeat * 20))
+            ticks = max(200, args.repeat * 20)
+            status = "nmpc interpreted (--no-compile)"
+            if not args.no_compile:  # what the service flies: the linearization compiled to C
+                from companion.closed_loop import compile_tracker
+
+                said: list[str] = []
+                out["nmpc_ms"] = nmpc_timing(ticks, prepare=lambda t: said.append(compile_tracker(t)))
+                status = said[0] if said else status
+                out["nmpc_interpreted_ms"] = nmpc_timing(ticks)
+            else:
+                out["nmpc_ms"] = nmpc_timing(ticks)
+            out["nmpc_status"] = status
             n = out["nmpc_ms"]
+            vm = out.get("nmpc_interpreted_ms")
+            beside = f"; CasADi's virtual machine p50 {vm['p50']:.2f} ms" if vm else ""
             print(
-                f"NMPC per tick: p50 {n['p50']:.2f} ms, p99 {n['p99']:.2f} ms"
+                f"NMPC per tick ({status}): p50 {n['p50']:.2f} ms, p99 {n['p99']:.2f} ms{beside}"
                 " (paper: 1.0-2.2 ms mean, acados)"
             )
     if args.out:

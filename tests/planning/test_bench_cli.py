@@ -45,3 +45,24 @@ def test_bench_writes_ours_beside_the_baseline(tmp_path: Path, capsys: pytest.Ca
 def test_bench_rejects_a_zero_repeat(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--repeat", "0", "--no-nmpc"]) == 2
     assert "--repeat = 0: must be >= 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_bench_times_the_nmpc_the_service_flies(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The NMPC figure is the compiled linearization (what `run` flies, where gcc is found), with
+    CasADi's virtual machine beside it; --no-compile times and names the interpreted one alone."""
+    import shutil
+
+    out = tmp_path / "bench.json"
+    args = ["bench", "--repeat", "1", "--cases", "paper-1", "--no-replans", "--out", str(out)]
+    assert main(args) == 0
+    d = json.loads(out.read_text())
+    compiled = shutil.which("gcc") is not None or shutil.which("cc") is not None
+    assert d["nmpc_status"].startswith("nmpc compiled" if compiled else "nmpc interpreted"), d["nmpc_status"]
+    for key in ("nmpc_ms", "nmpc_interpreted_ms"):
+        assert d[key]["ticks"] == 200 and d[key]["fallbacks"] == 0, (key, d[key])
+        assert 0.0 < d[key]["p50"] <= d[key]["p99"], (key, d[key])
+    assert d["nmpc_status"] in capsys.readouterr().out
+    assert main([*args[:-2], "--no-compile", "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["nmpc_status"] == "nmpc interpreted (--no-compile)" and "nmpc_interpreted_ms" not in d
