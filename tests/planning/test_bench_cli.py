@@ -48,21 +48,28 @@ def test_bench_rejects_a_zero_repeat(capsys: pytest.CaptureFixture[str]) -> None
 
 
 @pytest.mark.slow
-def test_bench_times_the_nmpc_the_service_flies(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bench_times_the_nmpc_the_service_flies(tmp_path: Path) -> None:
     """The NMPC figure is the compiled linearization (what `run` flies, where gcc is found), with
-    CasADi's virtual machine beside it; --no-compile times and names the interpreted one alone."""
+    CasADi's virtual machine beside it; --no-compile times and names the interpreted one alone.
+    The compiled run is a process of its own: compiling the SCP discretization in this one would
+    change what later tests in it find (planning.discretization keeps what it compiled)."""
     import shutil
+    import subprocess
+    import sys
 
     out = tmp_path / "bench.json"
     args = ["bench", "--repeat", "1", "--cases", "paper-1", "--no-replans", "--out", str(out)]
-    assert main(args) == 0
+    p = subprocess.run(
+        [sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, timeout=600
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
     d = json.loads(out.read_text())
     compiled = shutil.which("gcc") is not None or shutil.which("cc") is not None
     assert d["nmpc_status"].startswith("nmpc compiled" if compiled else "nmpc interpreted"), d["nmpc_status"]
     for key in ("nmpc_ms", "nmpc_interpreted_ms"):
         assert d[key]["ticks"] == 200 and d[key]["fallbacks"] == 0, (key, d[key])
         assert 0.0 < d[key]["p50"] <= d[key]["p99"], (key, d[key])
-    assert d["nmpc_status"] in capsys.readouterr().out
+    assert d["nmpc_status"] in p.stdout
     assert main([*args[:-2], "--no-compile", "--out", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["nmpc_status"] == "nmpc interpreted (--no-compile)" and "nmpc_interpreted_ms" not in d
