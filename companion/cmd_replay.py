@@ -89,7 +89,10 @@ def run(args: argparse.Namespace) -> int:
 
     counter_parser = mavlink2.MAVLink(None)
     counter_parser.robust_parsing = True
-    est = CarrierEstimator(CarrierFilterConfig(model=cfg.carrier.model))
+    cc = cfg.carrier
+    est = CarrierEstimator(
+        CarrierFilterConfig(model=cc.model, pos_std_m=cc.pos_std_m, vel_std_mps=cc.vel_std_mps)
+    )
     from companion.config import flight_scenario
 
     sc = flight_scenario(cfg)

@@ -63,6 +63,9 @@ class CarrierConfig:
     system_id: int = 2
     frame: str = "auto"
     model: str = "auto"  # "cv" | "ct" | "auto" (coordinated turn when the turn rate is significant)
+    # the carrier filter's measurement noise, 1-sigma per axis (companion.carrier_estimator)
+    pos_std_m: float = 0.02
+    vel_std_mps: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -222,6 +225,8 @@ _RULES: dict[tuple[str, str], _Rule] = {
     ("carrier", "system_id"): (lambda v: 1 <= v <= 255, "must be in 1..255"),
     ("carrier", "frame"): (lambda v: v in ("auto", "local", "global"), 'must be "auto", "local" or "global"'),
     ("carrier", "model"): (lambda v: v in ("auto", "cv", "ct"), 'must be "auto", "cv" or "ct"'),
+    ("carrier", "pos_std_m"): (lambda v: 0 < v <= 10, "must be in (0, 10]"),
+    ("carrier", "vel_std_mps"): (lambda v: 0 < v <= 10, "must be in (0, 10]"),
     ("rates", "control_hz"): (lambda v: 20.0 <= v <= 500.0, "must be in [20, 500]"),
     ("rates", "replan_hz"): (lambda v: 0.5 <= v <= 50.0, "must be in [0.5, 50]"),
     ("rates", "replan_budget_s"): (

@@ -487,7 +487,11 @@ class GuidanceCore:
         self.filter = StateFilter(
             self.params.mass_kg, self.params.gravity_mps2, drag_n_per_mps=self.params.drag_n_per_mps
         )
-        self.carrier_est = CarrierEstimator(CarrierFilterConfig(model=cfg.carrier.model))
+        self.carrier_est = CarrierEstimator(
+            CarrierFilterConfig(
+                model=cfg.carrier.model, pos_std_m=cfg.carrier.pos_std_m, vel_std_mps=cfg.carrier.vel_std_mps
+            )
+        )
         self.limits = SafetyLimits(
             vehicle_timeout_s=cfg.timeouts.vehicle_s,
             carrier_timeout_s=cfg.timeouts.carrier_s,

@@ -201,3 +201,28 @@ def test_prediction_pickles_and_estimator_ages() -> None:
     back = pickle.loads(pickle.dumps(pred))
     assert back == pred
     np.testing.assert_allclose(back.position_m(3.0), [1.0, 2.0, 3.0])
+
+
+def test_the_filters_measurement_noise_is_its_config() -> None:
+    """0.3 m of white position noise: with the default 0.02 m the filter rejects and resets on it;
+    configured to 0.3 m it takes the samples and its estimate is the better for it."""
+    rng = np.random.default_rng(11)
+    truth = ConstantVelocityCarrier((0.0, 0.0, 2.0), (1.0, 0.0, 0.0))
+    t = np.arange(0.0, 20.0, 0.05)
+    noise = rng.normal(0.0, 0.3, (len(t), 3))
+
+    def fly(est: CarrierEstimator) -> float:
+        errs = []
+        for k, tk in enumerate(t):
+            est.update(tk, truth.position_m(tk) + noise[k], truth.velocity_mps(tk))
+            if tk > 5.0:
+                errs.append(np.linalg.norm(est.prediction().position_m(tk) - truth.position_m(tk)))
+        return float(np.sqrt(np.mean(np.square(errs))))
+
+    tight = CarrierEstimator(CarrierFilterConfig(model="cv"))
+    e_tight = fly(tight)
+    assert tight.stats.rejected_outliers + tight.stats.resets > 20, tight.stats
+    wide = CarrierEstimator(CarrierFilterConfig(model="cv", pos_std_m=0.3))
+    e_wide = fly(wide)
+    assert wide.stats.rejected_outliers + wide.stats.resets <= 2, wide.stats
+    assert e_wide < 0.5 * e_tight, (e_tight, e_wide)

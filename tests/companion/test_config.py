@@ -42,6 +42,8 @@ def test_toml_file_is_read(tmp_path: Path) -> None:
         ({"rates": {"control_hz": 5}}, "rates.control_hz = 5.0: must be in [20, 500]"),
         ({"vehicle": {"hover_thrust": 1.5}}, "vehicle.hover_thrust = 1.5"),
         ({"vehicle": {"attitude_p_gain": 0.0}}, "vehicle.attitude_p_gain = 0.0: must be in [1, 12]"),
+        ({"carrier": {"pos_std_m": 0.0}}, "carrier.pos_std_m = 0.0: must be in (0, 10]"),
+        ({"carrier": {"vel_std_mps": 11.0}}, "carrier.vel_std_mps = 11.0: must be in (0, 10]"),
         ({"vehicle": {"system_id": "one"}}, "vehicle.system_id = 'one': must be an integer"),
         ({"carrier": {"frame": "ecef"}}, 'carrier.frame = \'ecef\': must be "auto", "local" or "global"'),
         ({"rates": {"replan_hz": float("nan")}}, "rates.replan_hz = nan: must be finite"),

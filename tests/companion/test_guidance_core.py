@@ -154,6 +154,13 @@ def test_the_attitude_setpoint_leads_by_one_over_pxs_attitude_gain(gain: float) 
     assert core.tracker.config.attitude_lookahead_s == pytest.approx(1.0 / gain)
 
 
+def test_the_carrier_filter_noise_comes_from_the_config() -> None:
+    cfg = config_from_dict({"scenario": "paper-1", "carrier": {"pos_std_m": 0.3, "vel_std_mps": 0.2}})
+    core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
+    c = core.carrier_est.config
+    assert (c.pos_std_m, c.vel_std_mps, c.model) == (0.3, 0.2, "auto")
+
+
 def test_waiting_too_long_for_the_vehicle_gives_up(core_factory) -> None:
     cfg = config_from_dict({"scenario": "paper-1", "timeouts": {"wait_vehicle_s": 2.0}})
     core = GuidanceCore(cfg, auto_start=True, t0_s=10.0, compile_nmpc=False)
