@@ -56,9 +56,13 @@ def test_hand_worked_cases() -> None:
     a=st.floats(-8.0, 6.0),
 )
 def test_impact_speed_matches_an_independent_integration(h: float, v: float, a: float) -> None:
+    """Within 2 mm/s, compared as speed squared (energy): at a grazing contact the speed is the
+    square root of a near-zero margin, and the stepping's own position error (a step of 1e-5 s
+    at up to 4 m/s: 4e-5 m, 1.6e-4 m^2/s^2 of v^2 at the 2 m/s^2 brake) moves it by more than
+    2 mm/s there (found: h 3.143 m, v -1.882 m/s, a 0: 0.0041 against 0.0096 m/s)."""
     exact = hold_impact_speed_mps(h, v, a, ENV)
     stepped = _integrated_impact(h, v, a, ENV)
-    assert exact == pytest.approx(stepped, abs=2e-3)
+    assert abs(exact**2 - stepped**2) <= 2e-3 * (exact + stepped) + 2e-4, (exact, stepped)
 
 
 @settings(max_examples=200, deadline=None)
