@@ -29,11 +29,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from companion.boot_clock import BootClock
 from planning.model import FloatArray
+
+if TYPE_CHECKING:
+    from companion.config import CarrierConfig
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,13 @@ class CarrierFilterConfig:
     model: str = "auto"  # "cv" | "ct" | "auto"
     offset_window_s: float = 2.0  # the clock offset is the lower envelope of receive - boot over this window
     clock_drift_max: float = 0.1  # the envelope's slope (s/s, the clocks' drift) is held within +- this
+
+
+def filter_config_for(carrier: CarrierConfig) -> CarrierFilterConfig:
+    """The filter the service runs for its ``[carrier]`` config (motion model, measurement noise);
+    the rest at the filter's defaults."""
+    c = carrier
+    return CarrierFilterConfig(model=c.model, pos_std_m=c.pos_std_m, vel_std_mps=c.vel_std_mps)
 
 
 @dataclass(frozen=True)

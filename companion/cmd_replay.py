@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from companion.carrier_estimator import CarrierEstimator, CarrierFilterConfig
+    from companion.carrier_estimator import CarrierEstimator, filter_config_for
     from companion.config import load_config
     from companion.status import write_json
     from mav_link.codec import Decoder, DecoderConfig
@@ -89,10 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
     counter_parser = mavlink2.MAVLink(None)
     counter_parser.robust_parsing = True
-    cc = cfg.carrier
-    est = CarrierEstimator(
-        CarrierFilterConfig(model=cc.model, pos_std_m=cc.pos_std_m, vel_std_mps=cc.vel_std_mps)
-    )
+    est = CarrierEstimator(filter_config_for(cfg.carrier))
     from companion.config import flight_scenario
 
     sc = flight_scenario(cfg)

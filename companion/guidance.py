@@ -438,7 +438,7 @@ class GuidanceCore:
         :class:`planning.scenario.Scenario` (default: ``config.scenario`` flown by
         ``vehicle.airframe``); ``compile_nmpc``: compile the NMPC's linearization with gcc (cached),
         as ``sim`` always did."""
-        from companion.carrier_estimator import CarrierEstimator, CarrierFilterConfig
+        from companion.carrier_estimator import CarrierEstimator, filter_config_for
         from companion.closed_loop import compile_tracker
         from tracking.estimator import StateFilter
         from tracking.nmpc import NmpcConfig, NmpcTracker
@@ -487,11 +487,7 @@ class GuidanceCore:
         self.filter = StateFilter(
             self.params.mass_kg, self.params.gravity_mps2, drag_n_per_mps=self.params.drag_n_per_mps
         )
-        self.carrier_est = CarrierEstimator(
-            CarrierFilterConfig(
-                model=cfg.carrier.model, pos_std_m=cfg.carrier.pos_std_m, vel_std_mps=cfg.carrier.vel_std_mps
-            )
-        )
+        self.carrier_est = CarrierEstimator(filter_config_for(cfg.carrier))
         self.limits = SafetyLimits(
             vehicle_timeout_s=cfg.timeouts.vehicle_s,
             carrier_timeout_s=cfg.timeouts.carrier_s,
