@@ -33,7 +33,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import (
+    airframe_argv,
+    free_udp_port,
+    mock_argv,
+    service_argv,
+    start_service_then_mock,
+    stop_process,
+)
 
 CONDITIONS = {"idle": (0, False), "busy1": (1, False), "busy2": (2, False), "pinned": (0, True)}
 FLYAWAY_M = 15.0
@@ -93,30 +100,28 @@ def one_run(scenario: str, seed: int, hogs: int, pinned: bool, workdir: Path) ->
         for _ in range(hogs)
     ]
     try:
-        mock = subprocess.Popen(
-            pin + mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
         cpu0 = _cpu_children()
         t0 = time.monotonic()
+        svc, mock = start_service_then_mock(  # as the demo starts them: the mock on the ready file
+            pin
+            + service_argv(scenario, svc_port, str(report), 90, "--quiet", "--trace", str(trace))
+            + airframe_argv(()),  # the vehicle the mock's default profile flies
+            pin + mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
+            workdir / f"READY-{tag}.json",
+            env=env,
+            service_out=subprocess.DEVNULL,
+            mock_out=subprocess.DEVNULL,
+        )
         try:
-            svc = subprocess.run(
-                pin
-                + service_argv(scenario, svc_port, str(report), 90, "--quiet", "--trace", str(trace))
-                + airframe_argv(()),  # the vehicle the mock's default profile flies
-                env=env,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                timeout=180,
-            )
-            rc: int | None = svc.returncode
+            rc: int | None = svc.wait(timeout=180)
         except subprocess.TimeoutExpired:
             rc = None
+        finally:
+            stop_process(svc)
         wall = time.monotonic() - t0
         cpu_svc = _cpu_children() - cpu0
-        stop_process(mock)
+        if mock is not None:
+            stop_process(mock)
     finally:
         for b in busy:
             stop_process(b)

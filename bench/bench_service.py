@@ -4,8 +4,9 @@ planner worker) and of the mock on this machine.
 
     .venv/bin/python bench/bench_service.py [--scenario paper-4] [--runs 1] [--out BENCH_SERVICE.json]
 
-Each run starts ``avc-lander mock`` and ``avc-lander run --auto-start`` as subprocesses on free
-loopback ports (as the demo does) and reads the service's REPORT.json. CPU time comes from
+Each run starts ``avc-lander run --auto-start`` and, once its planner is ready, ``avc-lander
+mock`` as subprocesses on free loopback ports (as the demo does) and reads the service's
+REPORT.json. CPU time comes from
 ``getrusage(RUSAGE_CHILDREN)`` after each process has been reaped (the planner worker is reaped
 by the service, so its time is counted with the service's).
 """
@@ -22,7 +23,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import (
+    airframe_argv,
+    free_udp_port,
+    mock_argv,
+    service_argv,
+    start_service_then_mock,
+    stop_process,
+)
 
 
 def _cpu_children() -> float:
@@ -34,24 +42,24 @@ def one_run(scenario: str, seed: int, workdir: Path) -> dict:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     svc_port, mock_port = free_udp_port(), free_udp_port()
     report = workdir / f"REPORT-{seed}.json"
-    mock = subprocess.Popen(
-        mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
     cpu0 = _cpu_children()
     t0 = time.monotonic()
-    svc = subprocess.run(
+    svc, mock = start_service_then_mock(  # as the demo starts them: the mock on the ready file
         service_argv(scenario, svc_port, str(report), 90, "--quiet") + airframe_argv(()),
+        mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
+        workdir / f"READY-{seed}.json",
         env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        timeout=150,
+        service_out=subprocess.DEVNULL,
+        mock_out=subprocess.DEVNULL,
     )
-    wall = time.monotonic() - t0
-    cpu_svc = _cpu_children() - cpu0
-    stop_process(mock)
+    try:
+        svc.wait(timeout=150)
+    finally:
+        stop_process(svc)
+        wall = time.monotonic() - t0
+        cpu_svc = _cpu_children() - cpu0
+        if mock is not None:
+            stop_process(mock)
     cpu_mock = _cpu_children() - cpu0 - cpu_svc
     rep = json.loads(report.read_text())
     return {

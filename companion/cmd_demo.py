@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.launcher import free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import free_udp_port, mock_argv, service_argv, start_service_then_mock, stop_process
 from mav_link.mock.defaults import DEFAULT_ESTIMATOR, DEFAULT_PROFILE, ESTIMATOR_CHOICES
 
 __all__ = ["add_arguments", "free_udp_port", "plot_flight", "run", "stop_process"]
@@ -95,31 +95,36 @@ def run(args: argparse.Namespace) -> int:
     procs: list[subprocess.Popen[Any]] = []
     t0 = time.monotonic()
     try:
-        with open(mock_log, "w") as mlog:
-            mock = subprocess.Popen(
-                mock_argv(
-                    args.scenario,
-                    svc_port,
-                    mock_port,
-                    "--seed",
-                    str(args.seed),
-                    "--wind",
-                    str(args.wind),
-                    "--profile",
-                    args.profile,
-                    "--estimator",
-                    args.estimator,
-                ),
-                stdout=mlog,
-                stderr=subprocess.STDOUT,
+        # the service first; the mock once the service can plan (its ready file): the mock's world
+        # then begins as `avc-lander sim`'s does, with the planner ready, so the carrier is where
+        # the sim has it when the landing starts (started together, the mock's carrier ran on by
+        # the service's start-up, 2-4 s, and a circling carrier was met somewhere else each run)
+        extra = ["--trace", str(trace)] + (["--tlog", args.tlog] if args.tlog else [])
+        extra += ["--airframe", airframe] if airframe else []
+        mock_cmd = mock_argv(
+            args.scenario,
+            svc_port,
+            mock_port,
+            "--seed",
+            str(args.seed),
+            "--wind",
+            str(args.wind),
+            "--profile",
+            args.profile,
+            "--estimator",
+            args.estimator,
+        )
+        svc_cmd = service_argv(args.scenario, svc_port, str(report), args.timeout, *extra)
+        with open(mock_log, "w") as mlog:  # the service inherits the terminal: live status
+            service, mock = start_service_then_mock(
+                svc_cmd,
+                mock_cmd,
+                workdir / "READY.json",
                 env=env,
+                mock_out=mlog,
+                ready_timeout_s=args.timeout,
             )
-            procs.append(mock)
-            extra = ["--trace", str(trace)] + (["--tlog", args.tlog] if args.tlog else [])
-            extra += ["--airframe", airframe] if airframe else []
-            svc_cmd = service_argv(args.scenario, svc_port, str(report), args.timeout, *extra)
-            service = subprocess.Popen(svc_cmd, env=env)  # inherits the terminal: live status
-            procs.append(service)
+            procs += [service] + ([mock] if mock is not None else [])
             rc = service.wait()
     except KeyboardInterrupt:
         print("\navc-lander demo: interrupted, stopping the service and the mock", file=sys.stderr)

@@ -69,6 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="write the flown/planned/carrier paths (for plots)",
     )
     parser.add_argument(
+        "--ready-file",
+        default=None,
+        metavar="FILE",
+        help="write FILE (JSON) once the planner is built and warm: a launcher's cue to start the "
+        "vehicle's simulator (the demo does)",
+    )
+    parser.add_argument(
         "--signing-key",
         default=None,
         metavar="FILE",
@@ -111,7 +118,12 @@ def run(args: argparse.Namespace) -> int:
                 f"--carrier-sysid {args.carrier_sysid}: must differ from the vehicle's system id"
             )
         cfg = dataclasses.replace(cfg, carrier=dataclasses.replace(cfg.carrier, system_id=args.carrier_sysid))
-    for option, path in (("--report", args.report), ("--tlog", args.tlog), ("--trace", args.trace)):
+    for option, path in (
+        ("--report", args.report),
+        ("--tlog", args.tlog),
+        ("--trace", args.trace),
+        ("--ready-file", args.ready_file),
+    ):
         check_output_path(option, path)
     opts = RunOptions(
         connect=args.connect,
@@ -123,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         timeout_s=args.timeout,
         signing_key_path=args.signing_key,
         quiet=args.quiet,
+        ready_file=args.ready_file,
     )
     report = asyncio.run(run_service(cfg, opts))
     print(summary_line(report), file=sys.stderr if args.quiet else sys.stdout)

@@ -1,7 +1,14 @@
 """The mock + service launcher, written once (``avc-lander demo``, ``sitl_tests``, ``bench/``).
 
 Command lines of ``avc-lander mock`` and ``avc-lander run --auto-start`` on loopback ports, a free
-port, and a polite stop (SIGINT, SIGTERM, SIGKILL). Light at import time (no numerics).
+port, the wait for the service's ready file, and a polite stop (SIGINT, SIGTERM, SIGKILL). Light
+at import time (no numerics).
+
+Start order: the service first, the mock once the service's ``--ready-file`` exists
+(:func:`wait_ready`). The mock's world (a circling carrier's phase, the gusts) starts at its own
+start, so a mock started beside the service has run on by the service's start-up (2-4 s, more on
+a busy machine) when the landing begins, and each run meets the carrier somewhere else; started
+on the ready file, the landing begins where ``avc-lander sim`` begins it.
 """
 
 from __future__ import annotations
@@ -11,7 +18,9 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 
@@ -88,6 +97,47 @@ def airframe_argv(mock_args: Sequence[str]) -> list[str]:
     when its profile flies the scenario's own vehicle)."""
     airframe = service_airframe_for(mock_args)
     return ["--airframe", airframe] if airframe else []
+
+
+def wait_ready(service: subprocess.Popen[Any], ready: Path, timeout_s: float) -> int | None:
+    """Wait until the service has written its ready file (``avc-lander run --ready-file``):
+    None; or until it has exited: its return code. A service that does neither within
+    ``timeout_s`` is left to its own ``--timeout`` (None)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        rc = service.poll()
+        if rc is not None:
+            return rc
+        if ready.is_file():
+            return None
+        time.sleep(0.02)
+    return None
+
+
+def start_service_then_mock(
+    service_cmd: list[str],
+    mock_cmd: list[str],
+    ready: Path,
+    *,
+    env: dict[str, str],
+    service_out: Any = None,
+    mock_out: Any = None,
+    ready_timeout_s: float = 90.0,
+) -> tuple[subprocess.Popen[Any], subprocess.Popen[Any] | None]:
+    """Start ``service_cmd`` with ``--ready-file ready`` added, wait for the file, then start
+    ``mock_cmd``; returns (service, mock), mock None when the service exited first. ``*_out``:
+    the processes' stdout and stderr (None: inherited). The caller stops both (:func:`stop_process`)."""
+    service = subprocess.Popen(
+        [*service_cmd, "--ready-file", str(ready)], env=env, stdout=service_out, stderr=service_out
+    )
+    try:
+        if wait_ready(service, ready, ready_timeout_s) is not None:
+            return service, None
+        mock = subprocess.Popen(mock_cmd, env=env, stdout=mock_out, stderr=mock_out)
+    except BaseException:  # Ctrl-C while waiting: nothing left running
+        stop_process(service)
+        raise
+    return service, mock
 
 
 def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:

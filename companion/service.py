@@ -29,6 +29,7 @@ import asyncio
 import contextlib
 import functools
 import math
+import os
 import signal
 import time
 from collections.abc import Awaitable, Callable
@@ -67,6 +68,7 @@ class RunOptions:
     signing_key_path: str | None = None
     quiet: bool = False
     tty: bool | None = None
+    ready_file: str | None = None  # written (JSON) once the planner is ready: a launcher's cue
 
 
 class _Shutdown(Exception):
@@ -437,6 +439,8 @@ class GuidanceService:
                     now, r.setup_ms, r.warm_up_ms, r.discretization, cold_plan_ms=r.cold_plan_ms
                 )
                 self._flush_events()
+                if self.opts.ready_file is not None:
+                    self._write_ready_file(now, self.opts.ready_file)
             if (
                 not self.replanner.ready
                 and now - started > self.cfg.timeouts.planner_start_s
@@ -450,6 +454,25 @@ class GuidanceService:
                 if req is not None and not self.replanner.submit(req, now):
                     self.core.on_plan_refused(req)
                 self._flush_events()
+
+    def _write_ready_file(self, now: float, path: str) -> None:
+        """The planner is built and warm: ``{"t_s", "pid", "setup_ms", "warm_up_ms"}`` at ``path``
+        (atomically). A launcher (``avc-lander demo``) starts the simulated vehicle on it, so the
+        mock's world begins when the service can plan, as ``avc-lander sim``'s does; a write error
+        is an event, not a stop (the file is a convenience, the flight does not need it)."""
+        r = self.replanner
+        try:
+            write_json(
+                path,
+                {
+                    "t_s": now - self._t_start,
+                    "pid": os.getpid(),
+                    "setup_ms": r.setup_ms,
+                    "warm_up_ms": r.warm_up_ms,
+                },
+            )
+        except OSError as exc:
+            self._event(f"ready file {path} not written: {exc}")
 
     # ================================================================== heartbeat, status
     async def _heartbeat_loop(self) -> None:

@@ -1,5 +1,6 @@
-"""Harness for the service's SITL tests: mock + (fault proxy) + service as subprocesses on free
-loopback ports; the result is the service's REPORT.json, its .tlog and the proxy's log.
+"""Harness for the service's SITL tests: (fault proxy) + service + mock as subprocesses on free
+loopback ports, the mock started once the service's planner is ready (as the demo starts them);
+the result is the service's REPORT.json, its .tlog and the proxy's log.
 
 ``fly(...)`` runs one landing and returns a :class:`Flight`. Every flight's tlog is checked for
 the one rule that holds in every case: no invalid setpoint ever left the service (finite, unit
@@ -23,7 +24,7 @@ from typing import Any
 
 import pytest
 
-from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process
+from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process, wait_ready
 
 REPO = Path(__file__).resolve().parent.parent
 PROXY = REPO / "sitl_tests" / "faultproxy.py"
@@ -40,6 +41,7 @@ class Flight:
     setpoints: list[tuple[float, list[float], float, int]]  # (t, q NED/FRD wxyz, thrust, type_mask)
     output: str
     rc: int
+    ready: dict[str, Any] | None = None  # the service's --ready-file (t_s: service time)
 
     @property
     def failsafe_faults(self) -> list[str]:
@@ -155,15 +157,9 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
                     stderr=subprocess.DEVNULL,
                 )
             )
-        procs.append(
-            subprocess.Popen(
-                mock_argv(scenario, target, mock_port, *mock_args),
-                env=env,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-        )
+        ready = tmp_path / "READY.json"
         cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
+        cmd += ["--ready-file", str(ready)]
         if "--airframe" not in service_args:  # the vehicle the mock's profile flies
             cmd += airframe_argv(mock_args)
         if config is not None:
@@ -173,6 +169,16 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
         svc = subprocess.Popen(
             cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
         )
+        # the mock once the service can plan, as the demo starts them (companion.launcher)
+        if wait_ready(svc, ready, timeout_s) is None:
+            procs.append(
+                subprocess.Popen(
+                    mock_argv(scenario, target, mock_port, *mock_args),
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         try:
             out, _ = svc.communicate(timeout=timeout_s + 30)
         except subprocess.TimeoutExpired:
@@ -189,7 +195,8 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
         prox = json.loads(proxy_log.read_text()) if proxy_log.is_file() else {}
         sps = read_setpoints(tlog)
         assert_setpoints_valid(sps)
-        return Flight(rep, prox, sps, out, svc.returncode)
+        ready_info = json.loads(ready.read_text()) if ready.is_file() else None
+        return Flight(rep, prox, sps, out, svc.returncode, ready_info)
 
     yield run
     for p in reversed(procs):

@@ -50,6 +50,11 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     states = [m["to"] for m in r["mission"]]
     assert states[:4] == ["WAIT_CARRIER", "READY", "APPROACH", "DESCEND"]
     assert states[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
+    # started as the demo starts it: the mock on the service's ready file, so the service's planner
+    # was ready before the first telemetry came (the landing starts where `sim` starts it)
+    assert f.ready is not None and f.ready["setup_ms"] > 0
+    first_telemetry_s = r["mission"][0]["t_s"]
+    assert 0 < f.ready["t_s"] < first_telemetry_s, (f.ready, r["mission"][0])
 
 
 def test_flood_of_malformed_and_foreign_datagrams_during_landing(fly) -> None:
