@@ -1,8 +1,10 @@
 """``avc-lander demo``: the mock and the service as separate processes over loopback UDP; a landing.
 
-Starts ``avc-lander mock`` (simulated PX4 + carrier) and ``avc-lander run --auto-start`` on free
-loopback ports, shows the service's live status, prints the summary, writes the flight plot and the
-report, and cleans up every process it started (also on Ctrl-C). Light at import time.
+Starts ``avc-lander run --auto-start`` and, once its planner is ready (its ``--ready-file``),
+``avc-lander mock`` (simulated PX4 + carrier) on free loopback ports: the landing then begins with
+the mock's carrier where ``avc-lander sim`` has it (``companion.launcher``). It shows the
+service's live status, prints the summary, writes the flight plot and the report, and cleans up
+every process it started (also on Ctrl-C). Light at import time.
 """
 
 from __future__ import annotations

@@ -86,6 +86,9 @@ if TYPE_CHECKING:
 
 # ---- named constants (why each value: see the comment)
 CARRIER_MIN_UPDATES = 10  # carrier samples before the estimate counts as ready
+# the drivers' tick timing (service in wall clock, VirtualFlight and replay in virtual time alike):
+CONTROL_PERIOD_MARGIN = 0.9  # the loop's period is this x 1 / control_hz (timer wake-ups come late)
+CONTROL_MIN_GAP = 0.6  # ... and ticks on fresh telemetry are never closer than this x the period
 CONE_HEIGHT_MARGIN_M = 0.3  # "inside the cone" up to the safe height plus this
 ON_PAD_MARGIN_M = 0.1  # on the pad: within the touchdown offset bound plus this ...
 ON_PAD_HEIGHT_M = 0.2  # ... and this close to the pad plane

@@ -39,7 +39,16 @@ from typing import Any
 import numpy as np
 
 from companion.config import ServiceConfig
-from companion.guidance import QUIET_KINDS, EventKind, GuidanceCore, Px4Command, TickOutput, vehicle_x
+from companion.guidance import (
+    CONTROL_MIN_GAP,
+    CONTROL_PERIOD_MARGIN,
+    QUIET_KINDS,
+    EventKind,
+    GuidanceCore,
+    Px4Command,
+    TickOutput,
+    vehicle_x,
+)
 from companion.mission import State, Stream
 from companion.pilot import PilotMessenger, PilotText
 from companion.status import StatusLine, StatusSnapshot, report_dict, write_json
@@ -48,8 +57,6 @@ REPLAN_POLL_S = 0.005  # how often the worker's reply queue is polled
 SUPERVISOR_PERIOD_S = 0.05
 UNSETTLED_LINGER_S = 5.0  # a final state whose PX4 mode does not follow is left after this much more
 FORCED_EXIT_S = 15.0  # a shutdown that takes longer writes the report and exits hard
-CONTROL_PERIOD_MARGIN = 0.9  # the loop's period is this x 1 / control_hz (timer wake-ups come late)
-CONTROL_MIN_GAP = 0.6  # ... and ticks are never closer than this x the period
 TICK_ERRORS_MAX = 3  # control tick errors in a row while engaged -> stop
 HOLD_ON_EXIT_TIMEOUT_S = 0.5
 

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from companion.config import ServiceConfig
-from companion.guidance import GuidanceCore, Px4Command, TickOutput
+from companion.guidance import CONTROL_MIN_GAP, CONTROL_PERIOD_MARGIN, GuidanceCore, Px4Command, TickOutput
 from companion.mission import State
 from companion.replanner import PlanReply, PlanRequest, answer, make_planner
 from companion.status import report_dict
@@ -41,8 +41,6 @@ from mav_link.states import CarrierState, CommandAck, SetpointEcho, StatusText, 
 from planning.model import FloatArray
 
 # the service's timing, modelled (see companion.service)
-CONTROL_PERIOD_MARGIN = 0.9
-CONTROL_MIN_GAP = 0.6
 TICK_DELAY_S = 0.005  # telemetry received -> setpoint at the vehicle (the service: p50 9 ms loaded)
 COMMAND_DELAY_S = 0.002  # a command's trip to the vehicle
 NEAR_HEIGHT_M = 0.9  # swerve trigger: lander this far above the carrier at most ...

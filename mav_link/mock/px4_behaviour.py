@@ -80,6 +80,7 @@ from mav_link.px4_modes import (
 )
 from mav_link.states import LandedState
 from planning.carrier import CarrierMotion, StaticCarrier
+from planning.geometry import yaw_from_quat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis
 
 Msg = Any  # a pymavlink MAVLink_message (the generated classes are untyped)
@@ -481,8 +482,7 @@ class MockWorld:
             self._log_fn(f"[mock t={self.t_s:8.3f}] {text}")
 
     def _yaw_enu(self) -> float:
-        w, x, y, z = self.vehicle.true_state[6:10]
-        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return yaw_from_quat(self.vehicle.true_state[6:10])
 
     def _out(self, sysid: int, msg: Msg) -> OutMsg:
         return OutMsg(sysid, AUTOPILOT_COMPID, msg)

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
+from planning.geometry import yaw_from_quat
 from planning.model import (
     NX,
     FloatArray,
@@ -478,8 +479,7 @@ class VehicleSim:
         self._x[10:13] = 0.0
 
     def _level_attitude(self) -> None:
-        w, x, y, z = self._x[6:10]
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        yaw = yaw_from_quat(self._x[6:10])
         self._x[6:10] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
     def _rotor_command(self, cmd: AttitudeThrustCommand | None, dt: float) -> FloatArray:
