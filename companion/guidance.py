@@ -1763,16 +1763,21 @@ class GuidanceCore:
         the thrust raised to keep its vertical part (at most ``thrust_max_n``). None when it is
         within the cap or not there. Why: a tracker correcting a gust's 0.22 m offset in the last
         0.1 m tilted the vehicle from 13 (the tilt needed) to 20 deg, and it touched down at 20.0,
-        where the mock's legs tip over (campaign, gust std 0.55 m/s)."""
+        where the mock's legs tip over (campaign, gust std 0.55 m/s). In contact with the pad
+        (until the settle takes over) wherever the vehicle is: held by the circling pad, the
+        tracker saw its reference run on and tilted it 20-24 deg in the 0.3 s before PX4's
+        ON_GROUND; rocking back from that, the vehicle turned faster than PX4's land detector
+        allows (LNDMC_ROT_MAX) for another 0.6 s, and PX4 refused the disarm."""
         pred = self._pred_now
-        if predicted is None or pred is None or self._pad_contact or not self._terminal:
+        if predicted is None or pred is None or not self._terminal:
             return None
-        x_est, t_ctrl = predicted
-        rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
-        h = float(rel_p[2])
-        over = math.hypot(float(rel_p[0]), float(rel_p[1])) <= self.cfg.mission.touchdown_max_offset_m
-        if not (over and 0.0 < h < TOUCHDOWN_TILT_CAP_HEIGHT_M):
-            return None
+        if not self._pad_contact:
+            x_est, t_ctrl = predicted
+            rel_p = x_est[0:3] - (pred.position_m(t_ctrl) + self.pad_offset)
+            h = float(rel_p[2])
+            over = math.hypot(float(rel_p[0]), float(rel_p[1])) <= self.cfg.mission.touchdown_max_offset_m
+            if not (over and 0.0 < h < TOUCHDOWN_TILT_CAP_HEIGHT_M):
+                return None
         z_axis = quat_to_rotmat(q)[:, 2]
         tilt = math.acos(min(max(float(z_axis[2]), -1.0), 1.0))
         cap = math.radians(TOUCHDOWN_TILT_CAP_DEG)

@@ -322,6 +322,25 @@ def test_just_above_the_pad_the_setpoint_tilts_at_most_the_touchdown_cap() -> No
     assert core._touchdown_tilt_cap(predicted, small, 10.0, 40.0) is None
 
 
+def test_in_contact_with_the_pad_the_setpoint_tilts_at_most_the_touchdown_cap() -> None:
+    """Held by the pad, wherever its estimate puts the vehicle (here 0.4 m off centre, at the pad
+    plane): the cap holds until the settle takes over (held by a circling pad, the tracker tilted
+    it 20-24 deg and the vehicle rocked back too fast for PX4's land detector to confirm)."""
+    from companion.guidance import TOUCHDOWN_TILT_CAP_DEG
+    from planning.geometry import quat_to_rotmat
+    from planning.model import quat_from_z_axis
+
+    tilt = math.radians(24.0)
+    q = quat_from_z_axis(np.array([math.sin(tilt), 0.0, math.cos(tilt)]), 0.0)
+    core, predicted = _touchdown_core(np.array([0.4, 0.0, 0.0]), np.zeros(3))
+    assert core._touchdown_tilt_cap(predicted, q, 10.0, 40.0) is None  # airborne there: left alone
+    core._pad_contact = True
+    out = core._touchdown_tilt_cap(predicted, q, 10.0, 40.0)
+    assert out is not None
+    z2 = quat_to_rotmat(out[0])[:, 2]
+    assert math.degrees(math.acos(z2[2])) == pytest.approx(TOUCHDOWN_TILT_CAP_DEG, abs=1e-6)
+
+
 def test_the_tilt_needed_to_hold_station_over_the_pad() -> None:
     """_tilt_needed_deg: over a carrier at rest it is the tilt that cancels the estimated external
     acceleration (wind); over a circling carrier it adds the centripetal acceleration and the
