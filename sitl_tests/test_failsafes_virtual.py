@@ -387,6 +387,22 @@ def test_px4_sih_with_vision_lands_on_the_moving_carrier_modelling_sihs_airframe
     assert _commanded(f, "disarm") and not f.kinds("command", command="force_disarm")
 
 
+def test_the_truth_tracking_figure_does_not_charge_the_telemetry_age(fly) -> None:
+    """With the mock reporting its truth as the estimate, the sim's true-position RMSE (the true
+    position now against the reference now) is no larger than the core's own (the measurement
+    against the reference at its stamp, which the estimate's age beyond the stamp adds to). Against
+    the reference at the measurement's stamp it read 4.7 cm to the core's 4.1: the telemetry's age
+    (~12 ms) times the speed, charged as tracking error."""
+    f = fly(
+        "paper-4",
+        mock_args=("--profile", "px4-sih", "--estimator", "truth", "--seed", "1"),
+        config={"vehicle": {"airframe": "px4-sih-quadx"}},
+    )
+    r = f.report
+    assert r["landed"], r["events"][-8:]
+    assert r["truth"]["tracking_rmse_m"] <= r["tracking_rmse_m"], (r["truth"], r["tracking_rmse_m"])
+
+
 def test_without_the_airframe_the_dragged_vehicle_is_not_landed_well(fly) -> None:
     """The same flight, the service modelling paper-4's drag-free 0.66 kg vehicle: it lags its
     reference on the pad (what made every px4-sih landing fail before the airframe existed)."""
