@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         # the service's start-up, 2-4 s, and a circling carrier was met somewhere else each run)
         extra = ["--trace", str(trace)] + (["--tlog", args.tlog] if args.tlog else [])
         extra += ["--airframe", airframe] if airframe else []
+        extra += ["--attitude-p-gain", f"{prof.attitude_p_gain:g}"]  # the mock's MC_ROLL_P
         mock_cmd = mock_argv(
             args.scenario,
             svc_port,

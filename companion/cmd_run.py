@@ -55,6 +55,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the vehicle the service models (overrides the config's vehicle.airframe; e.g. px4-sih-quadx)",
     )
     parser.add_argument(
+        "--attitude-p-gain",
+        type=float,
+        default=None,
+        metavar="G",
+        help="PX4's MC_ROLL_P / MC_PITCH_P (overrides the config's vehicle.attitude_p_gain)",
+    )
+    parser.add_argument(
         "--auto-start",
         action="store_true",
         help="arm and switch to OFFBOARD ourselves (demo, tests); without it the landing starts "
@@ -110,6 +117,14 @@ def run(args: argparse.Namespace) -> int:
 
         load_airframe(args.airframe)  # InputError now rather than in the worker
         cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, airframe=args.airframe))
+    if args.attitude_p_gain is not None:
+        if not 1.0 <= args.attitude_p_gain <= 12.0:
+            raise InputError(
+                f"--attitude-p-gain {args.attitude_p_gain}: must be in [1, 12] (PX4's MC_ROLL_P)"
+            )
+        cfg = dataclasses.replace(
+            cfg, vehicle=dataclasses.replace(cfg.vehicle, attitude_p_gain=args.attitude_p_gain)
+        )
     if args.carrier_sysid is not None:
         if not 1 <= args.carrier_sysid <= 255:
             raise InputError(f"--carrier-sysid {args.carrier_sysid}: must be in 1..255")

@@ -122,7 +122,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(load_config(args.config), scenario=args.scenario)
     from mav_link.mock.profile import load_profile
 
-    airframe = load_profile(args.profile).service_airframe if args.airframe is None else args.airframe
+    prof = load_profile(args.profile)
+    # the service configured for the vehicle the mock flies: its airframe and its MC_ROLL_P
+    cfg = dataclasses.replace(
+        cfg, vehicle=dataclasses.replace(cfg.vehicle, attitude_p_gain=prof.attitude_p_gain)
+    )
+    airframe = prof.service_airframe if args.airframe is None else args.airframe
     if airframe:
         from planning.scenario import load_airframe
 

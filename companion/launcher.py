@@ -92,11 +92,22 @@ def service_airframe_for(mock_args: Sequence[str]) -> str:
     return load_profile(mock_profile_of(mock_args)).service_airframe
 
 
+def service_attitude_p_gain_for(mock_args: Sequence[str]) -> float:
+    """The ``vehicle.attitude_p_gain`` for the mock started with ``mock_args``: the MC_ROLL_P its
+    profile flies (4.0 for SIH's, 6.5 for the ``ideal`` model). Flown with 4.0, the ideal mock's
+    faster attitude loop got a lead 1.6x too long (paper-4, true state: 4.4 cm RMSE, 2.5 at 6.5)."""
+    from mav_link.mock.profile import load_profile
+
+    return load_profile(mock_profile_of(mock_args)).attitude_p_gain
+
+
 def airframe_argv(mock_args: Sequence[str]) -> list[str]:
-    """``["--airframe", NAME]`` for ``avc-lander run`` to model the mock of ``mock_args`` (none
-    when its profile flies the scenario's own vehicle)."""
+    """``avc-lander run`` arguments that model the vehicle of the mock of ``mock_args``:
+    ``--attitude-p-gain G`` and ``--airframe NAME`` (none when its profile flies the scenario's own
+    vehicle)."""
     airframe = service_airframe_for(mock_args)
-    return ["--airframe", airframe] if airframe else []
+    gain = ["--attitude-p-gain", f"{service_attitude_p_gain_for(mock_args):g}"]
+    return gain + (["--airframe", airframe] if airframe else [])
 
 
 def wait_ready(service: subprocess.Popen[Any], ready: Path, timeout_s: float) -> int | None:

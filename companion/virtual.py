@@ -483,15 +483,16 @@ class VirtualFlight:
 
 def with_airframe(config: dict[str, Any], mock_argv: Sequence[str]) -> dict[str, Any]:
     """A service config document (as ``config_from_dict`` takes) that models the vehicle the mock
-    of ``avc-lander mock`` arguments ``mock_argv`` flies (its profile's ``service_airframe``),
-    unless it names an airframe itself."""
-    from companion.launcher import service_airframe_for
+    of ``avc-lander mock`` arguments ``mock_argv`` flies (its profile's ``service_airframe`` and
+    attitude gain), where it does not say these itself."""
+    from companion.launcher import service_airframe_for, service_attitude_p_gain_for
 
     vehicle = dict(config.get("vehicle", {}))
+    vehicle.setdefault("attitude_p_gain", service_attitude_p_gain_for(mock_argv))
     airframe = service_airframe_for(mock_argv)
-    if "airframe" in vehicle or not airframe:
-        return config
-    return {**config, "vehicle": {**vehicle, "airframe": airframe}}
+    if airframe:
+        vehicle.setdefault("airframe", airframe)
+    return {**config, "vehicle": vehicle}
 
 
 def mock_world(argv: list[str], log: Callable[[str], None] | None = None) -> MockWorld:

@@ -272,10 +272,13 @@ def _service_config(case: CaseSpec) -> Any:
     from mav_link.mock.profile import load_profile
 
     cfg = load_config(None)
+    prof = load_profile(case.profile)
     return dataclasses.replace(
         cfg,
         scenario=case.base_scenario,
-        vehicle=dataclasses.replace(cfg.vehicle, airframe=load_profile(case.profile).service_airframe),
+        vehicle=dataclasses.replace(
+            cfg.vehicle, airframe=prof.service_airframe, attitude_p_gain=prof.attitude_p_gain
+        ),
         rates=dataclasses.replace(cfg.rates, control_hz=case.control_hz, replan_hz=case.replan_hz),
     )
 

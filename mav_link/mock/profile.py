@@ -132,6 +132,18 @@ class MockProfile:
     # the airframe (planning/airframes/) a service models to fly this vehicle; "" = the scenario's
     service_airframe: str = ""
 
+    @property
+    def attitude_p_gain(self) -> float:
+        """MC_ROLL_P of the attitude loop this mock flies (and serves over PARAM_*): a ``sih``
+        profile's [px4] table, else the ``ideal`` model's PX4 default (6.5). The service's
+        ``vehicle.attitude_p_gain`` must equal it (``avc-lander check`` says so): its attitude lead
+        is 1 / this."""
+        if self.vehicle_model == "sih":
+            return float(self.controller.att_p[0])
+        from mav_link.mock.vehicle import Px4Gains
+
+        return float(Px4Gains().att_p[0])
+
     def with_estimator(self, kind: EstimatorKind) -> MockProfile:
         """The same profile flown with another estimate (``vision`` takes the profile's [vision])."""
         from dataclasses import replace

@@ -41,3 +41,11 @@ def test_replay_refuses_a_negative_compute_time_naming_the_option() -> None:
     assert p.returncode == 2, p.stdout + p.stderr
     assert "--compute-ms -5.0: must be in [0, 10000]" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_run_refuses_an_attitude_gain_out_of_px4s_range() -> None:
+    argv = [sys.executable, "-m", "companion.cli", "run", "--connect", "udpin://127.0.0.1:1"]
+    p = subprocess.run([*argv, "--attitude-p-gain", "0.5"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "--attitude-p-gain 0.5: must be in [1, 12]" in p.stderr
+    assert "Traceback" not in p.stderr

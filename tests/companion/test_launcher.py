@@ -65,3 +65,24 @@ def test_wait_ready_gives_up_after_its_timeout(tmp_path: Path) -> None:
         assert p.poll() is None  # left running: the caller stops it
     finally:
         stop_process(p, 2.0)
+
+
+def test_the_service_is_configured_for_the_attitude_loop_the_mock_flies() -> None:
+    """The attitude gain the service is given for a mock profile is the MC_ROLL_P that mock both
+    flies and serves over PARAM_* (what `avc-lander check` compares), per profile; a config that
+    names its own gain or airframe keeps them."""
+    from companion.launcher import airframe_argv, service_attitude_p_gain_for
+    from companion.virtual import mock_world, with_airframe
+
+    for profile, gain in (("ideal", 6.5), ("px4-sih", 4.0)):
+        args = ["--scenario", "paper-1", "--profile", profile]
+        assert service_attitude_p_gain_for(args) == gain
+        world = mock_world(args)
+        assert world.params["MC_ROLL_P"] == gain and world.params["MC_PITCH_P"] == gain
+        argv = airframe_argv(args)
+        assert argv[argv.index("--attitude-p-gain") + 1] == f"{gain:g}"
+        assert with_airframe({}, args)["vehicle"]["attitude_p_gain"] == gain
+    own = with_airframe({"vehicle": {"attitude_p_gain": 5.0, "airframe": "x"}}, ["--profile", "px4-sih"])
+    assert own["vehicle"] == {"attitude_p_gain": 5.0, "airframe": "x"}
+    assert with_airframe({}, ["--profile", "px4-sih"])["vehicle"]["airframe"] == "px4-sih-quadx"
+    assert "airframe" not in with_airframe({}, ["--profile", "ideal"])["vehicle"]
