@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack (diagnosis)
 
-    from companion.config import load_config
+    from companion.config import check_override, load_config
     from companion.service import RunOptions, run_service
 
     cfg = load_config(args.config)
@@ -118,16 +118,12 @@ def run(args: argparse.Namespace) -> int:
         load_airframe(args.airframe)  # InputError now rather than in the worker
         cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, airframe=args.airframe))
     if args.attitude_p_gain is not None:
-        if not 1.0 <= args.attitude_p_gain <= 12.0:
-            raise InputError(
-                f"--attitude-p-gain {args.attitude_p_gain}: must be in [1, 12] (PX4's MC_ROLL_P)"
-            )
+        check_override("--attitude-p-gain", "vehicle", "attitude_p_gain", args.attitude_p_gain)
         cfg = dataclasses.replace(
             cfg, vehicle=dataclasses.replace(cfg.vehicle, attitude_p_gain=args.attitude_p_gain)
         )
     if args.carrier_sysid is not None:
-        if not 1 <= args.carrier_sysid <= 255:
-            raise InputError(f"--carrier-sysid {args.carrier_sysid}: must be in 1..255")
+        check_override("--carrier-sysid", "carrier", "system_id", args.carrier_sysid)
         if args.carrier_sysid == cfg.vehicle.system_id:
             raise InputError(
                 f"--carrier-sysid {args.carrier_sysid}: must differ from the vehicle's system id"

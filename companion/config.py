@@ -268,6 +268,14 @@ _RULES: dict[tuple[str, str], _Rule] = {
 _POSITIVE_SECTIONS = ("timeouts", "mission")  # every float there must be > 0 (unless ruled above)
 
 
+def check_override(option: str, section: str, key: str, value: Any) -> None:
+    """A command-line ``option`` that overrides ``section.key``: the config file's rule for that
+    key, the InputError naming the option."""
+    rule = _RULES.get((section, key))
+    if rule is not None and not rule[0](value):
+        raise InputError(f"{option} {value}: {rule[1]}")
+
+
 def _check_value(section: str, key: str, value: Any, expected: type) -> Any:
     name = f"{section}.{key}" if section else key
     if expected is bool:
