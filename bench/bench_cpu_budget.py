@@ -24,21 +24,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 from companion.launcher import (
     airframe_argv,
+    fly_quietly,
     free_udp_port,
     mock_argv,
     service_argv,
-    start_service_then_mock,
     stop_process,
 )
 
@@ -46,11 +44,6 @@ CONDITIONS = {"idle": (0, False), "busy1": (1, False), "busy2": (2, False), "pin
 FLYAWAY_M = 15.0
 COMMANDING = ("approach", "descend", "touchdown", "abort", "go_around")  # trace states we steer in
 OUTCOMES = ("landed", "holding", "aborted", "crashed", "flyaway", "error")
-
-
-def _cpu_children() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def _nominal_cores(hogs: int, pinned: bool) -> float:
@@ -100,28 +93,16 @@ def one_run(scenario: str, seed: int, hogs: int, pinned: bool, workdir: Path) ->
         for _ in range(hogs)
     ]
     try:
-        cpu0 = _cpu_children()
-        t0 = time.monotonic()
-        svc, mock = start_service_then_mock(  # as the demo starts them: the mock on the ready file
+        run = fly_quietly(  # as the demo starts them: the mock on the ready file
             pin
             + service_argv(scenario, svc_port, str(report), 90, "--quiet", "--trace", str(trace))
             + airframe_argv(()),  # the vehicle the mock's default profile flies
             pin + mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
             workdir / f"READY-{tag}.json",
             env=env,
-            service_out=subprocess.DEVNULL,
-            mock_out=subprocess.DEVNULL,
+            timeout_s=180,
         )
-        try:
-            rc: int | None = svc.wait(timeout=180)
-        except subprocess.TimeoutExpired:
-            rc = None
-        finally:
-            stop_process(svc)
-        wall = time.monotonic() - t0
-        cpu_svc = _cpu_children() - cpu0
-        if mock is not None:
-            stop_process(mock)
+        rc, wall, cpu_svc = run.rc, run.wall_s, run.service_cpu_s
     finally:
         for b in busy:
             stop_process(b)

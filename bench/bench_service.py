@@ -16,55 +16,31 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from companion.launcher import (
-    airframe_argv,
-    free_udp_port,
-    mock_argv,
-    service_argv,
-    start_service_then_mock,
-    stop_process,
-)
-
-
-def _cpu_children() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+from companion.launcher import airframe_argv, fly_quietly, free_udp_port, mock_argv, service_argv
 
 
 def one_run(scenario: str, seed: int, workdir: Path) -> dict:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     svc_port, mock_port = free_udp_port(), free_udp_port()
     report = workdir / f"REPORT-{seed}.json"
-    cpu0 = _cpu_children()
-    t0 = time.monotonic()
-    svc, mock = start_service_then_mock(  # as the demo starts them: the mock on the ready file
+    run = fly_quietly(  # as the demo starts them: the mock on the ready file
         service_argv(scenario, svc_port, str(report), 90, "--quiet") + airframe_argv(()),
         mock_argv(scenario, svc_port, mock_port, "--seed", str(seed)),
         workdir / f"READY-{seed}.json",
         env=env,
-        service_out=subprocess.DEVNULL,
-        mock_out=subprocess.DEVNULL,
+        timeout_s=150,
     )
-    try:
-        svc.wait(timeout=150)
-    finally:
-        stop_process(svc)
-        wall = time.monotonic() - t0
-        cpu_svc = _cpu_children() - cpu0
-        if mock is not None:
-            stop_process(mock)
-    cpu_mock = _cpu_children() - cpu0 - cpu_svc
+    if run.rc is None:
+        raise TimeoutError(f"seed {seed}: the service was still running after 150 s")
+    wall, cpu_svc, cpu_mock = run.wall_s, run.service_cpu_s, run.mock_cpu_s
     rep = json.loads(report.read_text())
     return {
         "seed": seed,
-        "rc": svc.returncode,
+        "rc": run.rc,
         "final_state": rep["final_state"],
         "touchdown_error_m": rep["touchdown_error_m"],
         "touchdown_relative_speed_mps": rep["touchdown_relative_speed_mps"],

@@ -14,12 +14,14 @@ on the ready file, the landing begins where ``avc-lander sim`` begins it.
 from __future__ import annotations
 
 import contextlib
+import resource
 import signal
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +97,7 @@ def service_airframe_for(mock_args: Sequence[str]) -> str:
 def service_attitude_p_gain_for(mock_args: Sequence[str]) -> float:
     """The ``vehicle.attitude_p_gain`` for the mock started with ``mock_args``: the MC_ROLL_P its
     profile flies (4.0 for SIH's, 6.5 for the ``ideal`` model). Flown with 4.0, the ideal mock's
-    faster attitude loop got a lead 1.6x too long (paper-4, true state: 4.4 cm RMSE, 2.5 at 6.5)."""
+    faster attitude loop got a lead 1.6x too long (paper-4, true state: 4.4 cm RMSE, 2.6 at 6.5)."""
     from mav_link.mock.profile import load_profile
 
     return load_profile(mock_profile_of(mock_args)).attitude_p_gain
@@ -134,12 +136,17 @@ def start_service_then_mock(
     service_out: Any = None,
     mock_out: Any = None,
     ready_timeout_s: float = 90.0,
+    **service_popen: Any,
 ) -> tuple[subprocess.Popen[Any], subprocess.Popen[Any] | None]:
     """Start ``service_cmd`` with ``--ready-file ready`` added, wait for the file, then start
     ``mock_cmd``; returns (service, mock), mock None when the service exited first. ``*_out``:
-    the processes' stdout and stderr (None: inherited). The caller stops both (:func:`stop_process`)."""
+    the processes' stdout and stderr (None: inherited); ``service_popen``: more ``Popen``
+    arguments for the service (they win over ``service_out``). The caller stops both
+    (:func:`stop_process`)."""
     service = subprocess.Popen(
-        [*service_cmd, "--ready-file", str(ready)], env=env, stdout=service_out, stderr=service_out
+        [*service_cmd, "--ready-file", str(ready)],
+        env=env,
+        **{"stdout": service_out, "stderr": service_out, **service_popen},
     )
     try:
         if wait_ready(service, ready, ready_timeout_s) is not None:
@@ -149,6 +156,49 @@ def start_service_then_mock(
         stop_process(service)
         raise
     return service, mock
+
+
+@dataclass(frozen=True)
+class QuietFlight:
+    """What :func:`fly_quietly` measured: the service's return code (None: still running at the
+    timeout, then stopped), wall time (s) and CPU time (s) of the service (with its planner worker,
+    which it reaps) and of the mock."""
+
+    rc: int | None
+    wall_s: float
+    service_cpu_s: float
+    mock_cpu_s: float
+
+
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def fly_quietly(
+    service_cmd: list[str], mock_cmd: list[str], ready: Path, *, env: dict[str, str], timeout_s: float
+) -> QuietFlight:
+    """One landing, outputs discarded, started as :func:`start_service_then_mock` starts it: the
+    service waited for at most ``timeout_s`` and stopped, then the mock. CPU times come from
+    ``getrusage(RUSAGE_CHILDREN)`` after each has been reaped, so no other child of this process
+    may end meanwhile (the benches' busy loops end after)."""
+    cpu0 = _children_cpu_s()
+    t0 = time.monotonic()
+    svc, mock = start_service_then_mock(
+        service_cmd, mock_cmd, ready, env=env, service_out=subprocess.DEVNULL, mock_out=subprocess.DEVNULL
+    )
+    rc: int | None = None
+    try:
+        rc = svc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        stop_process(svc)
+        wall = time.monotonic() - t0
+        cpu_svc = _children_cpu_s() - cpu0
+        if mock is not None:
+            stop_process(mock)
+    return QuietFlight(rc, wall, cpu_svc, _children_cpu_s() - cpu0 - cpu_svc)
 
 
 def stop_process(p: subprocess.Popen[Any], timeout_s: float = 5.0) -> int | None:

@@ -24,7 +24,14 @@ from typing import Any
 
 import pytest
 
-from companion.launcher import airframe_argv, free_udp_port, mock_argv, service_argv, stop_process, wait_ready
+from companion.launcher import (
+    airframe_argv,
+    free_udp_port,
+    mock_argv,
+    service_argv,
+    start_service_then_mock,
+    stop_process,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 PROXY = REPO / "sitl_tests" / "faultproxy.py"
@@ -159,26 +166,27 @@ def fly(tmp_path: Path) -> Callable[..., Flight]:
             )
         ready = tmp_path / "READY.json"
         cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
-        cmd += ["--ready-file", str(ready)]
         if "--airframe" not in service_args:  # the vehicle the mock's profile flies
             cmd += airframe_argv(mock_args)
         if config is not None:
             cfg = tmp_path / "service.toml"
             cfg.write_text(config)
             cmd += ["--config", str(cfg)]
-        svc = subprocess.Popen(
-            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        # the mock once the service can plan, as the demo starts them
+        svc, mock = start_service_then_mock(
+            cmd,
+            mock_argv(scenario, target, mock_port, *mock_args),
+            ready,
+            env=env,
+            mock_out=subprocess.DEVNULL,
+            ready_timeout_s=timeout_s,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
         )
-        # the mock once the service can plan, as the demo starts them (companion.launcher)
-        if wait_ready(svc, ready, timeout_s) is None:
-            procs.append(
-                subprocess.Popen(
-                    mock_argv(scenario, target, mock_port, *mock_args),
-                    env=env,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                )
-            )
+        if mock is not None:
+            procs.append(mock)
         try:
             out, _ = svc.communicate(timeout=timeout_s + 30)
         except subprocess.TimeoutExpired:

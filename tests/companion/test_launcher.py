@@ -56,6 +56,36 @@ def test_a_service_that_exits_first_starts_no_mock(tmp_path: Path) -> None:
     assert mock is None and svc.returncode == 3
 
 
+def test_a_quiet_flight_is_timed_and_both_processes_stopped(tmp_path: Path) -> None:
+    """fly_quietly waits for the service (here it exits 0 once ready and 0.3 s more), stops the
+    mock after it, and measures the CPU each burnt (the stand-in mock spins: its CPU is its own);
+    a service still running at the timeout reads rc None and is stopped."""
+    from companion.launcher import fly_quietly
+
+    done = (
+        "import sys, time, pathlib; p = pathlib.Path(sys.argv[sys.argv.index('--ready-file') + 1]); "
+        "p.write_text('{}'); time.sleep(0.3)"
+    )
+    spin = "import time; t = time.monotonic(); exec('while time.monotonic() - t < 30: pass')"
+    run = fly_quietly(
+        [sys.executable, "-c", done],
+        [sys.executable, "-c", spin],
+        tmp_path / "READY.json",
+        env=dict(os.environ),
+        timeout_s=20.0,
+    )
+    assert run.rc == 0 and 0.3 <= run.wall_s < 20.0
+    assert run.mock_cpu_s > 0.05 and run.service_cpu_s > 0.0  # the mock spun until stopped
+    stuck = fly_quietly(
+        [sys.executable, "-c", _SERVICE],
+        [sys.executable, "-c", "import time; time.sleep(30)"],
+        tmp_path / "READY2.json",
+        env=dict(os.environ),
+        timeout_s=1.0,
+    )
+    assert stuck.rc is None and 1.0 <= stuck.wall_s < 15.0
+
+
 def test_wait_ready_gives_up_after_its_timeout(tmp_path: Path) -> None:
     p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
