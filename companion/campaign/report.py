@@ -31,8 +31,11 @@ class Envelope:
     since: gusts (Ornstein-Uhlenbeck std per axis; 200 runs of the envelope with gusts to 0.6 m/s,
     2026-12-24: 0 crashed of 100 at 0.3 or less, 5 of 100 above, each a gust in the last 0.1 m
     that the external-acceleration estimate lagged: a slide across the pad at 0.42-0.60 m/s or a
-    sink the loop did not brake) and the estimate (GPS-grade: the service refuses the terminal
-    descent by design, a hold)."""
+    sink the loop did not brake), the estimate (GPS-grade: the service refuses the terminal
+    descent by design, a hold) and the wind over the deck (:attr:`CaseSpec.airspeed_over_pad_mps`:
+    200 runs of the envelope without it, 2026-12-24: 165 of 166 landed at 3.0 m/s or less, 22 of 34
+    above, none crashed; the issue's corner, a 1.5 m/s carrier into 3 m/s of wind, is 4.5 m/s over
+    the deck, 25 deg of tilt on SIH's drag, beyond the mock's legs)."""
 
     carrier_speed_mps: float = 1.5
     wind_mps: float = 3.0
@@ -40,6 +43,7 @@ class Envelope:
     compute_factor: float = 2.0
     gust_std_mps: float = 0.3
     estimate: str = "mocap"
+    airspeed_over_pad_mps: float = 3.0
 
     def contains(self, c: CaseSpec) -> bool:
         return (
@@ -49,6 +53,7 @@ class Envelope:
             and c.compute_factor <= self.compute_factor
             and c.gust_std_mps <= self.gust_std_mps
             and c.estimate == self.estimate
+            and c.airspeed_over_pad_mps <= self.airspeed_over_pad_mps
         )
 
     def definition(self) -> dict[str, Any]:
@@ -59,6 +64,7 @@ class Envelope:
             "compute_factor_max": self.compute_factor,
             "gust_std_mps_max": self.gust_std_mps,
             "estimate": self.estimate,
+            "airspeed_over_pad_mps_max": self.airspeed_over_pad_mps,
         }
 
 
@@ -67,24 +73,8 @@ def _latency(c: CaseSpec) -> float:
 
 
 def airspeed_over_pad_mps(c: CaseSpec) -> float:
-    """The most airspeed (m/s) the vehicle has while it keeps station over the pad: |carrier
-    velocity - mean wind| at its worst over the carrier's motion (a circle meets every heading; a
-    turn both headings). Why a condition: with SIH's drag (1 N per m/s on 1 kg) holding over the
-    pad takes atan(airspeed / g) of tilt, 17 deg at 3 m/s, and the gate lets no descent through that
-    needs more (``ALIGN_TILT_DEG``); the mock's legs tip over at 20 deg."""
-    v = c.carrier_speed_nominal_mps
-    w = c.wind_speed_mps
-    if c.carrier_motion == "circle":
-        return v + w
-    headings = [c.carrier_heading_deg]
-    if c.carrier_motion == "turn":
-        headings.append(c.carrier_heading_deg + c.turn_angle_deg)
-    wa = math.radians(c.wind_direction_deg)
-    out = 0.0
-    for h in headings:
-        a = math.radians(h)
-        out = max(out, math.hypot(v * math.cos(a) - w * math.cos(wa), v * math.sin(a) - w * math.sin(wa)))
-    return out
+    """The wind over the deck of a case (m/s): :attr:`CaseSpec.airspeed_over_pad_mps`."""
+    return c.airspeed_over_pad_mps
 
 
 # condition name -> (value of a case, bin edges or None for categories)

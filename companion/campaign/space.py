@@ -7,7 +7,9 @@ dotted field, the value and the rule. A number is a fixed value, ``[lo, hi]`` a 
 Sampling: one scrambled Sobol' sequence (``scipy.stats.qmc``) seeded by the campaign seed, one
 dimension per parameter (categorical choices take a dimension of their own, split by weight), so
 run ``i`` is the same whatever ``--runs`` is: a longer campaign extends a shorter one, and case
-ids (``c00042``) are stable.
+ids (``c00042``) are stable. A bound on the wind over the deck (``wind.max_airspeed_over_pad_mps``)
+is a constraint across dimensions: points beyond it are skipped, in sequence order, so the kept
+cases are still a prefix of one sequence (and still space-filling over what the bound leaves).
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ _RULES: dict[str, tuple[float, float]] = {
     "wind.direction_deg": (-360.0, 720.0),
     "wind.gust_std_mps": (0.0, 5.0),
     "wind.gust_time_constant_s": (0.05, 60.0),
+    "wind.max_airspeed_over_pad_mps": (0.1, 50.0),
     "vehicle.mass_error": (-0.4, 0.5),
     "vehicle.inertia_error": (-0.5, 1.0),
     "vehicle.hover_thrust_error": (-0.3, 0.3),
@@ -89,6 +92,7 @@ _FIXED_ONLY = {
     "carrier.altitude_m",
     "carrier.circle_ccw_fraction",
     "wind.gust_time_constant_s",
+    "wind.max_airspeed_over_pad_mps",
     "link.dropout_probability",
     "compute.replan_base_ms",
     "compute.nmpc_base_ms",
@@ -296,75 +300,94 @@ def run_seed(campaign_seed: int, index: int) -> int:
 
 
 def sample_cases(space: SamplingSpace, runs: int, seed: int, profile: str = "px4-sih") -> list[CaseSpec]:
-    """``runs`` cases, space-filling: the first ``runs`` points of a scrambled Sobol' sequence."""
+    """``runs`` cases, space-filling: the first ``runs`` points of a scrambled Sobol' sequence that
+    lie within the wind-over-the-deck bound (all of them when there is none)."""
     from scipy.stats import qmc
 
     if runs < 1:
         raise InputError(f"--runs = {runs}: must be >= 1")
     if profile not in ("px4-sih", "ideal"):
         raise InputError(f"--profile = {profile!r}: must be px4-sih or ideal")
+    bound = space.ranges["wind.max_airspeed_over_pad_mps"].lo
     n2 = 1 << max(0, (runs - 1).bit_length())  # draw a power of two (Sobol' balance), keep a prefix
-    u = qmc.Sobol(d=len(_DIMS), scramble=True, seed=seed).random(n2)[:runs]
-    r = space.ranges
-    out = []
-    for i in range(runs):
-        x = dict(zip(_DIMS, (float(v) for v in u[i]), strict=True))
-        motion = _pick(x["carrier.motion"], space.motion_weights)
-        speed = {
-            "static": 0.0,
-            "straight": r["carrier.straight_speed_mps"].at(x["carrier.straight_speed_mps"]),
-            "circle": r["carrier.circle_speed_mps"].at(x["carrier.circle_speed_mps"]),
-            "turn": r["carrier.turn_speed_mps"].at(x["carrier.turn_speed_mps"]),
-        }[motion]
-        quality = _pick(x["estimate.quality"], space.quality_weights)
-        est = space.estimates[quality]
-        dropout = x["link.dropout"] < r["link.dropout_probability"].lo
-        out.append(
-            CaseSpec(
-                case_id=f"c{i:05d}",
-                index=i,
-                campaign_seed=seed,
-                seed=run_seed(seed, i),
-                profile=profile,
-                base_scenario=space.base_scenario,
-                max_time_s=r["run.max_time_s"].lo,
-                replan_hz=r["run.replan_hz"].lo,
-                control_hz=r["run.control_hz"].lo,
-                start_horizontal_m=r["start.horizontal_m"].at(x["start.horizontal_m"]),
-                start_bearing_deg=r["start.bearing_deg"].at(x["start.bearing_deg"]),
-                start_height_m=r["start.height_m"].at(x["start.height_m"]),
-                carrier_motion=motion,  # type: ignore[arg-type]
-                carrier_altitude_m=r["carrier.altitude_m"].lo,
-                carrier_heading_deg=r["carrier.heading_deg"].at(x["carrier.heading_deg"]),
-                carrier_speed_mps=speed,
-                circle_radius_m=r["carrier.circle_radius_m"].at(x["carrier.circle_radius_m"]),
-                circle_ccw=x["carrier.circle_direction"] < r["carrier.circle_ccw_fraction"].lo,
-                turn_angle_deg=r["carrier.turn_angle_deg"].at(x["carrier.turn_angle_deg"]),
-                turn_rate_degps=r["carrier.turn_rate_degps"].at(x["carrier.turn_rate_degps"]),
-                turn_at_s=r["carrier.turn_at_s"].at(x["carrier.turn_at_s"]),
-                wind_speed_mps=r["wind.speed_mps"].at(x["wind.speed_mps"]),
-                wind_direction_deg=r["wind.direction_deg"].at(x["wind.direction_deg"]),
-                gust_std_mps=r["wind.gust_std_mps"].at(x["wind.gust_std_mps"]),
-                gust_time_constant_s=r["wind.gust_time_constant_s"].lo,
-                mass_error=r["vehicle.mass_error"].at(x["vehicle.mass_error"]),
-                inertia_error_x=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_x"]),
-                inertia_error_y=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_y"]),
-                inertia_error_z=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_z"]),
-                hover_thrust_error=r["vehicle.hover_thrust_error"].at(x["vehicle.hover_thrust_error"]),
-                command_latency_ms=r["latency.command_ms"].at(x["latency.command_ms"]),
-                telemetry_latency_ms=r["latency.telemetry_ms"].at(x["latency.telemetry_ms"]),
-                estimate=quality,
-                pos_noise_m=est.pos_noise_m,
-                vel_noise_mps=est.vel_noise_mps,
-                att_noise_rad=est.att_noise_rad,
-                rate_noise_radps=est.rate_noise_radps,
-                pos_bias_std_m=est.pos_bias_std_m,
-                pos_bias_time_constant_s=est.pos_bias_time_constant_s,
-                dropout_at_s=r["link.dropout_at_s"].at(x["link.dropout_at_s"]) if dropout else 0.0,
-                dropout_s=r["link.dropout_s"].at(x["link.dropout_s"]) if dropout else 0.0,
-                compute_factor=r["compute.factor"].at(x["compute.factor"]),
-                replan_base_ms=r["compute.replan_base_ms"].lo,
-                nmpc_base_ms=r["compute.nmpc_base_ms"].lo,
+    most = n2 * _MAX_DRAW_FACTOR
+    while True:
+        u = qmc.Sobol(d=len(_DIMS), scramble=True, seed=seed).random(n2)
+        cases = (_case(space, i, x, seed, profile) for i, x in enumerate(u))
+        out = [c for c in cases if c.airspeed_over_pad_mps <= bound]
+        if len(out) >= runs:
+            break
+        if n2 >= most:
+            raise InputError(
+                f"wind.max_airspeed_over_pad_mps = {bound:g}: only {len(out)} of {n2} sampled cases"
+                f" lie within it (--runs = {runs}); widen the bound or narrow the carrier and wind ranges"
             )
-        )
-    return out
+        n2 *= 2
+    # case ids and seeds stay those of the Sobol' point: under a bound the ids have gaps
+    return out[:runs]
+
+
+# a bound that keeps fewer than 1 in 16 sampled points is an error, not a long wait
+_MAX_DRAW_FACTOR = 16
+
+
+def _case(space: SamplingSpace, i: int, point: Any, seed: int, profile: str) -> CaseSpec:
+    """The case of Sobol' point ``point``, number ``i`` of the sequence."""
+    r = space.ranges
+    x = dict(zip(_DIMS, (float(v) for v in point), strict=True))
+    motion = _pick(x["carrier.motion"], space.motion_weights)
+    speed = {
+        "static": 0.0,
+        "straight": r["carrier.straight_speed_mps"].at(x["carrier.straight_speed_mps"]),
+        "circle": r["carrier.circle_speed_mps"].at(x["carrier.circle_speed_mps"]),
+        "turn": r["carrier.turn_speed_mps"].at(x["carrier.turn_speed_mps"]),
+    }[motion]
+    quality = _pick(x["estimate.quality"], space.quality_weights)
+    est = space.estimates[quality]
+    dropout = x["link.dropout"] < r["link.dropout_probability"].lo
+    return CaseSpec(
+        case_id=f"c{i:05d}",
+        index=i,
+        campaign_seed=seed,
+        seed=run_seed(seed, i),
+        profile=profile,
+        base_scenario=space.base_scenario,
+        max_time_s=r["run.max_time_s"].lo,
+        replan_hz=r["run.replan_hz"].lo,
+        control_hz=r["run.control_hz"].lo,
+        start_horizontal_m=r["start.horizontal_m"].at(x["start.horizontal_m"]),
+        start_bearing_deg=r["start.bearing_deg"].at(x["start.bearing_deg"]),
+        start_height_m=r["start.height_m"].at(x["start.height_m"]),
+        carrier_motion=motion,  # type: ignore[arg-type]
+        carrier_altitude_m=r["carrier.altitude_m"].lo,
+        carrier_heading_deg=r["carrier.heading_deg"].at(x["carrier.heading_deg"]),
+        carrier_speed_mps=speed,
+        circle_radius_m=r["carrier.circle_radius_m"].at(x["carrier.circle_radius_m"]),
+        circle_ccw=x["carrier.circle_direction"] < r["carrier.circle_ccw_fraction"].lo,
+        turn_angle_deg=r["carrier.turn_angle_deg"].at(x["carrier.turn_angle_deg"]),
+        turn_rate_degps=r["carrier.turn_rate_degps"].at(x["carrier.turn_rate_degps"]),
+        turn_at_s=r["carrier.turn_at_s"].at(x["carrier.turn_at_s"]),
+        wind_speed_mps=r["wind.speed_mps"].at(x["wind.speed_mps"]),
+        wind_direction_deg=r["wind.direction_deg"].at(x["wind.direction_deg"]),
+        gust_std_mps=r["wind.gust_std_mps"].at(x["wind.gust_std_mps"]),
+        gust_time_constant_s=r["wind.gust_time_constant_s"].lo,
+        mass_error=r["vehicle.mass_error"].at(x["vehicle.mass_error"]),
+        inertia_error_x=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_x"]),
+        inertia_error_y=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_y"]),
+        inertia_error_z=r["vehicle.inertia_error"].at(x["vehicle.inertia_error_z"]),
+        hover_thrust_error=r["vehicle.hover_thrust_error"].at(x["vehicle.hover_thrust_error"]),
+        command_latency_ms=r["latency.command_ms"].at(x["latency.command_ms"]),
+        telemetry_latency_ms=r["latency.telemetry_ms"].at(x["latency.telemetry_ms"]),
+        estimate=quality,
+        pos_noise_m=est.pos_noise_m,
+        vel_noise_mps=est.vel_noise_mps,
+        att_noise_rad=est.att_noise_rad,
+        rate_noise_radps=est.rate_noise_radps,
+        pos_bias_std_m=est.pos_bias_std_m,
+        pos_bias_time_constant_s=est.pos_bias_time_constant_s,
+        dropout_at_s=r["link.dropout_at_s"].at(x["link.dropout_at_s"]) if dropout else 0.0,
+        dropout_s=r["link.dropout_s"].at(x["link.dropout_s"]) if dropout else 0.0,
+        compute_factor=r["compute.factor"].at(x["compute.factor"]),
+        replan_base_ms=r["compute.replan_base_ms"].lo,
+        nmpc_base_ms=r["compute.nmpc_base_ms"].lo,
+    )

@@ -90,6 +90,28 @@ class CaseSpec:
     def carrier_speed_nominal_mps(self) -> float:
         return 0.0 if self.carrier_motion == "static" else self.carrier_speed_mps
 
+    @property
+    def airspeed_over_pad_mps(self) -> float:
+        """The most airspeed (m/s) the vehicle has while it keeps station over the pad: |carrier
+        velocity - mean wind| at its worst over the carrier's motion (a circle meets every heading;
+        a turn both headings): the wind over the deck, as ship-landing envelopes state it. Why it
+        bounds the envelope: with SIH's drag (1 N per m/s on 1 kg) holding over the pad takes
+        atan(airspeed / g) of tilt, 17 deg at 3 m/s; the gate lets no descent through that needs
+        more (``ALIGN_TILT_DEG``) and the mock's legs tip over at 20 deg."""
+        v = self.carrier_speed_nominal_mps
+        w = self.wind_speed_mps
+        if self.carrier_motion == "circle":
+            return v + w
+        headings = [self.carrier_heading_deg]
+        if self.carrier_motion == "turn":
+            headings.append(self.carrier_heading_deg + self.turn_angle_deg)
+        wa = math.radians(self.wind_direction_deg)
+        out = 0.0
+        for h in headings:
+            a = math.radians(h)
+            out = max(out, math.hypot(v * math.cos(a) - w * math.cos(wa), v * math.sin(a) - w * math.sin(wa)))
+        return out
+
     def to_toml(self, comment: str = "") -> str:
         """The case file: a ``[case]`` table with every field (``avc-lander sim --case FILE``)."""
         lines = [f"# {c}" for c in comment.splitlines()] if comment else []

@@ -319,7 +319,28 @@ def test_the_shipped_envelope_space_stays_inside_the_envelope() -> None:
     assert all(Envelope().contains(c) for c in cases)
     assert max(c.carrier_speed_nominal_mps for c in cases) > 1.3  # and fills it
     assert max(c.gust_std_mps for c in cases) > 0.25 and {c.estimate for c in cases} == {"mocap"}
+    # each of the issue's bounds is reached, and the wind over the deck up to its own bound
+    assert max(c.wind_speed_mps for c in cases) > 2.7
+    assert 2.7 < max(c.airspeed_over_pad_mps for c in cases) <= 3.0
     assert load_space(Path("default")).ranges == load_space(None).ranges
+
+
+def test_a_wind_over_the_deck_bound_skips_points_and_keeps_the_rest_of_the_sequence() -> None:
+    """The bound is a filter on one Sobol' sequence: the kept cases are exactly the unbounded
+    space's cases within it, in order, with their ids and seeds (gaps where points were skipped);
+    a bound that keeps almost nothing is an error naming the field, not a long wait."""
+    free = space_from_dict({"wind": {"max_airspeed_over_pad_mps": 50.0}})
+    bounded = space_from_dict({"wind": {"max_airspeed_over_pad_mps": 2.0}})
+    every = sample_cases(free, 256, seed=3)
+    kept = sample_cases(bounded, 40, seed=3)
+    assert all(c.airspeed_over_pad_mps <= 2.0 for c in kept)
+    assert kept == [c for c in every if c.airspeed_over_pad_mps <= 2.0][:40]
+    assert len({c.case_id for c in kept}) == 40 and kept[-1].index > 39  # ids are Sobol' positions
+    assert sample_cases(load_space(None), 50, seed=3) == every[:50]  # the default bounds nothing
+    with pytest.raises(InputError, match=r"wind\.max_airspeed_over_pad_mps = 0\.1: only \d+ of"):
+        sample_cases(space_from_dict({"wind": {"max_airspeed_over_pad_mps": 0.1}}), 20, seed=3)
+    with pytest.raises(InputError, match=r"wind\.max_airspeed_over_pad_mps = \[1, 2\]: must be a single"):
+        space_from_dict({"wind": {"max_airspeed_over_pad_mps": [1, 2]}})
 
 
 def test_the_envelope_leaves_out_gusty_and_gps_runs_and_says_so() -> None:
@@ -331,9 +352,15 @@ def test_the_envelope_leaves_out_gusty_and_gps_runs_and_says_so() -> None:
     assert env.contains(dataclasses.replace(c, gust_std_mps=0.3))
     assert not env.contains(dataclasses.replace(c, gust_std_mps=0.31))
     assert not env.contains(dataclasses.replace(c, estimate="gps"))
+    # a 1.5 m/s carrier straight into 3 m/s of wind: 4.5 m/s over the deck, outside
+    head = dataclasses.replace(c, carrier_motion="straight", carrier_speed_mps=1.5, carrier_heading_deg=0.0)
+    head = dataclasses.replace(head, wind_speed_mps=3.0, wind_direction_deg=180.0, gust_std_mps=0.0)
+    assert not env.contains(head)
+    assert env.contains(dataclasses.replace(head, wind_speed_mps=1.5))
     s = summarize([(c, RunOutcome(c.case_id, c.spec_hash, "landed", "", "", touchdown_error_m=0.01))])
     assert s["envelope"]["definition"]["gust_std_mps_max"] == 0.3
     assert s["envelope"]["definition"]["estimate"] == "mocap" and s["envelope"]["inside"]["runs"] == 1
+    assert s["envelope"]["definition"]["airspeed_over_pad_mps_max"] == 3.0
 
 
 def test_airspeed_over_the_pad_is_the_worst_over_the_carriers_motion() -> None:
