@@ -22,6 +22,10 @@ in ``shared/data/tlogs`` and described in ``shared/PX4-NOTES.md``:
   "No offboard signal" and NAV_RCL_ACT's failsafe (no RC: RTL, as recorded); the stream resuming
   for >= 1 s brings OFFBOARD back by itself (as recorded). Arming in OFFBOARD needs the stream.
 * Armed but never taken off for COM_DISARM_PRFLT (10 s): "Disarmed by auto preflight disarming".
+* RTL as PX4's (navigator ``RTL::computeReturnAltitude``, ``RtlDirect``): climb to the return
+  altitude (home + 2 x distance within NAV_ACC_RAD; else the RTL_CONE_ANG cone within
+  RTL_MIN_DIST, at least home + 2 x NAV_ACC_RAD; RTL_RETURN_ALT beyond; never below the current
+  altitude), fly home at it (RTL_XY_SPEED), then land there: it never descends while flying home.
 * AUTO.LAND / RTL descend at MPC_LAND_SPEED and disarm COM_DISARM_LAND after landing ("Disarmed by
   landing"); then the mode reverts to the one before (the recorded logs show OFFBOARD after a
   LAND from OFFBOARD). AUTO.LOITER holds position with a simple PX4-like position controller.
@@ -159,7 +163,11 @@ DEFAULT_PARAMS: tuple[tuple[str, float, int, float, float], ...] = (
     ("MPC_XY_VEL_MAX", 12.0, PARAM_REAL32, 0.0, 20.0),
     ("MPC_Z_VEL_MAX_DN", 1.5, PARAM_REAL32, 0.5, 4.0),
     ("MPC_Z_VEL_MAX_UP", 3.0, PARAM_REAL32, 0.5, 8.0),
+    ("NAV_ACC_RAD", 2.0, PARAM_REAL32, 0.05, 200.0),
     ("NAV_RCL_ACT", 2, PARAM_INT32, 0.0, 6.0),
+    ("RTL_CONE_ANG", 45, PARAM_INT32, 0.0, 90.0),
+    ("RTL_MIN_DIST", 10.0, PARAM_REAL32, 0.5, 100.0),
+    ("RTL_RETURN_ALT", 60.0, PARAM_REAL32, 0.0, 150.0),
     ("RTL_XY_SPEED", 2.0, PARAM_REAL32, 0.5, 20.0),
     ("SYS_AUTOSTART", 10040, PARAM_INT32, 0.0, 9999999.0),
 )
@@ -366,6 +374,17 @@ def _px4_param_values(prof: MockProfile) -> dict[str, float]:
     return out
 
 
+def _wind_accel_at_rest(cfg: MockConfig) -> FloatArray:
+    """(3,) the acceleration (m/s^2, ENU) the mean wind's drag gives the true vehicle at rest."""
+    d = cfg.disturbances
+    prof = cfg.profile
+    if prof is not None and prof.vehicle_model == "sih":
+        k = prof.airframe.drag_n_per_mps / (prof.airframe.mass_kg * (1.0 + d.mass_error_fraction))
+    else:
+        k = d.drag_coeff_n_per_mps / (cfg.params.mass_kg * (1.0 + d.mass_error_fraction))
+    return k * np.asarray(d.wind_mean_enu_mps, dtype=float)
+
+
 class MockWorld:
     """The mock's sans-I/O core. Feed it with :meth:`handle` (decoded message, sim time) and
     :meth:`advance` (sim time); both return the :class:`OutMsg` to send. Sim time starts at 0."""
@@ -382,6 +401,20 @@ class MockWorld:
         if cfg.start_on_ground:
             x0 = cfg.params.hover_state([x0[0], x0[1], 0.0])
         prof = cfg.profile
+        # PX4's velocity-loop integral (MPC_*_VEL_I_ACC), m/s^2. An airborne start is a position
+        # hold that has been flying in the mean wind a while: the integral holds the wind's drag
+        # and the vehicle is tilted against it (the service then sees the attitude PX4 would show)
+        self._vel_int = np.zeros(3)
+        self._vel_int_t: float | None = None
+        self._position_controlled = False
+        self._rtl_z = 0.0  # RTL: the return altitude (ENU z, m) and the phase flown
+        self._rtl_phase = "climb"
+        if not cfg.start_on_ground:
+            a_wind = _wind_accel_at_rest(cfg)
+            if float(np.linalg.norm(a_wind[0:2])) > 0.0:
+                self._vel_int[0:2] = -a_wind[0:2]
+                t_vec = np.array([-a_wind[0], -a_wind[1], cfg.params.gravity_mps2])
+                x0[6:10] = quat_from_z_axis(t_vec, yaw_from_quat(x0[6:10]))
         self.profile = prof
         self.vehicle: VehicleSim | SihVehicleSim
         if prof is not None and prof.vehicle_model == "sih":
@@ -559,6 +592,9 @@ class MockWorld:
         if mode in (LOITER, LAND, RTL, TAKEOFF):
             self._hold_pos = self.vehicle.true_state[0:3].copy()
             self._hold_yaw = self._yaw_enu()
+        if mode == RTL:
+            self._rtl_z = self._rtl_return_z(self._hold_pos)
+            self._rtl_phase = "climb"
         self._log(f"mode {mode_name(*self.mode)} -> {mode_name(*mode)} ({why})")
         self.mode = mode
         self._event(f"commander_mode_{mode[0]}_{mode[1]}")
@@ -1013,6 +1049,16 @@ class MockWorld:
         return {1: LOITER, 3: LAND}.get(act, RTL)
 
     def _mode_command(self, t: float) -> AttitudeThrustCommand | None:
+        self._position_controlled = False
+        cmd = self._mode_command_of(t)
+        if not self._position_controlled:
+            # not position-controlled (disarmed, idle, OFFBOARD attitude): PX4 resets the
+            # integral (MulticopterPositionControl: resetIntegral outside position control)
+            self._vel_int[:] = 0.0
+            self._vel_int_t = None
+        return cmd
+
+    def _mode_command_of(self, t: float) -> AttitudeThrustCommand | None:
         if not self.armed:
             return None
         x = self.vehicle.true_state
@@ -1052,12 +1098,41 @@ class MockWorld:
         if self.mode == LAND:
             return self._position_control(x, self._hold_pos, -self.params["MPC_LAND_SPEED"])
         if self.mode == RTL:
-            # fly home horizontally (RTL_XY_SPEED) while descending at MPC_LAND_SPEED (the recorded
-            # RTL from low altitude near home descended ~0.7 m/s)
-            return self._position_control(
-                x, self.home_enu_m, -self.params["MPC_LAND_SPEED"], xy_speed_max=self.params["RTL_XY_SPEED"]
-            )
+            return self._rtl_command(x)
         return self._position_control(x, self._hold_pos, None)
+
+    def _rtl_return_z(self, p: FloatArray) -> float:
+        """PX4's RTL return altitude (ENU z, m) from position ``p`` for a multicopter
+        (``RTL::computeReturnAltitude`` with the home as destination)."""
+        home_z = float(self.home_enu_m[2])
+        d = float(np.linalg.norm(p[0:2] - self.home_enu_m[0:2]))
+        acc = self.params["NAV_ACC_RAD"]
+        top = home_z + self.params["RTL_RETURN_ALT"]
+        ret = top
+        if d <= acc:
+            ret = home_z + 2.0 * d
+        else:
+            if d <= self.params["RTL_MIN_DIST"]:
+                cone = math.radians(min(max(self.params["RTL_CONE_ANG"], 1.0), 89.0))
+                ret = min(home_z + d / math.tan(cone), ret)
+            ret = max(ret, home_z + 2.0 * acc)
+        return float(min(max(ret, float(p[2])), top))
+
+    def _rtl_command(self, x: FloatArray) -> AttitudeThrustCommand:
+        """RtlDirect's phases: climb where it is, fly home at the return altitude, land there."""
+        home = self.home_enu_m
+        if self._rtl_phase == "climb":
+            if x[2] >= self._rtl_z - 0.2:
+                self._rtl_phase = "move"
+            else:
+                above = np.array([self._hold_pos[0], self._hold_pos[1], self._rtl_z])
+                return self._position_control(x, above, None)
+        if self._rtl_phase == "move":
+            if float(np.linalg.norm(x[0:2] - home[0:2])) > 0.3 or float(np.linalg.norm(x[3:5])) > 0.3:
+                target = np.array([home[0], home[1], self._rtl_z])
+                return self._position_control(x, target, None, xy_speed_max=self.params["RTL_XY_SPEED"])
+            self._rtl_phase = "land"
+        return self._position_control(x, home, -self.params["MPC_LAND_SPEED"])
 
     def _position_control(
         self,
@@ -1089,8 +1164,21 @@ class MockWorld:
         if vz_sp is not None:
             v_sp[2] = vz_sp
         v_sp[2] = float(np.clip(v_sp[2], -self.params["MPC_Z_VEL_MAX_DN"], self.params["MPC_Z_VEL_MAX_UP"]))
-        a = np.array([1.8, 1.8, 4.0]) * (v_sp - x[3:6])
+        self._position_controlled = True
+        err = v_sp - x[3:6]
+        a = np.array([1.8, 1.8, 4.0]) * err + self._vel_int
         a[2] = max(a[2], -0.7 * g)
+        # the integral: PX4's MPC_XY_VEL_I_ACC 0.4, MPC_Z_VEL_I_ACC 2; vertical within +-g as
+        # PX4's, horizontal within what the tilt limit can make (a simple anti-windup)
+        t = self.t_s
+        dt = 0.0 if self._vel_int_t is None else min(max(t - self._vel_int_t, 0.0), 0.02)
+        self._vel_int_t = t
+        self._vel_int += np.array([0.4, 0.4, 2.0]) * err * dt
+        self._vel_int[2] = float(np.clip(self._vel_int[2], -g, g))
+        h_lim = g * math.tan(math.radians(self.params["MPC_TILTMAX_AIR"]))
+        h = float(np.linalg.norm(self._vel_int[0:2]))
+        if h > h_lim:
+            self._vel_int[0:2] *= h_lim / h
         tilt_max = math.radians(self.params["MPC_TILTMAX_AIR"])
         t_vec = a + np.array([0.0, 0.0, g])
         h = float(np.linalg.norm(t_vec[0:2]))

@@ -222,3 +222,65 @@ def test_a_static_carrier_on_the_ground_reports_like_a_parked_px4() -> None:
     assert any(
         o.src_system == 2 and o.msg.get_type() == "HEARTBEAT" and int(o.msg.base_mode) & 128 for o in out
     )
+
+
+@pytest.mark.parametrize("profile", ["px4-sih", "ideal"])
+def test_an_airborne_start_in_wind_is_a_settled_position_hold(profile: str) -> None:
+    """Airborne in AUTO.LOITER at t = 0 means PX4 has been holding in the mean wind a while: tilted
+    against its drag (SIH: 1 N per m/s on 1 kg, 2 m/s of wind is 2 m/s^2: 11.5 deg), the velocity
+    integral holding it, so the vehicle stays where it is instead of drifting off at the start."""
+    from companion.virtual import mock_world
+    from planning.geometry import quat_to_rotmat
+
+    extra = ["--drag", "0.6"] if profile == "ideal" else []
+    w = mock_world(["--scenario", "paper-1", "--profile", profile, "--wind", "2", "--gust", "0", *extra])
+    x0 = w.vehicle.true_state.copy()
+    zb = quat_to_rotmat(x0[6:10])[:, 2]
+    g = 9.81
+    mass = w.profile.airframe.mass_kg if profile == "px4-sih" else w.cfg.params.mass_kg
+    drag = w.profile.airframe.drag_n_per_mps if profile == "px4-sih" else 0.6
+    assert g * zb[0] / zb[2] == pytest.approx(-drag * 2.0 / mass, rel=0.02)  # leans into the wind
+    w.advance(3.0)
+    x = w.vehicle.true_state
+    assert np.linalg.norm(x[0:2] - x0[0:2]) < 0.05 and np.linalg.norm(x[3:6]) < 0.05
+
+
+def test_px4s_velocity_integral_takes_a_hold_back_to_its_point_in_a_risen_wind() -> None:
+    """A hold whose integral starts empty (the wind has just risen) is blown off, then brought back
+    by MPC_XY_VEL_I_ACC: a P-only cascade would sit drag / (MPC_XY_P MPC_XY_VEL_P_ACC) = 1.2 m
+    downwind for good."""
+    from companion.virtual import mock_world
+
+    w = mock_world(["--scenario", "paper-1", "--profile", "px4-sih", "--wind", "2", "--gust", "0"])
+    p0 = w.vehicle.true_state[0:3].copy()
+    w._vel_int[:] = 0.0
+    worst = 0.0
+    for k in range(1, 301):
+        w.advance(0.1 * k)
+        worst = max(worst, float(w.vehicle.true_state[0] - p0[0]))
+    assert worst > 0.3  # blown off first
+    assert abs(float(w.vehicle.true_state[0] - p0[0])) < 0.1  # and back after 30 s
+
+
+def test_rtl_climbs_to_px4s_return_altitude_flies_home_then_lands_never_descending_on_the_way() -> None:
+    """PX4's RTL (RTL::computeReturnAltitude, RtlDirect) 1.5 m from home at 1 m: within NAV_ACC_RAD
+    the return altitude is home + 2 x 1.5 m; it climbs there, flies home and lands vertically at
+    MPC_LAND_SPEED. The mock once descended while flying home and met the ground at 1.4-1.6 m/s
+    moving sideways (genuine PX4's RTL met it at 0.65-0.77 m/s)."""
+    w = px4_world(airborne_z=1.0)
+    c = Companion(w)
+    c.fly(0.5, thrust=0.5)  # not OFFBOARD: PX4 holds, the setpoints are ignored
+    w.home_enu_m = np.array([1.5, 0.0, 0.0])
+    c.command(20)  # MAV_CMD_NAV_RETURN_TO_LAUNCH
+    track = []
+    while c.t < 20.0 and not w.vehicle.on_ground:
+        c.t = round(c.t + 0.02, 6)
+        w.advance(c.t)
+        track.append(w.vehicle.true_state[0:6].copy())
+    xs = np.array(track)
+    assert w.vehicle.on_ground and np.linalg.norm(xs[-1, 0:2] - w.home_enu_m[0:2]) < 0.2
+    assert max(xs[:, 2]) == pytest.approx(3.0, abs=0.2)
+    top = int(np.argmax(xs[:, 2]))
+    away = np.linalg.norm(xs[:, 0:2] - w.home_enu_m[0:2], axis=1) > 0.3
+    assert np.all(xs[top:][away[top:], 2] > 2.7)  # no descent before home
+    assert w.max_ground_impact_mps < 0.8
