@@ -80,6 +80,7 @@ from mav_link.states import CarrierState, LandedState, SetpointEcho, StatusText,
 from planning.geometry import quat_to_rotmat
 from planning.model import FloatArray, QuadrotorParams, quat_from_z_axis, tilt_rad
 from planning.trajectory import Plan, hover_plan
+from tracking.estimator import HoldDisturbance
 
 if TYPE_CHECKING:
     from companion.carrier_estimator import CarrierPrediction
@@ -126,6 +127,11 @@ ALIGN_DESCENT_MPS = 0.15
 ALIGN_TILT_DEG = 17.0
 ALIGN_NEED_HORIZON_S = 2.0
 MAX_ROUND_TRIP_S = 0.2  # a measured setpoint round trip counts up to this (longer: a link to fix)
+# the state filter's external acceleration at engagement starts from the wind PX4's position hold
+# balanced (its attitude: tracking.estimator.HoldDisturbance) instead of zero, bounded like the
+# NMPC's (NmpcConfig.max_bias_mps2)
+SEED_BIAS_FROM_HOLD = True
+SEED_BIAS_MAX_MPS2 = 4.0
 HOLD_PAD_REACH_M = 1.5  # hold envelope: above the pad within this horizontally, the pad is the surface
 HOLD_PAD_BELOW_M = 0.3  # ... and not more than this below the pad plane (on it, the estimate high)
 HOLD_GROUND_PAD_M = 0.5  # ... elsewhere the ground: local z 0, or a pad below this (it stands on the ground)
@@ -218,6 +224,7 @@ class EventKind(Enum):
     TRANSITION = "transition"
     FAILSAFE = "failsafe"
     NOTICE = "notice"
+    ESTIMATE = "estimate"  # the state estimate: its external acceleration seeded at engagement
     GO_AROUND = "go_around"
     TERMINAL_DESCENT = "terminal_descent"
     DESCENT_REFUSED = "descent_refused"
@@ -560,6 +567,10 @@ class GuidanceCore:
         self.touchdown = TouchdownDetector(TouchdownConfig())
         self.support = SupportWitness()  # the pad carries the vehicle: a refused disarm may be forced
         self._filter_t: float | None = None
+        # the wind PX4's hold balances before engagement: the filter's first external acceleration
+        self.hold_disturbance = HoldDisturbance(
+            self.params.gravity_mps2, self.params.drag_n_per_mps / self.params.mass_kg
+        )
         self._last_thr = cfg.vehicle.hover_thrust
         self._last_thrust_n = weight_n
         # what was sent when: the thrust acting at a measurement was sent one round trip earlier
@@ -589,6 +600,18 @@ class GuidanceCore:
     # ================================================================== inputs
     def on_vehicle(self, state: VehicleState) -> None:
         self.vehicle = state
+        if not self.mission.engaged:
+            flying = state.landed_state == LandedState.IN_AIR or (
+                state.landed_state == LandedState.UNDEFINED and state.armed
+            )
+            if (
+                flying
+                and state.q_enu_flu_wxyz is not None
+                and state.vel_enu_mps is not None
+            ):
+                self.hold_disturbance.push(state.time_s, state.q_enu_flu_wxyz, state.vel_enu_mps)
+            else:
+                self.hold_disturbance.reset()
         if state.source_message in ("LOCAL_POSITION_NED", "ODOMETRY") and state.vel_enu_mps is not None:
             self._on_velocity_sample(state.time_boot_ms * 1e-3, float(state.vel_enu_mps[2]))
 
@@ -1620,6 +1643,15 @@ class GuidanceCore:
         v = self.vehicle
         t_meas = v.position_time_s if v is not None and v.position_time_s is not None else now
         lag = self.actuation_lag_s
+        if self._filter_t is None and SEED_BIAS_FROM_HOLD:
+            seed = self.hold_disturbance.value(now)
+            if seed is not None:
+                self.filter.bias = np.clip(seed, -SEED_BIAS_MAX_MPS2, SEED_BIAS_MAX_MPS2)
+                self.event(
+                    now,
+                    EventKind.ESTIMATE,
+                    f"external acceleration from PX4's hold attitude: ({seed[0]:+.2f}, {seed[1]:+.2f}) m/s^2",
+                )
         if self._filter_t is None or t_meas > self._filter_t:
             # the thrust that acted over the filter's step (the middle of it), one lag before
             t_mid = 0.5 * (self._filter_t + t_meas) if self._filter_t is not None else t_meas

@@ -356,6 +356,30 @@ def test_a_long_wait_before_offboard_does_not_wind_up_the_state_filter() -> None
     assert float(np.linalg.norm(vf.core.filter.bias)) < 0.15, vf.core.filter.bias
 
 
+@pytest.mark.parametrize("seeded", [True, False])
+def test_the_filter_starts_from_the_wind_px4s_hold_was_balancing(monkeypatch, seeded: bool) -> None:
+    """2 m/s of wind on SIH's drag is 2 m/s^2 that PX4's position hold leans against before the
+    service engages: the state filter starts from it (what the hold's attitude and velocity say),
+    so the NMPC knows the wind from its first setpoint; unseeded, the filter has learnt well under
+    half of it 0.1 s after engagement."""
+    import companion.guidance as guidance
+
+    monkeypatch.setattr(guidance, "SEED_BIAS_FROM_HOLD", seeded)
+    argv = ["--scenario", "paper-2", "--profile", "px4-sih", "--wind", "2", "--gust", "0"]
+    cfg = config_from_dict(with_airframe({"scenario": "paper-2"}, argv))
+    vf = VirtualFlight(cfg, mock_world(argv), compute_s=COMPUTE_S, planner=_planner(cfg))
+    vf.run(1.4)  # engaged at ~1.3 s
+    assert vf.core.mission.engaged
+    seeds = [e.message for e in vf.core.events if e.kind == guidance.EventKind.ESTIMATE]
+    if seeded:
+        m = re.search(r"hold attitude: \(([-+][\d.]+), ([-+][\d.]+)\) m/s\^2", seeds[0]) if seeds else None
+        assert len(seeds) == 1 and m is not None, seeds
+        assert float(m.group(1)) == pytest.approx(2.0, abs=0.25) and abs(float(m.group(2))) < 0.25
+        assert vf.core.filter.bias[0] == pytest.approx(2.0, abs=0.25), vf.core.filter.bias
+    else:
+        assert not seeds and vf.core.filter.bias[0] < 0.9, vf.core.filter.bias
+
+
 def test_gps_grade_pad_height_refuses_the_descent_and_ends_in_hold(fly) -> None:
     """PX4 SIH's physics with GPS-grade EKFs, one per vehicle (the mock's px4-sih profile): the pad
     height through two independent estimates is known to ~0.5 m, so the service never descends

@@ -12,6 +12,7 @@ commands already sent, so the NMPC plans from where the vehicle will be when its
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,3 +160,72 @@ def predict_ahead_schedule(
     for dur, thrust in schedule:
         out = predict_ahead(out, dur, thrust, mass_kg, gravity_mps2, accel_bias_mps2, drag_n_per_mps)
     return out
+
+
+def hold_thrust_accel_enu(q_enu_flu_wxyz: FloatArray, gravity_mps2: float) -> FloatArray:
+    """(3,) the horizontal acceleration (m/s^2, ENU; z = 0) of a thrust along the body z axis whose
+    vertical part carries the weight: ``g zb_xy / zb_z``. Zero beyond 60 deg of tilt (not a hold)."""
+    zb = quat_to_rotmat(np.asarray(q_enu_flu_wxyz, dtype=float))[:, 2]
+    out = np.zeros(3)
+    if zb[2] > 0.5:
+        out[0:2] = gravity_mps2 * zb[0:2] / zb[2]
+    return out
+
+
+class HoldDisturbance:
+    """The external horizontal acceleration (m/s^2, ENU) while PX4 flies its own position hold,
+    before the service engages: the state filter's starting estimate then (without it the filter
+    starts at zero and learns a 2 m/s wind's drag over ~0.5 s, flying 10-15 cm off meanwhile).
+
+    Over the last ``window_s``: the mean acceleration (the velocity's change over the window) minus
+    the thrust's (:func:`hold_thrust_accel_enu` of the attitude: no thrust needs to be known) plus the
+    model's own drag at the mean velocity (``drag_per_s``, N/(m/s) per kg: what the filter's model
+    already has is not external). Exact in the mean whatever the vehicle does, gusts included, as
+    long as the thrust carries the weight. ``value(t)`` is None until ``min_span_s`` is covered,
+    when the newest sample is older than ``max_age_s`` or the vehicle was faster than
+    ``max_speed_mps`` in the window (not a hold)."""
+
+    def __init__(
+        self,
+        gravity_mps2: float,
+        drag_per_s: float = 0.0,
+        window_s: float = 1.0,
+        min_span_s: float = 0.5,
+        max_speed_mps: float = 2.0,
+        max_age_s: float = 0.5,
+    ) -> None:
+        self.g = gravity_mps2
+        self.drag_per_s = drag_per_s
+        self.window_s = window_s
+        self.min_span_s = min_span_s
+        self.max_speed_mps = max_speed_mps
+        self.max_age_s = max_age_s
+        self._samples: deque[tuple[float, FloatArray, FloatArray]] = deque()
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+    def push(self, t_s: float, q_enu_flu_wxyz: FloatArray, vel_enu_mps: FloatArray) -> None:
+        q = np.asarray(q_enu_flu_wxyz, dtype=float)
+        v = np.asarray(vel_enu_mps, dtype=float)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            return
+        if float(np.linalg.norm(v)) > self.max_speed_mps:
+            self._samples.clear()
+            return
+        if self._samples and t_s <= self._samples[-1][0]:
+            return
+        self._samples.append((t_s, hold_thrust_accel_enu(q, self.g), v.copy()))
+        while self._samples and self._samples[0][0] < t_s - self.window_s:
+            self._samples.popleft()
+
+    def value(self, t_s: float) -> FloatArray | None:
+        s = self._samples
+        if not s or t_s - s[-1][0] > self.max_age_s or s[-1][0] - s[0][0] < self.min_span_s:
+            return None
+        accel = (s[-1][2] - s[0][2]) / (s[-1][0] - s[0][0])
+        thrust = np.mean([a for _, a, _ in s], axis=0)
+        vel = np.mean([v for _, _, v in s], axis=0)
+        out = accel - thrust + self.drag_per_s * vel
+        out[2] = 0.0
+        return np.asarray(out)

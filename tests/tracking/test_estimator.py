@@ -120,3 +120,53 @@ def test_with_the_models_drag_the_bias_is_only_what_the_model_lacks() -> None:
     assert out[3:6] == pytest.approx(ref[3:6], abs=2e-3)
     off = predict_ahead(x, 0.05, float(u.sum()), p.mass_kg, p.gravity_mps2)
     assert np.linalg.norm(off[3:6] - ref[3:6]) > 5 * np.linalg.norm(out[3:6] - ref[3:6])
+
+
+def _hold_flight(wind_accel: np.ndarray, drag_per_s: float, seconds: float, seed: int = 0):
+    """A point mass held in position by a PD loop against a gusty external acceleration (wind's
+    drag) plus the model's drag on its own velocity; the attitude is that of the thrust that makes
+    the commanded horizontal acceleration while carrying the weight. Yields (t, q, v, external)."""
+    from planning.model import quat_from_z_axis
+
+    rng = np.random.default_rng(seed)
+    p, v = np.zeros(3), np.zeros(3)
+    dt = 0.01
+    for k in range(round(seconds / dt)):
+        t = (k + 1) * dt
+        ext = wind_accel + np.r_[0.8 * math.sin(2.0 * t) + rng.normal(0, 0.3, 2), 0.0]  # gusts
+        a_cmd = -2.0 * p - 1.8 * v
+        a_cmd[2] = 0.0
+        q = quat_from_z_axis(np.array([a_cmd[0], a_cmd[1], G]), 0.3)
+        acc = a_cmd + ext - drag_per_s * v
+        acc[2] = 0.0
+        p, v = p + v * dt + 0.5 * acc * dt * dt, v + acc * dt
+        yield t, q, v.copy(), ext
+
+
+def test_hold_disturbance_finds_the_external_acceleration_from_attitude_and_velocity() -> None:
+    """PX4's hold before engagement: the window's mean acceleration minus the thrust's, plus the
+    model's own drag, is the external acceleration the filter should start from (here the mean of
+    a gusty one over the last second, to within what the gusts do inside the window)."""
+    from tracking.estimator import HoldDisturbance
+
+    wind = np.array([1.6, -0.7, 0.0])
+    hd = HoldDisturbance(G, drag_per_s=0.4)
+    ext_hist: list[tuple[float, np.ndarray]] = []
+    for t, q, v, ext in _hold_flight(wind, 0.4, 6.0):
+        hd.push(t, q, v)
+        ext_hist.append((t, ext))
+        if t < 0.45:
+            assert hd.value(t) is None  # the window is not covered yet
+    est = hd.value(6.0)
+    assert est is not None and est[2] == 0.0
+    truth = np.mean([e for tt, e in ext_hist if tt >= 5.0], axis=0)
+    np.testing.assert_allclose(est[0:2], truth[0:2], atol=0.05)
+    # the attitude alone (without the velocity's change and the drag) is off by ~0.3 m/s^2 here
+    from tracking.estimator import hold_thrust_accel_enu
+
+    tail = [q for t, q, _, _ in _hold_flight(wind, 0.4, 6.0) if t >= 5.0]
+    attitude_only = -np.mean([hold_thrust_accel_enu(q, G) for q in tail], axis=0)
+    assert np.max(np.abs(attitude_only[0:2] - truth[0:2])) > 0.2
+    assert hd.value(6.6) is None  # stale: nothing pushed for 0.6 s
+    hd.push(6.7, np.array([1.0, 0.0, 0.0, 0.0]), np.array([2.5, 0.0, 0.0]))  # fast: not a hold
+    assert hd.value(6.7) is None
