@@ -7,8 +7,10 @@ writes the reference-dependent values into fixed slots of ``A``, ``b`` and ``q``
 updates the Clarabel solver in place. Two formulation choices make it smaller than what CVXPY
 generates for the reference, with the same optimum:
 
-- the virtual control is not a variable: the dynamics are two-sided rows ``|defect| <= t`` with
-  ``t`` penalized by ``w_vc`` (the epigraph of the 1-norm of ``nu = defect``);
+- the virtual control is its positive and negative parts ``nu = nu+ - nu-`` (both >= 0,
+  penalized by ``w_vc``: the 1-norm with no epigraph variable). Writing the dynamics as two-sided rows
+  ``|defect| <= t`` instead (one variable fewer per slot, 2x the dynamics' nonzeros) was measured
+  on paper-2's five subproblems (2026-12-25): 1.3x slower in Clarabel, from the KKT's fill;
 - bounds are rows on the variables themselves (no epigraph variables for ``|omega| <= rate_max``).
 
 Pure numerics: no I/O.
