@@ -303,7 +303,8 @@ def report_md(summary: dict[str, Any], pairs: Sequence[Pair], meta: dict[str, An
         f"- Inside the envelope (carrier <= {env['definition']['carrier_speed_mps_max']} m/s, wind <="
         f" {env['definition']['wind_mps_max']} m/s, latency <= {env['definition']['latency_ms_max']} ms,"
         f" compute factor <= {env['definition']['compute_factor_max']}, gust std <="
-        f" {env['definition']['gust_std_mps_max']} m/s, {env['definition']['estimate']} estimates):"
+        f" {env['definition']['gust_std_mps_max']} m/s, {env['definition']['estimate']} estimates,"
+        f" wind over the deck <= {env['definition']['airspeed_over_pad_mps_max']} m/s):"
         f" {env['inside']['runs']} runs,"
         f" success {_rate(env['inside'])}, crashed {env['inside']['crashed']}"
         " (goal: 0 crashed, >= 98 % landed).",

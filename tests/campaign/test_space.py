@@ -361,6 +361,10 @@ def test_the_envelope_leaves_out_gusty_and_gps_runs_and_says_so() -> None:
     assert s["envelope"]["definition"]["gust_std_mps_max"] == 0.3
     assert s["envelope"]["definition"]["estimate"] == "mocap" and s["envelope"]["inside"]["runs"] == 1
     assert s["envelope"]["definition"]["airspeed_over_pad_mps_max"] == 3.0
+    from companion.campaign.report import report_md
+
+    text = report_md(s, [(c, RunOutcome(c.case_id, c.spec_hash, "landed", "", ""))], {}, [])
+    assert "mocap estimates, wind over the deck <= 3.0 m/s): 1 runs" in text
 
 
 def test_airspeed_over_the_pad_is_the_worst_over_the_carriers_motion() -> None:
