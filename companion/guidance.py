@@ -1646,11 +1646,11 @@ class GuidanceCore:
         if self._filter_t is None and SEED_BIAS_FROM_HOLD:
             seed = self.hold_disturbance.value(now)
             if seed is not None:
-                self.filter.bias = np.clip(seed, -SEED_BIAS_MAX_MPS2, SEED_BIAS_MAX_MPS2)
+                b = self.filter.bias = np.clip(seed, -SEED_BIAS_MAX_MPS2, SEED_BIAS_MAX_MPS2)
                 self.event(
                     now,
                     EventKind.ESTIMATE,
-                    f"external acceleration from PX4's hold attitude: ({seed[0]:+.2f}, {seed[1]:+.2f}) m/s^2",
+                    f"external acceleration from PX4's hold attitude: ({b[0]:+.2f}, {b[1]:+.2f}) m/s^2",
                 )
         if self._filter_t is None or t_meas > self._filter_t:
             # the thrust that acted over the filter's step (the middle of it), one lag before

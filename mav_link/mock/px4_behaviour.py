@@ -1144,10 +1144,10 @@ class MockWorld:
         v_ff: FloatArray | None = None,
         use_pos: bool = True,
     ) -> AttitudeThrustCommand:
-        """PX4-like cascaded P (position) -> P (velocity) -> acceleration -> attitude + thrust.
+        """PX4-like cascaded P (position) -> PI (velocity) -> acceleration -> attitude + thrust.
 
         Gains as PX4's defaults: MPC_XY_P 0.95, MPC_Z_P 1, MPC_XY_VEL_P_ACC 1.8,
-        MPC_Z_VEL_P_ACC 4; ``v_ff`` (3,) velocity feed-forward (or the velocity setpoint alone
+        MPC_Z_VEL_P_ACC 4, MPC_XY_VEL_I_ACC 0.4, MPC_Z_VEL_I_ACC 2; ``v_ff`` (3,) velocity feed-forward (or the velocity setpoint alone
         when ``use_pos`` is False); tilt limited to MPC_TILTMAX_AIR.
         """
         g = self.cfg.params.gravity_mps2
