@@ -1147,8 +1147,9 @@ class MockWorld:
         """PX4-like cascaded P (position) -> PI (velocity) -> acceleration -> attitude + thrust.
 
         Gains as PX4's defaults: MPC_XY_P 0.95, MPC_Z_P 1, MPC_XY_VEL_P_ACC 1.8,
-        MPC_Z_VEL_P_ACC 4, MPC_XY_VEL_I_ACC 0.4, MPC_Z_VEL_I_ACC 2; ``v_ff`` (3,) velocity feed-forward (or the velocity setpoint alone
-        when ``use_pos`` is False); tilt limited to MPC_TILTMAX_AIR.
+        MPC_Z_VEL_P_ACC 4, MPC_XY_VEL_I_ACC 0.4, MPC_Z_VEL_I_ACC 2; ``v_ff`` (3,) velocity
+        feed-forward (or the velocity setpoint alone when ``use_pos`` is False); tilt limited to
+        MPC_TILTMAX_AIR.
         """
         g = self.cfg.params.gravity_mps2
         v_sp = np.zeros(3)
