@@ -220,6 +220,13 @@ class Px4Command(Enum):
     FORCE_DISARM = "force_disarm"  # param2 21196: past PX4's "not landed" check
 
 
+def px4_in_air(landed: LandedState, armed: bool) -> bool:
+    """Airborne as PX4 says it (EXTENDED_SYS_STATE's landed state; before PX4 has said one, armed)."""
+    return landed in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING) or (
+        landed == LandedState.UNDEFINED and armed
+    )
+
+
 class EventKind(Enum):
     TRANSITION = "transition"
     FAILSAFE = "failsafe"
@@ -601,11 +608,8 @@ class GuidanceCore:
     def on_vehicle(self, state: VehicleState) -> None:
         self.vehicle = state
         if not self.mission.engaged:
-            flying = state.landed_state == LandedState.IN_AIR or (
-                state.landed_state == LandedState.UNDEFINED and state.armed
-            )
             if (
-                flying
+                px4_in_air(state.landed_state, state.armed)
                 and state.q_enu_flu_wxyz is not None
                 and state.vel_enu_mps is not None
             ):
@@ -928,9 +932,7 @@ class GuidanceCore:
             supported = self.support.update(now, float(rel_p[2]), float(rel_v[2]), self._last_thr / hover)
         else:
             self.support.reset()
-        in_air = landed in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING) or (
-            landed == LandedState.UNDEFINED and armed
-        )
+        in_air = px4_in_air(landed, armed)
         self._on_ground_since = (self._on_ground_since or now) if on_ground else None
         td_safe, td_reason = False, ""
         if rel_p is not None and rel_v is not None:

@@ -72,11 +72,6 @@ def _latency(c: CaseSpec) -> float:
     return max(c.command_latency_ms, c.telemetry_latency_ms)
 
 
-def airspeed_over_pad_mps(c: CaseSpec) -> float:
-    """The wind over the deck of a case (m/s): :attr:`CaseSpec.airspeed_over_pad_mps`."""
-    return c.airspeed_over_pad_mps
-
-
 # condition name -> (value of a case, bin edges or None for categories)
 CONDITIONS: dict[str, tuple[Callable[[CaseSpec], Any], tuple[float, ...] | None]] = {
     "carrier_motion": (lambda c: c.carrier_motion, None),
@@ -84,7 +79,7 @@ CONDITIONS: dict[str, tuple[Callable[[CaseSpec], Any], tuple[float, ...] | None]
     "wind_mps": (lambda c: c.wind_speed_mps, (0.0, 1.0, 2.0, 3.0, 4.0)),
     # the gusts around the mean wind (Ornstein-Uhlenbeck std per axis): the edge found so far
     "gust_std_mps": (lambda c: c.gust_std_mps, (0.0, 0.3, 0.6, 1.0)),
-    "airspeed_over_pad_mps": (airspeed_over_pad_mps, (0.0, 1.0, 2.0, 3.0, 4.0, 6.0)),
+    "airspeed_over_pad_mps": (lambda c: c.airspeed_over_pad_mps, (0.0, 1.0, 2.0, 3.0, 4.0, 6.0)),
     "latency_ms": (_latency, (0.0, 20.0, 40.0, 60.0)),
     "compute_factor": (lambda c: c.compute_factor, (1.0, 2.0, 3.0, 4.0)),
     "estimate": (lambda c: c.estimate, None),

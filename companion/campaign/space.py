@@ -311,10 +311,13 @@ def sample_cases(space: SamplingSpace, runs: int, seed: int, profile: str = "px4
     bound = space.ranges["wind.max_airspeed_over_pad_mps"].lo
     n2 = 1 << max(0, (runs - 1).bit_length())  # draw a power of two (Sobol' balance), keep a prefix
     most = n2 * _MAX_DRAW_FACTOR
+    out: list[CaseSpec] = []
+    done = 0  # points already judged: a longer draw of the same sequence starts with them
     while True:
         u = qmc.Sobol(d=len(_DIMS), scramble=True, seed=seed).random(n2)
-        cases = (_case(space, i, x, seed, profile) for i, x in enumerate(u))
-        out = [c for c in cases if c.airspeed_over_pad_mps <= bound]
+        cases = (_case(space, i, u[i], seed, profile) for i in range(done, n2))
+        out += [c for c in cases if c.airspeed_over_pad_mps <= bound]
+        done = n2
         if len(out) >= runs:
             break
         if n2 >= most:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from companion.campaign.adapter import TurningCarrier, _linked_flight_class, carrier_for, start_state_for
-from companion.campaign.report import Envelope, airspeed_over_pad_mps, summarize
+from companion.campaign.report import Envelope, summarize
 from companion.campaign.space import load_space, sample_cases, space_from_dict
 from companion.campaign.spec import RunOutcome, case_from_dict, load_case
 from companion.campaign.store import read_parts, write_part
@@ -374,11 +374,11 @@ def test_airspeed_over_the_pad_is_the_worst_over_the_carriers_motion() -> None:
     base = dataclasses.replace(c, carrier_speed_mps=1.5, wind_speed_mps=3.0, carrier_heading_deg=0.0)
     head = dataclasses.replace(base, carrier_motion="straight", wind_direction_deg=180.0)
     tail = dataclasses.replace(base, carrier_motion="straight", wind_direction_deg=0.0)
-    assert airspeed_over_pad_mps(head) == pytest.approx(4.5)
-    assert airspeed_over_pad_mps(tail) == pytest.approx(1.5)
-    assert airspeed_over_pad_mps(dataclasses.replace(tail, carrier_motion="circle")) == pytest.approx(4.5)
-    assert airspeed_over_pad_mps(dataclasses.replace(tail, carrier_motion="static")) == pytest.approx(3.0)
+    assert head.airspeed_over_pad_mps == pytest.approx(4.5)
+    assert tail.airspeed_over_pad_mps == pytest.approx(1.5)
+    assert dataclasses.replace(tail, carrier_motion="circle").airspeed_over_pad_mps == pytest.approx(4.5)
+    assert dataclasses.replace(tail, carrier_motion="static").airspeed_over_pad_mps == pytest.approx(3.0)
     turned = dataclasses.replace(tail, carrier_motion="turn", turn_angle_deg=180.0)
-    assert airspeed_over_pad_mps(turned) == pytest.approx(4.5)
+    assert turned.airspeed_over_pad_mps == pytest.approx(4.5)
     s = summarize([(head, RunOutcome(c.case_id, c.spec_hash, "landed", "", ""))])
     assert s["by_condition"]["airspeed_over_pad_mps"] == {"4-6": s["by_condition"]["wind_mps"]["2-3"]}
