@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wind", type=float, default=0.0, metavar="M/S", help="mock mean wind (m/s)")
     parser.add_argument("--tlog", default=None, metavar="FILE", help="record the service's MAVLink traffic")
     parser.add_argument(
+        "--config", default=None, metavar="FILE", help="the service's config file (TOML), as for run"
+    )
+    parser.add_argument(
         "--timeout", type=float, default=90.0, metavar="S", help="give up after S s (default 90)"
     )
 
@@ -78,6 +81,10 @@ def run(args: argparse.Namespace) -> int:
         from planning.scenario import load_airframe
 
         load_airframe(airframe)
+    if args.config:
+        from companion.config import load_config
+
+        load_config(args.config)  # fail early (InputError naming the field) on a bad config
     from companion.cmd_run import check_output_path
 
     for option, path in (("--report", args.report), ("--plot", args.plot), ("--tlog", args.tlog)):
@@ -102,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         # the sim has it when the landing starts (started together, the mock's carrier ran on by
         # the service's start-up, 2-4 s, and a circling carrier was met somewhere else each run)
         extra = ["--trace", str(trace)] + (["--tlog", args.tlog] if args.tlog else [])
+        extra += ["--config", args.config] if args.config else []
         extra += ["--airframe", airframe] if airframe else []
         extra += ["--attitude-p-gain", f"{prof.attitude_p_gain:g}"]  # the mock's MC_ROLL_P
         mock_cmd = mock_argv(

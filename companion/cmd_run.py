@@ -164,6 +164,7 @@ def summary_line(r: dict) -> str:
 
     lat = r.get("latency_ms", {})
     rp = r.get("replan_ms", {})
+    wr = r.get("warm_replan_ms") or {}
     nm = r.get("nmpc_ms", {})
     rh = r.get("rehearsal")
     held = (
@@ -177,7 +178,8 @@ def summary_line(r: dict) -> str:
         f"relative speed {f(r.get('touchdown_relative_speed_mps'), '.2f')} m/s; tracking RMSE "
         f"{f(r.get('tracking_rmse_m'), '.3f')} m; replans {r.get('replans')} "
         f"({f(r.get('replan_rate_hz'), '.1f')} Hz over {f(r.get('replan_active_s'), '.1f')} s, p50 "
-        f"{f(rp.get('p50'), '.0f')} ms; terminal re-aims {f(r.get('terminal_reaim_hz'), '.1f')} Hz); "
+        f"{f(rp.get('p50'), '.0f')} ms, warm p50/p99 {f(wr.get('p50'), '.0f')}/{f(wr.get('p99'), '.0f')} ms; "
+        f"terminal re-aims {f(r.get('terminal_reaim_hz'), '.1f')} Hz); "
         f"setpoints "
         f"{f(r.get('setpoint_rate_hz'), '.0f')} Hz, NMPC p50 {f(nm.get('p50'), '.2f')} ms, latency p50/p99 "
         f"{f(lat.get('p50'), '.1f')}/{f(lat.get('p99'), '.1f')} ms; failsafes {len(r.get('failsafes', []))}; "

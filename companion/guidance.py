@@ -721,11 +721,14 @@ class GuidanceCore:
     def on_plan_reply(self, t_s: float, rep: PlanReply) -> None:
         """A planner's answer, delivered when it would be available (compute time included)."""
         rp = self._rp
+        cold = rp.in_flight_cold
         if rp.in_flight is not None and rp.in_flight.seq == rep.seq:
             rp.in_flight = None
         self.rec.replan_ms.append(rep.compute_ms)
+        if not cold:
+            self.rec.warm_replan_ms.append(rep.compute_ms)
         if rep.compute_ms > 0:
-            rp.learn_lead(rp.in_flight_cold, rep.compute_ms / 1e3)
+            rp.learn_lead(cold, rep.compute_ms / 1e3)
         carrier = rp.carriers.pop(rep.seq, None)
         rp.carriers.clear()
         req_late = rp.late_marks > 0

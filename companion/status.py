@@ -105,6 +105,7 @@ class FlightRecord:
 
     nmpc_ms: list[float] = field(default_factory=list)
     replan_ms: list[float] = field(default_factory=list)
+    warm_replan_ms: list[float] = field(default_factory=list)  # the replans warm-started from a plan
     latency_ms: list[float] = field(default_factory=list)
     tick_ms: list[float] = field(default_factory=list)  # control tick compute (watchdogs..encode)
     sq_track_err: list[float] = field(default_factory=list)
@@ -198,6 +199,8 @@ def report_dict(
         "replans_failed": rec.replans_failed,
         "replans_late": rec.replans_late,
         "replan_ms": {"p50": pct(rec.replan_ms, 50), "p99": pct(rec.replan_ms, 99)},
+        # the warm ones alone (real-time SCP from the last plan): cold plans take several times more
+        "warm_replan_ms": {"p50": pct(rec.warm_replan_ms, 50), "p99": pct(rec.warm_replan_ms, 99)},
         # SCP replans per second while the replanner runs; the terminal descent (closed-form,
         # re-aimed at the newest carrier prediction) is counted on its own
         "replan_rate_hz": rec.replans_ok / rec.replan_active_s if rec.replan_active_s > 0 else None,

@@ -49,3 +49,13 @@ def test_run_refuses_an_attitude_gain_out_of_px4s_range() -> None:
     assert p.returncode == 2, p.stdout + p.stderr
     assert "--attitude-p-gain 0.5: must be in [1, 12]" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_demo_refuses_a_bad_config_naming_the_field_before_starting_anything(tmp_path: Path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[rates]\nreplan_budget_s = -1\n")
+    argv = [sys.executable, "-m", "companion.cli", "demo", "--config", str(cfg), "--timeout", "5"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "rates.replan_budget_s" in p.stderr
+    assert "Traceback" not in p.stderr and "mock on" not in p.stdout

@@ -13,7 +13,7 @@ import pytest
 from companion.config import config_from_dict
 from companion.guidance import GuidanceCore
 from companion.mission import State
-from companion.replanner import PlanRequest, answer
+from companion.replanner import PlanReply, PlanRequest, answer
 from mav_link.states import VehicleState, frozen_array
 from planning.errors import InputError
 from planning.planner import Planner
@@ -95,6 +95,29 @@ def test_a_budget_stops_a_warm_replan_after_its_first_iteration_with_a_usable_pl
     assert tight.ok and tight.plan is not None and tight.plan.usable
     again = planner.plan(x, t, warm_start=prev, budget_s=1e-4)
     assert again.scp.iterations == 1 and again.scp.deadline_hit
+
+
+def test_the_report_times_warm_replans_apart_from_cold_plans() -> None:
+    """``warm_replan_ms`` is the real-time SCP's figure: a cold plan (several times slower) in
+    ``replan_ms`` must not be in it."""
+    from companion.status import report_dict
+
+    core = _core(0.1)
+    cold = core.plan_request(0.0)
+    assert cold is not None and cold.warm_start is None
+    core.on_plan_reply(0.2, PlanReply(cold.seq, False, None, "failed", "test", 140.0, "approach"))
+    sc = load_scenario("paper-1")
+    core.plans.landing = Planner(sc).plan(sc.start_state, 0.0).plan
+    for k, ms in enumerate((20.0, 30.0)):
+        core._rp.fresh_needed = False  # a failed reply asks for a cold plan next: warm-start anyway
+        warm = core.plan_request(1.0 + k)
+        assert warm is not None and warm.warm_start is not None
+        core.on_plan_reply(1.05 + k, PlanReply(warm.seq, False, None, "failed", "test", ms, "approach"))
+    assert core.rec.replan_ms == [140.0, 20.0, 30.0]
+    assert core.rec.warm_replan_ms == [20.0, 30.0]
+    d = report_dict(core, final_state="holding", duration_s=3.0, malformed=0, counters={})
+    assert d["warm_replan_ms"]["p50"] == pytest.approx(25.0)
+    assert d["replan_ms"]["p50"] == pytest.approx(30.0)
 
 
 @pytest.mark.parametrize("value", [-0.1, 0.005, 3.0])
