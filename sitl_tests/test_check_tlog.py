@@ -43,7 +43,6 @@ def found_hz(row: dict) -> float:
     return float(row["found"].split()[0])
 
 
-@pytest.mark.sitl
 @pytest.mark.timeout(180)
 def test_px4_two_vehicle_log_passes(tmp_path: Path) -> None:
     log = DATA / "px4_sih_carrier_and_lander.tlog"
@@ -65,7 +64,6 @@ def test_px4_two_vehicle_log_passes(tmp_path: Path) -> None:
     assert rows_named(data, "parameters")[0]["found"] == "not readable from a recorded log"
 
 
-@pytest.mark.sitl
 @pytest.mark.timeout(180)
 def test_px4_single_vehicle_log_needs_no_carrier_only_when_told(tmp_path: Path) -> None:
     log = DATA / "px4_sih_offboard_attitude.tlog"
@@ -76,7 +74,6 @@ def test_px4_single_vehicle_log_needs_no_carrier_only_when_told(tmp_path: Path) 
     assert rc == 0, out
 
 
-@pytest.mark.sitl
 @pytest.mark.timeout(180)
 def test_ardupilot_log_is_refused(tmp_path: Path) -> None:
     log = DATA / "dronekit_arducopter_flight.tlog"

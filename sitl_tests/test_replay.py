@@ -7,9 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-pytestmark = pytest.mark.sitl
+# Not ``sitl``: a replay reads a file in log time (nothing flies in real time, no socket), so it runs
+# with the numeric tests on the pytest-xdist workers. The replays whose outcome depends on plan
+# timing fix it (``--compute-ms``); the others assert nothing about timing.
 
 DATA = Path(__file__).resolve().parent / "data"
 
