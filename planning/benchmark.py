@@ -16,6 +16,7 @@ import numpy as np
 from planning.planner import Planner
 from planning.scenario import Scenario, load_scenario
 from planning.scp import ScpProblem, init_from_lc
+from planning.trajectory import Plan
 
 # NOTES.md: Intel NUC 12 (i5-1250P), CVXPY + MOSEK
 PAPER: dict[str, dict[str, Any]] = {
@@ -134,10 +135,15 @@ class ReplanFigures:
     converged: int = 0
     deadline_hits: int = 0
     virtual_control_l1: list[float] = field(default_factory=list)
+    # per usable replan: the plan's rotor thrusts fed to the true dynamics (true_dynamics_defect);
+    # empty unless bench_replans(..., true_defect=True)
+    true_defect: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         n = len(self.total_ms)
-        return {
+        d = self.true_defect
+        extra = {"true_defect": {"p50": float(np.median(d)), "max": max(d), "n": len(d)}} if d else {}
+        return extra | {
             "replans": n,
             "total_ms": percentiles(self.total_ms),
             "iterations": percentiles([float(i) for i in self.iterations]),
@@ -146,6 +152,28 @@ class ReplanFigures:
             "deadline_hits": self.deadline_hits,
             "virtual_control_l1_max": float(max(self.virtual_control_l1, default=float("nan"))),
         }
+
+
+def true_dynamics_defect(plan: Plan) -> float:
+    """The largest per-interval defect (state units: m, m/s, quaternion, rad/s) of ``plan`` under
+    the true dynamics: from each node, its first-order-hold rotor thrusts integrated by scipy's
+    DOP853 (1e-10) on :func:`planning.model.dynamics_numpy`, independent of the CasADi model and
+    of the discretization the SCP linearized. Converged plans leave ~1e-5."""
+    from scipy.integrate import solve_ivp
+
+    from planning.model import dynamics_numpy
+
+    t, x, u = plan.t_s, plan.state, plan.rotor_thrust_n
+    worst = 0.0
+    for k in range(len(t) - 1):
+
+        def f(tt: float, xx: np.ndarray, k: int = k) -> np.ndarray:
+            a = (tt - t[k]) / (t[k + 1] - t[k])
+            return dynamics_numpy(xx, (1 - a) * u[k] + a * u[k + 1], plan.params)
+
+        sol = solve_ivp(f, (t[k], t[k + 1]), x[k], method="DOP853", rtol=1e-10, atol=1e-10)
+        worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - x[k + 1]))))
+    return worst
 
 
 def bench_replans(
@@ -157,12 +185,14 @@ def bench_replans(
     budget_s: float | None = None,
     landings: int = 1,
     seed: int = 0,
+    true_defect: bool = False,
 ) -> ReplanFigures:
     """Replay the replans of a landing, planner only: a cold plan from the scenario's start, then
     every ``period_s`` a warm replan (what the service calls) from the previous plan's state at that
     time plus a tracking error (2 cm, 5 cm/s, 1 deg/s rms; seeded), until 0.6 s before touchdown.
     The timed replan includes building the previous plan's dense sampling table (pessimistic).
-    ``max_iterations`` / ``budget_s`` as for :meth:`Planner.plan` (the real-time SCP settings)."""
+    ``max_iterations`` / ``budget_s`` as for :meth:`Planner.plan` (the real-time SCP settings);
+    ``true_defect``: also check every usable plan on the true dynamics (untimed, ~0.1 s each)."""
     rng = np.random.default_rng(seed)
     planner = Planner(scenario, start_rate_max_radps=start_rate_max_radps)
     planner.warm_up()
@@ -187,5 +217,7 @@ def bench_replans(
             if r.plan.usable:
                 fig.usable += 1
                 fig.converged += int(r.plan.status == "converged")
+                if true_defect:
+                    fig.true_defect.append(true_dynamics_defect(r.plan))
                 prev = r.plan
     return fig

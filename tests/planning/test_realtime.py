@@ -10,27 +10,11 @@ staying close to its nodes. Measured: one iteration leaves a defect of 3e-3..7e-
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from planning.model import dynamics_numpy
+from planning.benchmark import true_dynamics_defect
 from planning.planner import Planner
 from planning.scenario import load_scenario
 from planning.scp import Reference, ScpIterations, SubproblemData, SubproblemSolution, init_straight
-from planning.trajectory import Plan
-
-
-def _true_defect(plan: Plan) -> float:
-    t, x, u = plan.t_s, plan.state, plan.rotor_thrust_n
-    worst = 0.0
-    for k in range(len(t) - 1):
-
-        def f(tt: float, xx: np.ndarray, k: int = k) -> np.ndarray:
-            a = (tt - t[k]) / (t[k + 1] - t[k])
-            return dynamics_numpy(xx, (1 - a) * u[k] + a * u[k + 1], plan.params)
-
-        sol = solve_ivp(f, (t[k], t[k + 1]), x[k], method="DOP853", rtol=1e-10, atol=1e-10)
-        worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - x[k + 1]))))
-    return worst
 
 
 def test_one_iteration_replans_are_usable_and_feasible() -> None:
@@ -51,7 +35,7 @@ def test_one_iteration_replans_are_usable_and_feasible() -> None:
         assert r.plan.usable, r.plan.message
         assert r.scp.virtual_control_l1 <= sc.scp.eps_vc
         assert np.allclose(r.plan.state[0], x)
-        assert _true_defect(r.plan) < 1e-2
+        assert true_dynamics_defect(r.plan) < 1e-2
         prev = r.plan
 
 
