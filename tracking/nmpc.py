@@ -51,11 +51,11 @@ class NmpcConfig:
     n_intervals: int = 20
     model: ModelKind = "rate_lag"
     qp_solver: str = "hpipm"
-    # HPIPM's "speed_abs" (its absolute IPM formulation): 12 % faster at p50, 22 % at p99 than
-    # "speed" on 649 QPs recorded in a paper-4 flight in 2 m/s of wind (interleaved), the solutions
-    # within 3e-4; the sim on paper-1..4 (wind 2, 2 seeds) landed 8/8 with either, RMSE within
-    # 0.4 cm; genuine PX4 (static, rehearsal; 3 pairs each) read alike (measured 2026-12-25). A QP
-    # it leaves infeasible is caught by qp_feas_tol.
+    # HPIPM's "speed_abs" (its absolute IPM formulation): 11 % faster at p50, 17 % at p99 than
+    # "speed" on 1,433 QPs recorded in a paper-4 flight in 2 m/s of wind, interleaved
+    # (bench/bench_nmpc_qp_modes.py), the steps within 2.4e-3; the sim on paper-1..4 (wind 2, 2
+    # seeds) landed 8/8 with either, RMSE within 0.4 cm; genuine PX4 (static, rehearsal; 3 pairs
+    # each) read alike (measured 2026-12-25). A QP it leaves infeasible is caught by qp_feas_tol.
     qp_options: tuple[tuple[str, Any], ...] = (("hpipm", {"mode": "speed_abs"}),)
     weight_pos: tuple[float, float, float] = (300.0, 300.0, 500.0)
     weight_vel: tuple[float, float, float] = (40.0, 40.0, 80.0)
