@@ -1978,6 +1978,17 @@ class GuidanceCore:
         )
         r.trace_cmd.append([float(a) for a in q_sp] + [float(thr_sp)])
 
+    def pad_distance(self, t_s: float) -> tuple[float, float] | None:
+        """(distance to the predicted pad in m, speed relative to the carrier in m/s) at ``t_s``,
+        from the latest measurement; None until the vehicle's state and the carrier are known.
+        What the pilot's ground station plots (:meth:`companion.pilot.PilotMessenger.values`)."""
+        x = vehicle_x(self.vehicle)
+        if x is None or not self.carrier_est.initialized:
+            return None
+        pred = self.carrier_est.prediction()
+        d = float(np.linalg.norm(x[0:3] - (pred.position_m(t_s) + self.pad_offset)))
+        return d, float(np.linalg.norm(x[3:6] - pred.velocity_mps(t_s)))
+
     # ================================================================== report facts
     @property
     def terminal(self) -> bool:

@@ -564,11 +564,9 @@ class GuidanceService:
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
-            x = vehicle_x(core.vehicle)
-            if x is not None and core.carrier_est.initialized:
-                pred = core.carrier_est.prediction()
-                d = float(np.linalg.norm(x[0:3] - (pred.position_m(now) + core.pad_offset)))
-                self.pilot.values(now, d, float(np.linalg.norm(x[3:6] - pred.velocity_mps(now))))
+            dv = core.pad_distance(now)
+            if dv is not None:
+                self.pilot.values(now, *dv)
             await self._pilot_send(now)
 
     async def _pilot_send(self, now: float) -> None:

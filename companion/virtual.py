@@ -30,8 +30,16 @@ from typing import Any
 import numpy as np
 
 from companion.config import ServiceConfig
-from companion.guidance import CONTROL_MIN_GAP, CONTROL_PERIOD_MARGIN, GuidanceCore, Px4Command, TickOutput
+from companion.guidance import (
+    CONTROL_MIN_GAP,
+    CONTROL_PERIOD_MARGIN,
+    QUIET_KINDS,
+    GuidanceCore,
+    Px4Command,
+    TickOutput,
+)
 from companion.mission import State
+from companion.pilot import PilotMessenger, PilotText
 from companion.replanner import PlanReply, PlanRequest, answer, make_planner
 from companion.status import report_dict
 from mav_link import px4_modes
@@ -43,6 +51,7 @@ from planning.model import FloatArray
 # the service's timing, modelled (see companion.service)
 TICK_DELAY_S = 0.005  # telemetry received -> setpoint at the vehicle (the service: p50 9 ms loaded)
 COMMAND_DELAY_S = 0.002  # a command's trip to the vehicle
+PILOT_PERIOD_S = 0.1  # the service's pilot loop: values in, rate-limited messages out
 NEAR_HEIGHT_M = 0.9  # swerve trigger: lander this far above the carrier at most ...
 NEAR_RADIUS_M = 1.0  # ... and this close beside it (as the fault proxy)
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -90,6 +99,18 @@ class FaultLog:
     pilot_switch_s: float | None = None
     last_setpoint_s: float | None = None
     killed_s: float | None = None
+
+
+@dataclass(frozen=True)
+class GcsMessage:
+    """What the companion sent for the pilot (component 191) and PX4 forwards to the ground
+    station, as parsed from its bytes: STATUSTEXT (``severity``, ``text``) or NAMED_VALUE_FLOAT
+    (``name``, ``value``; severity None)."""
+
+    t_s: float
+    severity: int | None
+    text: str
+    value: float | None = None
 
 
 @dataclass(frozen=True)
@@ -182,6 +203,10 @@ class VirtualFlight:
         self._last_tick = -math.inf
         self._next_hb = self.t
         self.setpoints: list[SentSetpoint] = []
+        self.pilot = PilotMessenger()  # what the ground station is told, as the service tells it
+        self.gcs: list[GcsMessage] = []  # the pilot's messages as they reached the vehicle
+        self._events_seen = 0
+        self._next_pilot_s = self.t + PILOT_PERIOD_S
         self.sq_err_true: list[float] = []
         self.err_t: list[tuple[float, str, bool]] = []  # (t, mission state, terminal) per sample
         self.rehearsal_err_true: list[FloatArray] = []  # true lander - (true pad + clearance), ENU m
@@ -272,13 +297,43 @@ class VirtualFlight:
         self._order += 1
         heapq.heappush(self._to_world, _Delivery(self.t + delay_s, self._order, data))
 
-    def _deliver(self) -> None:
-        while self._to_world and self._to_world[0].t_s <= self.t + 1e-9:
+    def _deliver(self, until_s: float | None = None) -> None:
+        """Hand the world what has reached it by now (or by ``until_s``: on the way at the end)."""
+        until = self.t if until_s is None else until_s
+        while self._to_world and self._to_world[0].t_s <= until + 1e-9:
             d = heapq.heappop(self._to_world)
             outs: list[OutMsg] = []
             for m in self._world_frames.parse_frames(d.data):
+                self._watch_pilot(m)
                 outs += self.world.handle(m, self.t)
             self._from_world(outs)
+
+    def _watch_pilot(self, m: Any) -> None:
+        if m.get_srcComponent() != self.encoder.component_id:
+            return
+        mtype = m.get_type()
+        if mtype == "STATUSTEXT":
+            self.gcs.append(GcsMessage(self.t, int(m.severity), str(m.text)))
+        elif mtype == "NAMED_VALUE_FLOAT":
+            self.gcs.append(GcsMessage(self.t, None, str(m.name), float(m.value)))
+
+    def _pilot_observe(self) -> None:
+        evs = self.core.events
+        for ev in evs[self._events_seen :]:
+            if ev.kind not in QUIET_KINDS:  # as the service's event flush feeds its messenger
+                self.pilot.observe(ev)
+        self._events_seen = len(evs)
+
+    def _pilot_send(self) -> None:
+        """The service's pilot loop: distance and speed in, rate-limited messages out as bytes."""
+        self._pilot_observe()
+        enc = self.encoder
+        for pm in self.pilot.drain(self.t):
+            if isinstance(pm, PilotText):
+                msg = enc.statustext(int(pm.severity), pm.text)
+            else:
+                msg = enc.named_value_float(pm.name, pm.value, int(self.t * 1000))
+            self._send(enc.pack(msg), COMMAND_DELAY_S)
 
     def _command(self, cmd: Px4Command) -> None:
         mid, params = _COMMAND_LONG[cmd]
@@ -412,6 +467,13 @@ class VirtualFlight:
                 self._tick_due = False
                 self._last_tick = self.t
                 self._tick()
+                self._pilot_observe()
+            if self.t >= self._next_pilot_s:
+                self._next_pilot_s += PILOT_PERIOD_S
+                dv = core.pad_distance(self.t)
+                if dv is not None:
+                    self.pilot.values(self.t, *dv)
+                self._pilot_send()
             fs = self.faults.pilot_switch_s
             t_off = self.flog.trigger_offboard_s
             if (
@@ -434,6 +496,9 @@ class VirtualFlight:
                     break
         else:
             self.stop_reason = "timeout"
+        if self.flog.killed_s is None:  # the last texts (LANDED, HOLD ...), as the service's exit
+            self._pilot_send()
+            self._deliver(math.inf)
         return self.report()
 
     def _mock_armed(self) -> bool:

@@ -10,15 +10,17 @@ quaternion, tilt within the limit, normalized thrust in [0, 1]).
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -124,88 +126,162 @@ def _stop(p: subprocess.Popen[Any], timeout_s: float = 8.0) -> None:
     stop_process(p, timeout_s)
 
 
-@pytest.fixture
-def fly(tmp_path: Path) -> Callable[..., Flight]:
-    procs: list[subprocess.Popen[Any]] = []
-
-    def run(
-        scenario: str = "paper-4",
-        *,
-        proxy_args: list[str] | None = None,
-        config: str | None = None,
-        service_args: list[str] = (),  # type: ignore[assignment]
-        timeout_s: float = 60.0,
-        mock_args: list[str] = (),  # type: ignore[assignment]
-    ) -> Flight:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        svc_port, mock_port = free_port(), free_port()
-        report, tlog = tmp_path / "REPORT.json", tmp_path / "service.tlog"
-        proxy_log = tmp_path / "proxy.json"
-        target = svc_port
-        if proxy_args is not None:
-            target = free_port()
-            procs.append(
-                subprocess.Popen(
-                    [
-                        sys.executable,
-                        str(PROXY),
-                        "--listen",
-                        str(target),
-                        "--service",
-                        str(svc_port),
-                        "--mock",
-                        str(mock_port),
-                        "--log",
-                        str(proxy_log),
-                        *proxy_args,
-                    ],
-                    env=env,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                )
+def _fly(
+    tmp_path: Path,
+    procs: list[subprocess.Popen[Any]],
+    scenario: str = "paper-4",
+    *,
+    proxy_args: list[str] | None = None,
+    config: str | None = None,
+    service_args: list[str] = (),  # type: ignore[assignment]
+    timeout_s: float = 60.0,
+    mock_args: list[str] = (),  # type: ignore[assignment]
+) -> Flight:
+    """One landing in ``tmp_path``; processes it leaves running are in ``procs`` (stopped here or
+    by the fixture)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    svc_port, mock_port = free_port(), free_port()
+    report, tlog = tmp_path / "REPORT.json", tmp_path / "service.tlog"
+    proxy_log = tmp_path / "proxy.json"
+    target = svc_port
+    if proxy_args is not None:
+        target = free_port()
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    str(PROXY),
+                    "--listen",
+                    str(target),
+                    "--service",
+                    str(svc_port),
+                    "--mock",
+                    str(mock_port),
+                    "--log",
+                    str(proxy_log),
+                    *proxy_args,
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
-        ready = tmp_path / "READY.json"
-        cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
-        if "--airframe" not in service_args:  # the vehicle the mock's profile flies
-            cmd += airframe_argv(mock_args)
-        if config is not None:
-            cfg = tmp_path / "service.toml"
-            cfg.write_text(config)
-            cmd += ["--config", str(cfg)]
-        # the mock once the service can plan, as the demo starts them
-        svc, mock = start_service_then_mock(
-            cmd,
-            mock_argv(scenario, target, mock_port, *mock_args),
-            ready,
-            env=env,
-            mock_out=subprocess.DEVNULL,
-            ready_timeout_s=timeout_s,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
         )
-        if mock is not None:
-            procs.append(mock)
-        try:
-            out, _ = svc.communicate(timeout=timeout_s + 30)
-        except subprocess.TimeoutExpired:
-            _stop(svc)
-            out = "(service did not exit in time)"
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(svc.pid, signal.SIGKILL)  # anything the service left behind (worker, tracker)
-        for p in reversed(procs):
-            _stop(p)
-        procs.clear()
-        time.sleep(0.1)
-        assert report.is_file(), f"no report; service output:\n{out[-3000:]}"
-        rep = json.loads(report.read_text())
-        prox = json.loads(proxy_log.read_text()) if proxy_log.is_file() else {}
-        sps = read_setpoints(tlog)
-        assert_setpoints_valid(sps)
-        ready_info = json.loads(ready.read_text()) if ready.is_file() else None
-        return Flight(rep, prox, sps, out, svc.returncode, ready_info)
-
-    yield run
+    ready = tmp_path / "READY.json"
+    cmd = service_argv(scenario, svc_port, str(report), timeout_s, "--tlog", str(tlog), *service_args)
+    if "--airframe" not in service_args:  # the vehicle the mock's profile flies
+        cmd += airframe_argv(mock_args)
+    if config is not None:
+        cfg = tmp_path / "service.toml"
+        cfg.write_text(config)
+        cmd += ["--config", str(cfg)]
+    # the mock once the service can plan, as the demo starts them
+    svc, mock = start_service_then_mock(
+        cmd,
+        mock_argv(scenario, target, mock_port, *mock_args),
+        ready,
+        env=env,
+        mock_out=subprocess.DEVNULL,
+        ready_timeout_s=timeout_s,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    if mock is not None:
+        procs.append(mock)
+    try:
+        out, _ = svc.communicate(timeout=timeout_s + 30)
+    except subprocess.TimeoutExpired:
+        _stop(svc)
+        out = "(service did not exit in time)"
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(svc.pid, signal.SIGKILL)  # anything the service left behind (worker, tracker)
     for p in reversed(procs):
         _stop(p)
+    procs.clear()
+    time.sleep(0.1)
+    assert report.is_file(), f"no report; service output:\n{out[-3000:]}"
+    rep = json.loads(report.read_text())
+    prox = json.loads(proxy_log.read_text()) if proxy_log.is_file() else {}
+    sps = read_setpoints(tlog)
+    assert_setpoints_valid(sps)
+    ready_info = json.loads(ready.read_text()) if ready.is_file() else None
+    return Flight(rep, prox, sps, out, svc.returncode, ready_info)
+
+
+@pytest.fixture
+def fly(tmp_path: Path) -> Iterator[Callable[..., Flight]]:
+    """``fly(scenario, proxy_args=..., service_args=..., mock_args=..., timeout_s=...)``: one landing."""
+    procs: list[subprocess.Popen[Any]] = []
+    yield functools.partial(_fly, tmp_path, procs)
+    for p in reversed(procs):
+        _stop(p)
+
+
+@dataclass
+class GcsClient:
+    """pymavlink on udpin:127.0.0.1:PORT (a ground station on the mock's GCS link, as QGroundControl
+    on PX4's), collecting what component 191 sends, until stopped."""
+
+    port: int
+    texts: list[tuple[int, str]] = field(default_factory=list)  # (severity, text)
+    values: list[tuple[str, float]] = field(default_factory=list)
+    autopilot_heartbeats: int = 0
+
+    def __post_init__(self) -> None:
+        from pymavlink import mavutil
+
+        self._conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", dialect="common")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            msg: Any = self._conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            t = msg.get_type()
+            if msg.get_srcSystem() == 1 and msg.get_srcComponent() == 191:
+                if t == "STATUSTEXT":
+                    self.texts.append((int(msg.severity), str(msg.text)))
+                elif t == "NAMED_VALUE_FLOAT":
+                    self.values.append((str(msg.name), float(msg.value)))
+            elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self.autopilot_heartbeats += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._conn.close()
+
+
+@dataclass(frozen=True)
+class WatchedFlight:
+    """A landing with a ground station on the mock's GCS link; ``tlog``: the service's own."""
+
+    flight: Flight
+    gcs: GcsClient
+    tlog: Path
+
+
+def fly_watched(tmp_path: Path, procs: list[subprocess.Popen[Any]], **kw: Any) -> WatchedFlight:
+    gcs = GcsClient(free_port())
+    try:
+        f = _fly(tmp_path, procs, mock_args=["--gcs-target", f"127.0.0.1:{gcs.port}"], **kw)
+    finally:
+        gcs.close()
+    return WatchedFlight(f, gcs, tmp_path / "service.tlog")
+
+
+@pytest.fixture(scope="session")
+def paper4_watched(tmp_path_factory: pytest.TempPathFactory) -> Iterator[WatchedFlight]:
+    """The nominal real-time paper-4 landing, flown once for the tests that read it
+    (``test_service.py``'s landing, ``test_pilot_messages.py``'s texts): one flight, not two
+    (each is 14 s of the serial wall-clock step)."""
+    procs: list[subprocess.Popen[Any]] = []
+    try:
+        yield fly_watched(tmp_path_factory.mktemp("paper4_watched"), procs, scenario="paper-4")
+    finally:
+        for p in reversed(procs):
+            _stop(p)

@@ -21,8 +21,9 @@ import pytest
 
 from companion.config import config_from_dict
 from companion.safety import yaw_of
-from companion.virtual import Faults, SentSetpoint, VirtualFlight, mock_world, with_airframe
+from companion.virtual import Faults, GcsMessage, SentSetpoint, VirtualFlight, mock_world, with_airframe
 from planning.model import quat_from_z_axis
+from sitl_tests.pilot_texts import assert_carrier_lost_texts, assert_landing_texts
 
 pytestmark = pytest.mark.slow
 
@@ -47,6 +48,11 @@ def _planner(cfg: Any) -> Any:
 class Flight:
     report: dict[str, Any]
     setpoints: list[SentSetpoint]
+    gcs: list[GcsMessage]  # the pilot's messages as they reached the vehicle (forwarded to the GCS)
+
+    @property
+    def texts(self) -> list[tuple[int, str]]:
+        return [(g.severity, g.text) for g in self.gcs if g.severity is not None]
 
     @property
     def failsafe_faults(self) -> list[str]:
@@ -94,7 +100,7 @@ def fly() -> Callable[..., Flight]:
         vf = VirtualFlight(cfg, world, compute_s=compute_s, faults=faults, planner=_planner(cfg))
         rep = vf.run(max_time_s)
         _assert_setpoints_valid(vf.setpoints)
-        return Flight(rep, vf.setpoints)
+        return Flight(rep, vf.setpoints, vf.gcs)
 
     return run
 
@@ -129,6 +135,10 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     # a computer short of time, and no guard had to act in this unhurried landing
     assert r["compute"] == {"starved_ticks": 0, "ladder_drops": 0, "replans_late": 0}, r["compute"]
     assert r["touchdown_guard_ticks"] == 0 and r["deck_guard_ticks"] == 0
+    # the pilot's texts, engagement to LANDED, and the distance to the pad at ~2 Hz down to it
+    assert_landing_texts(f.texts, r)
+    dpad = [g.value for g in f.gcs if g.text == "avc_dpad"]
+    assert len(dpad) >= 2 * 5 and max(dpad) > 1.0 and min(dpad) < 0.3, dpad  # type: ignore[operator]
 
 
 def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_and_holds(fly) -> None:
@@ -279,6 +289,9 @@ def test_carrier_telemetry_cut_goes_around_and_lands(fly) -> None:
     assert f.transitions.count("GO_AROUND") == 1
     assert f.kinds("go_around")
     _landed_well(f)
+    # what the pilot reads: the CRITICAL text with its reason and decision, then the landing again
+    assert_carrier_lost_texts(f.texts, r)
+    assert_landing_texts(f.texts, r)
 
 
 def test_carrier_swerving_during_descent_aborts(fly) -> None:
@@ -498,7 +511,7 @@ def _fly_with_tracker_fault(limits: dict[str, float], fault: Callable[[Any, Any,
     vf.core.tracker.update = faulty  # type: ignore[method-assign]
     rep = vf.run(40.0)
     _assert_setpoints_valid(vf.setpoints)
-    return Flight(rep, vf.setpoints)
+    return Flight(rep, vf.setpoints, vf.gcs)
 
 
 def _fly_diving_near_the_pad(touchdown_impact_mps: float | None) -> Flight:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_tests.conftest import compute_short, expect_landing
+from sitl_tests.conftest import WatchedFlight, compute_short, expect_landing
 
 pytestmark = pytest.mark.sitl
 
@@ -33,8 +33,9 @@ def _landed_well(f, max_error_m: float | None = 0.25, max_speed_mps: float = 0.5
     assert not any("crash" in t.lower() for t in px4_texts)
 
 
-def test_paper4_moving_carrier_lands(fly) -> None:
-    f = fly("paper-4")
+def test_paper4_moving_carrier_lands(paper4_watched: WatchedFlight) -> None:
+    """The nominal landing (flown once with a ground station watching, for test_pilot_messages.py too)."""
+    f = paper4_watched.flight
     _landed_well(f)
     r = f.report
     assert f.rc == 0
