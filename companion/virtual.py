@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.config import ServiceConfig
 from companion.guidance import (
@@ -78,13 +79,17 @@ class Faults:
     the lander is near above it; ``pilot_switch_s``: a ground station sends DO_SET_MODE Hold this
     long after OFFBOARD; ``kill_s``: the companion dies this long after OFFBOARD (SIGKILL: nothing
     more leaves it, PX4 holds the last setpoint and then flies its own failsafe; the flight ends
-    when the mock's vehicle is disarmed or ``max_time_s`` runs out)."""
+    when the mock's vehicle is disarmed or ``max_time_s`` runs out); ``intruder_hz``: unsigned
+    packets claiming to be the vehicle (a heartbeat in POSCTL, then a position 70 m away, in turn)
+    reach the companion at this rate from the first OFFBOARD heartbeat on (a signed link must
+    reject them: ``VirtualFlight(signing_key=...)``)."""
 
     cut_vehicle: tuple[float, float] | None = None
     cut_carrier: tuple[float, float] | None = None
     swerve: tuple[float, float] | None = None
     pilot_switch_s: float | None = None
     kill_s: float | None = None
+    intruder_hz: float = 0.0
 
 
 @dataclass
@@ -99,6 +104,7 @@ class FaultLog:
     pilot_switch_s: float | None = None
     last_setpoint_s: float | None = None
     killed_s: float | None = None
+    intruder: int = 0
 
 
 @dataclass(frozen=True)
@@ -155,9 +161,12 @@ class VirtualFlight:
         planner: Any = None,
         compile_nmpc: bool = True,
         log: Callable[[str], None] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         """``planner``: a prebuilt, warmed-up planner for ``cfg`` (reused between flights) or None
-        (built here, as the service's worker builds it)."""
+        (built here, as the service's worker builds it); ``signing_key``: a MAVLink 2 signed link
+        (32 bytes): the world's telemetry is signed with it (link id 1, as the fault proxy signs
+        PX4's), the core's messages too, and the core's decoder rejects what is not."""
         if not (math.isfinite(compute_factor) and compute_factor > 0):
             raise ValueError("compute_factor must be > 0")
         self.cfg = cfg
@@ -182,15 +191,20 @@ class VirtualFlight:
             if not same:
                 raise ValueError(f"the planner plans for another vehicle ({its}) than the core ({mine})")
         self.planner = planner
+        self.signing_key = signing_key
         self.decoder = Decoder(
             DecoderConfig(
                 vehicle_system_id=cfg.vehicle.system_id,
                 autopilot_component_id=cfg.vehicle.component_id,
                 carrier_system_id=cfg.carrier.system_id,
                 carrier_frame=cfg.carrier.frame,  # type: ignore[arg-type]
-            )
+            ),
+            signing_key=signing_key,
         )
-        self.encoder = Encoder(cfg.vehicle.system_id)
+        self.encoder = Encoder(cfg.vehicle.system_id, signing_key=signing_key)
+        vid = cfg.vehicle  # the intruder: no key, the vehicle's ids
+        self._intruder = mavlink2.MAVLink(None, srcSystem=vid.system_id, srcComponent=vid.component_id)
+        self._next_intruder_s = -math.inf
         self._gcs = Encoder(GCS_SYSID, GCS_COMPID)
         self._world_enc: dict[tuple[int, int], Encoder] = {}
         self._world_frames = Decoder()  # the mock side's frame parser
@@ -221,8 +235,21 @@ class VirtualFlight:
         key = (o.src_system, o.src_component)
         enc = self._world_enc.get(key)
         if enc is None:
-            enc = self._world_enc[key] = Encoder(o.src_system, o.src_component)
+            enc = self._world_enc[key] = Encoder(
+                o.src_system, o.src_component, signing_key=self.signing_key, signing_link_id=1
+            )
         return enc.pack(o.msg)
+
+    def _intrude(self) -> None:
+        """One unsigned packet claiming to be the vehicle (as the fault proxy's ``--intruder``)."""
+        mav = self._intruder
+        if self.flog.intruder % 2 == 0:  # PX4 in POSCTL: would read as the pilot taking over
+            msg = mav.heartbeat_encode(2, 12, 157, 3 << 16, 4)
+        else:  # the vehicle 70 m away
+            msg = mav.local_position_ned_encode(0, 50.0, 50.0, -10.0, 5.0, 5.0, 0.0)
+        self.flog.intruder += 1
+        for ev in self.decoder.feed_datagram(bytes(msg.pack(mav)), self.t):
+            self._on_event(ev)
 
     def _from_world(self, outs: list[OutMsg]) -> None:
         for o in outs:
@@ -476,6 +503,9 @@ class VirtualFlight:
                 self._pilot_send()
             fs = self.faults.pilot_switch_s
             t_off = self.flog.trigger_offboard_s
+            if self.faults.intruder_hz > 0 and t_off is not None and self.t >= self._next_intruder_s:
+                self._next_intruder_s = max(self._next_intruder_s, t_off) + 1.0 / self.faults.intruder_hz
+                self._intrude()
             if (
                 fs is not None
                 and t_off is not None
@@ -522,7 +552,7 @@ class VirtualFlight:
                 "stop_reason": self.stop_reason,
                 "foreign_messages": dec.foreign_system,
                 "unknown_messages": dec.unknown_msgid,
-                "bad_signature": 0,
+                "bad_signature": dec.bad_signature,
             },
         )
         d["truth"] = {

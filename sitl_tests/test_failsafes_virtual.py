@@ -13,6 +13,7 @@ import dataclasses
 import itertools
 import math
 import re
+import secrets
 from collections.abc import Callable
 from typing import Any
 
@@ -94,10 +95,13 @@ def fly() -> Callable[..., Flight]:
         mock_args: tuple[str, ...] = (),
         max_time_s: float = 40.0,
         compute_s: float = COMPUTE_S,
+        signing_key: bytes | None = None,
     ) -> Flight:
         cfg = config_from_dict(with_airframe({"scenario": scenario, **(config or {})}, mock_args))
         world = mock_world(["--scenario", scenario, *mock_args])
-        vf = VirtualFlight(cfg, world, compute_s=compute_s, faults=faults, planner=_planner(cfg))
+        vf = VirtualFlight(
+            cfg, world, compute_s=compute_s, faults=faults, planner=_planner(cfg), signing_key=signing_key
+        )
         rep = vf.run(max_time_s)
         _assert_setpoints_valid(vf.setpoints)
         return Flight(rep, vf.setpoints, vf.gcs)
@@ -292,6 +296,25 @@ def test_carrier_telemetry_cut_goes_around_and_lands(fly) -> None:
     # what the pilot reads: the CRITICAL text with its reason and decision, then the landing again
     assert_carrier_lost_texts(f.texts, r)
     assert_landing_texts(f.texts, r)
+
+
+def test_a_signed_link_drops_an_unsigned_intruder_an_unsigned_link_obeys_it(fly) -> None:
+    """MAVLink 2 signing: unsigned packets claiming to be the vehicle (a heartbeat in POSCTL, a
+    position 70 m away; 50/s from OFFBOARD on, as the fault proxy's --intruder) are each counted as a
+    bad signature and dropped on a signed link, and the landing goes on as without them. On an
+    unsigned link the same packets end the landing: the core reads PX4 out of OFFBOARD, the pilot's
+    (what signing is for). The transport's own signing over real UDP: test_mavlink_transport.py."""
+    signed = fly(faults=Faults(intruder_hz=50.0), signing_key=secrets.token_bytes(32))
+    r = signed.report
+    n = r["faults"]["intruder"]
+    assert n > 100, r["faults"]
+    assert r["bad_signature"] == n  # every intruder packet, and none of PX4's signed telemetry
+    _landed_well(signed)
+    assert r["failsafes"] == [] and signed.transitions[-3:] == ["TOUCHDOWN", "DISARM", "LANDED"]
+    unsigned = fly(faults=Faults(intruder_hz=50.0))
+    assert unsigned.report["bad_signature"] == 0
+    ended = unsigned.report["final_state"]
+    assert ended != "landed" and "PILOT" in unsigned.transitions, (ended, unsigned.transitions)
 
 
 def test_carrier_swerving_during_descent_aborts(fly) -> None:

@@ -1,12 +1,11 @@
 """Smoke tests of the asyncio shell: the service against the mock over real UDP in real time (the
 conftest checks every setpoint in the service's tlog). The failsafe matrix itself runs in virtual
-time in ``test_failsafes_virtual.py`` (same core, deterministic); here: one landing, a flood of
-junk datagrams and a signed link with an intruder, which only real sockets exercise."""
+time in ``test_failsafes_virtual.py`` (same core, deterministic; a signed link with an unsigned
+intruder too, the transport's signing over real UDP in ``tests/mav_link/test_mavlink_transport.py``);
+here: one landing, a flood of junk datagrams (the socket and the asyncio datagram path under load)
+and a busy process beside the service."""
 
 from __future__ import annotations
-
-import secrets
-from pathlib import Path
 
 import pytest
 
@@ -64,23 +63,6 @@ def test_flood_of_malformed_and_foreign_datagrams_during_landing(fly) -> None:
     assert f.proxy["flood"] > 500
     assert r["malformed_messages"] > 100
     assert r["foreign_messages"] > 50
-    _landed_well(f, max_error_m=None)
-
-
-def test_signed_link_rejects_an_unsigned_intruder(fly, tmp_path: Path) -> None:
-    key = tmp_path / "link.key"
-    key.write_text(secrets.token_hex(32))
-    f = fly(
-        proxy_args=["--sign-key", str(key), "--intruder", "50"],
-        service_args=["--signing-key", str(key)],
-        timeout_s=60,
-    )
-    r = f.report
-    assert f.proxy["intruder"] > 20
-    # unsigned packets are rejected (the proxy keeps injecting a moment after the service exits,
-    # so its count is an upper bound); none of them moved the vehicle state: it landed
-    assert r["bad_signature"] >= 20
-    assert r["bad_signature"] <= f.proxy["intruder"]
     _landed_well(f, max_error_m=None)
 
 
