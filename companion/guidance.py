@@ -197,6 +197,12 @@ LEAD_S_COLD = 0.6  # a cold plan starts this far ahead of its request (until com
 LEAD_S_WARM = 0.2
 LEAD_MAX_S_COLD = 3.0
 LEAD_MAX_S_WARM = 1.0
+# after PX4 accepted OFFBOARD, a heartbeat in another mode within this long (s) and before any
+# heartbeat in OFFBOARD is one PX4 built before it switched, not a pilot leaving OFFBOARD. Genuine
+# PX4 SITL (2026-12-25, the rehearsal): ACK 2 ms after the request, then a heartbeat in HOLD 17 ms
+# later, the next (1 s on) in OFFBOARD; read as the pilot's, it ended the landing at engagement.
+# PX4 heartbeats once a second: one period plus the link's jitter
+OFFBOARD_SWITCH_S = 1.5
 LEAD_FACTOR = 1.1  # lead = factor x slowest of the last few compute times + margin
 LEAD_MARGIN_S = 0.03
 LEAD_MIN_S = 0.05
@@ -561,6 +567,7 @@ class GuidanceCore:
         self.vehicle: VehicleState | None = None
         self._last_carrier_meas: tuple[float, FloatArray] | None = None
         self._offboard_ack_s = -math.inf
+        self._offboard_seen_s = -math.inf  # the last heartbeat (receive time) that said OFFBOARD
         self._on_ground_since: float | None = None
         self._prev_rel: tuple[FloatArray, FloatArray] | None = None
         self._slide_hist: deque[tuple[float, float]] = deque()  # (t s, slide across the pad m/s)
@@ -607,6 +614,9 @@ class GuidanceCore:
     # ================================================================== inputs
     def on_vehicle(self, state: VehicleState) -> None:
         self.vehicle = state
+        hb = state.heartbeat_time_s
+        if hb is not None and state.mode is not None and state.mode.main == Px4MainMode.OFFBOARD:
+            self._offboard_seen_s = max(self._offboard_seen_s, hb)
         if not self.mission.engaged:
             if (
                 px4_in_air(state.landed_state, state.armed)
@@ -1148,13 +1158,18 @@ class GuidanceCore:
             self.event(now, EventKind.NOTICE, f"giving up: {self.gave_up}")
 
     def _offboard(self) -> bool:
+        """Whether PX4 flies our setpoints: its last heartbeat says OFFBOARD, or our accepted request
+        is newer than it, or that heartbeat is one PX4 built before it switched
+        (:data:`OFFBOARD_SWITCH_S`)."""
         v = self.vehicle
         if v is None:
             return False
         hb = v.heartbeat_time_s if v.heartbeat_time_s is not None else -math.inf
         if self._offboard_ack_s > hb:
             return True  # our accepted request is newer than the last heartbeat
-        return v.mode is not None and v.mode.main == Px4MainMode.OFFBOARD
+        if v.mode is not None and v.mode.main == Px4MainMode.OFFBOARD:
+            return True
+        return self._offboard_seen_s < self._offboard_ack_s and hb - self._offboard_ack_s < OFFBOARD_SWITCH_S
 
     def _px4_hold(self) -> bool:
         v = self.vehicle

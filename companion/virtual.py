@@ -82,7 +82,9 @@ class Faults:
     when the mock's vehicle is disarmed or ``max_time_s`` runs out); ``intruder_hz``: unsigned
     packets claiming to be the vehicle (a heartbeat in POSCTL, then a position 70 m away, in turn)
     reach the companion at this rate from the first OFFBOARD heartbeat on (a signed link must
-    reject them: ``VirtualFlight(signing_key=...)``)."""
+    reject them: ``VirtualFlight(signing_key=...)``); ``stale_heartbeat_s``: this long after PX4's
+    acknowledgement of OFFBOARD, a heartbeat in the mode before it reaches the companion (one PX4
+    built before it switched: genuine PX4 SITL sent one 17 ms after the ACK)."""
 
     cut_vehicle: tuple[float, float] | None = None
     cut_carrier: tuple[float, float] | None = None
@@ -90,6 +92,7 @@ class Faults:
     pilot_switch_s: float | None = None
     kill_s: float | None = None
     intruder_hz: float = 0.0
+    stale_heartbeat_s: float | None = None
 
 
 @dataclass
@@ -105,6 +108,7 @@ class FaultLog:
     last_setpoint_s: float | None = None
     killed_s: float | None = None
     intruder: int = 0
+    stale_heartbeat_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -205,6 +209,8 @@ class VirtualFlight:
         vid = cfg.vehicle  # the intruder: no key, the vehicle's ids
         self._intruder = mavlink2.MAVLink(None, srcSystem=vid.system_id, srcComponent=vid.component_id)
         self._next_intruder_s = -math.inf
+        self._pre_offboard_hb: OutMsg | None = None  # PX4's last heartbeat before OFFBOARD
+        self._stale_hb_due: float | None = None
         self._gcs = Encoder(GCS_SYSID, GCS_COMPID)
         self._world_enc: dict[tuple[int, int], Encoder] = {}
         self._world_frames = Decoder()  # the mock side's frame parser
@@ -286,6 +292,12 @@ class VirtualFlight:
         if mtype == "HEARTBEAT" and o.src_system == 1 and self.flog.trigger_offboard_s is None:
             if (int(m.custom_mode) >> 16) & 0xFF == PX4_OFFBOARD_MAIN:
                 self.flog.trigger_offboard_s = self.t
+            elif o.src_component == 1:
+                self._pre_offboard_hb = o
+        elif mtype == "COMMAND_ACK" and o.src_system == 1 and int(m.command) == MAV_CMD_DO_SET_MODE:
+            st = self.faults.stale_heartbeat_s
+            if st is not None and int(m.result) == 0 and self.flog.stale_heartbeat_s is None:
+                self._stale_hb_due = self.t + st
         elif mtype == "LOCAL_POSITION_NED":
             p = np.array([float(m.y), float(m.x), -float(m.z)])  # NED -> ENU
             if o.src_system == 1:
@@ -503,6 +515,11 @@ class VirtualFlight:
                 self._pilot_send()
             fs = self.faults.pilot_switch_s
             t_off = self.flog.trigger_offboard_s
+            if self._stale_hb_due is not None and self.t >= self._stale_hb_due and self._pre_offboard_hb:
+                self._stale_hb_due = None
+                self.flog.stale_heartbeat_s = self.t
+                for ev in self.decoder.feed_datagram(self._pack_world(self._pre_offboard_hb), self.t):
+                    self._on_event(ev)
             if self.faults.intruder_hz > 0 and t_off is not None and self.t >= self._next_intruder_s:
                 self._next_intruder_s = max(self._next_intruder_s, t_off) + 1.0 / self.faults.intruder_hz
                 self._intrude()

@@ -317,6 +317,18 @@ def test_a_signed_link_drops_an_unsigned_intruder_an_unsigned_link_obeys_it(fly)
     assert ended != "landed" and "PILOT" in unsigned.transitions, (ended, unsigned.transitions)
 
 
+def test_a_heartbeat_px4_built_before_it_switched_is_not_a_pilot_leaving_offboard(fly) -> None:
+    """Genuine PX4 SITL (2026-12-25, the rehearsal): the ACK of OFFBOARD, then 17 ms later a
+    heartbeat still in HOLD, the next one (1 s on) in OFFBOARD. Read as the pilot leaving OFFBOARD,
+    it ended the landing at engagement (PILOT, aborted); the landing goes on. (A switch after PX4
+    said OFFBOARD is the pilot's at once: test_pilot_switching_out_of_offboard_stops_commanding.)"""
+    f = fly(faults=Faults(stale_heartbeat_s=0.017))
+    r = f.report
+    assert r["faults"]["stale_heartbeat_s"] is not None, r["faults"]
+    assert "PILOT" not in f.transitions and r["failsafes"] == [], (f.transitions, r["failsafes"])
+    _landed_well(f)
+
+
 def test_carrier_swerving_during_descent_aborts(fly) -> None:
     """The carrier leaves the path the plan assumed while the vehicle descends: ABORT; with no
     go-around configured the documented end is HOLD. Which of the two carrier-motion faults ends
