@@ -124,6 +124,10 @@ class MockProfile:
     land_detector: LandDetectorKind = "contact"
     land_params: Px4LandDetector = field(default_factory=Px4LandDetector)
     disarm_land_s: float = 2.0  # COM_DISARM_LAND
+    # a mode change shows in the HEARTBEAT this long after PX4 acknowledged it: a heartbeat sent in
+    # between still says the old mode (genuine PX4 SITL: the ACK of OFFBOARD, 17 ms later a heartbeat
+    # in HOLD, the next in OFFBOARD; at PX4's 1 Hz heartbeat that is a switch in ~60)
+    mode_report_lag_s: float = 0.0
     estimator: EstimatorSpec = field(default_factory=EstimatorSpec)
     vision: EstimatorSpec = field(
         default_factory=lambda: EstimatorSpec("vision", (0.003, 0.003), (0.01, 0.01), (0.01, 0.01))
@@ -293,6 +297,7 @@ def parse_profile(text: str, name: str) -> MockProfile:
     ld = Px4LandDetector()
     hover: float | None = None
     disarm_land = 2.0
+    mode_lag = 0.0
     if px4 is not None:
         c = Px4Controller(
             att_p=(
@@ -334,6 +339,7 @@ def parse_profile(text: str, name: str) -> MockProfile:
             detection_time_s=px4.number("land_detection_time_s", ld.detection_time_s, lo=0.03, hi=10.0),
         )
         disarm_land = px4.number("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0)
+        mode_lag = px4.number("mode_report_lag_s", 0.0, lo=0.0, hi=1.0)
         px4.finish()
     est = _estimator(top.sub("estimator", required=False), EstimatorSpec())
     vis_default = MockProfile(pname, desc).vision
@@ -369,6 +375,7 @@ def parse_profile(text: str, name: str) -> MockProfile:
         land_detector=ld_kind,  # type: ignore[arg-type]
         land_params=ld,
         disarm_land_s=disarm_land,
+        mode_report_lag_s=mode_lag,
         estimator=est,
         vision=vis,
         px4_traffic=traffic,

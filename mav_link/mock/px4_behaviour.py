@@ -466,6 +466,7 @@ class MockWorld:
         self.armed = airborne
         self.has_flown = airborne
         self.mode: tuple[int, int] = LOITER
+        self._mode_before: tuple[float, tuple[int, int]] = (-math.inf, LOITER)  # (when, mode before)
         self.mode_before_land: tuple[int, int] | None = None
         self.failsafe_from_offboard = False
         self.crashed = False
@@ -562,16 +563,25 @@ class MockWorld:
             return LandedState.LANDING
         return LandedState.IN_AIR
 
-    def base_mode(self) -> int:
+    def reported_mode(self, now_s: float) -> tuple[int, int]:
+        """The mode a HEARTBEAT says at ``now_s``: the one before the last change within the
+        profile's ``mode_report_lag_s`` of it (PX4 acknowledges a DO_SET_MODE before its status,
+        and so its heartbeat, shows the new mode)."""
+        t_change, before = self._mode_before
+        lag = self.profile.mode_report_lag_s if self.profile is not None else 0.0
+        return before if now_s - t_change < lag else self.mode
+
+    def base_mode(self, mode: tuple[int, int] | None = None) -> int:
+        mode = self.mode if mode is None else mode
         b = MAV_MODE_FLAG_CUSTOM | MAV_MODE_FLAG_STABILIZE
-        if self.mode[0] == Px4MainMode.AUTO:
+        if mode[0] == Px4MainMode.AUTO:
             b |= MAV_MODE_FLAG_AUTO | MAV_MODE_FLAG_GUIDED
         if self.armed:
             b |= MAV_MODE_FLAG_ARMED
         return b
 
-    def custom_mode(self) -> int:
-        return encode_custom_mode(*self.mode)
+    def custom_mode(self, mode: tuple[int, int] | None = None) -> int:
+        return encode_custom_mode(*(self.mode if mode is None else mode))
 
     def system_status(self) -> int:
         if self.crashed:
@@ -596,6 +606,7 @@ class MockWorld:
             self._rtl_z = self._rtl_return_z(self._hold_pos)
             self._rtl_phase = "climb"
         self._log(f"mode {mode_name(*self.mode)} -> {mode_name(*mode)} ({why})")
+        self._mode_before = (self.t_s, self.mode)
         self.mode = mode
         self._event(f"commander_mode_{mode[0]}_{mode[1]}")
 
@@ -1356,7 +1367,8 @@ class MockWorld:
             return self._traffic_msg(sysid, mid, now_s)
         if sysid == LANDER_SYSID:
             if mid == 0:
-                return tm.heartbeat(self.base_mode(), self.custom_mode(), self.system_status())
+                mode = self.reported_mode(now_s)
+                return tm.heartbeat(self.base_mode(mode), self.custom_mode(mode), self.system_status())
             if mid == 245:
                 return tm.extended_sys_state(self.landed_state())
             if mid == 1:

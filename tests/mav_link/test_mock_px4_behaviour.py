@@ -677,3 +677,28 @@ def test_attitude_target_reports_the_tracked_setpoint() -> None:
     at = h.of_type("ATTITUDE_TARGET")[-1]
     assert at.thrust == pytest.approx(0.55)
     assert list(at.q) == pytest.approx(list(q_frd_ned), abs=1e-6)
+
+
+def test_a_heartbeat_right_after_a_mode_change_still_says_the_old_mode_as_px4s() -> None:
+    """PX4 acknowledges DO_SET_MODE before its status (so its HEARTBEAT) shows the new mode: genuine
+    PX4 SITL sent a heartbeat in HOLD 17 ms after the ACK of OFFBOARD. The px4-sih profiles model it
+    (``mode_report_lag_s``); the ideal one reports the new mode at once."""
+    from mav_link.mock.profile import load_profile
+
+    hold, offboard = 50593792, 393216
+    for name, lag in (("px4-sih", 0.017), ("px4-sih-ekf", 0.017), ("ideal", 0.0)):
+        prof = load_profile(name)
+        assert prof.mode_report_lag_s == lag
+        h = Harness(quiet(profile=prof))
+        h.send(cmd(400, 1))
+        h.stream = sat(0.0)
+        h.run(1.0)
+        o = h.send(cmd(176, 1, 6))
+        assert [x.msg.result for x in o if x.msg.get_type() == "COMMAND_ACK"] == [m.MAV_RESULT_ACCEPTED] * 2
+        t = h.w.t_s
+        assert h.w.mode == (6, 0)  # it flies OFFBOARD at once ...
+        soon = h.w._stream_msg(1, 0, t + 0.01)  # ... and a heartbeat 10 ms on says
+        later = h.w._stream_msg(1, 0, t + 0.02)
+        assert soon is not None and later is not None
+        assert soon.custom_mode == (hold if lag > 0.01 else offboard), name
+        assert later.custom_mode == offboard, name
