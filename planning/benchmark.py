@@ -154,11 +154,11 @@ class ReplanFigures:
         }
 
 
-def true_dynamics_defect(plan: Plan) -> float:
+def true_dynamics_defect(plan: Plan, tol: float = 1e-10) -> float:
     """The largest per-interval defect (state units: m, m/s, quaternion, rad/s) of ``plan`` under
     the true dynamics: from each node, its first-order-hold rotor thrusts integrated by scipy's
-    DOP853 (1e-10) on :func:`planning.model.dynamics_numpy`, independent of the CasADi model and
-    of the discretization the SCP linearized. Converged plans leave ~1e-5."""
+    DOP853 (rtol = atol = ``tol``) on :func:`planning.model.dynamics_numpy`, independent of the
+    CasADi model and of the discretization the SCP linearized. Converged plans leave ~1e-5."""
     from scipy.integrate import solve_ivp
 
     from planning.model import dynamics_numpy
@@ -171,7 +171,7 @@ def true_dynamics_defect(plan: Plan) -> float:
             a = (tt - t[k]) / (t[k + 1] - t[k])
             return dynamics_numpy(xx, (1 - a) * u[k] + a * u[k + 1], plan.params)
 
-        sol = solve_ivp(f, (t[k], t[k + 1]), x[k], method="DOP853", rtol=1e-10, atol=1e-10)
+        sol = solve_ivp(f, (t[k], t[k + 1]), x[k], method="DOP853", rtol=tol, atol=tol)
         worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - x[k + 1]))))
     return worst
 

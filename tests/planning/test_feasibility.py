@@ -11,6 +11,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from planning.benchmark import true_dynamics_defect
 from planning.model import dynamics_numpy
 from planning.planner import Planner, PlanResult
 from planning.scenario import Scenario
@@ -31,20 +32,8 @@ def test_plan_converges(paper_case: tuple[Scenario, Planner, PlanResult]) -> Non
 
 def test_defects_of_true_dynamics_are_small(paper_case: tuple[Scenario, Planner, PlanResult]) -> None:
     sc, _, r = paper_case
-    p = r.plan
-    t, x, u = p.t_s, p.state, p.rotor_thrust_n
-    worst = 0.0
-    for k in range(len(t) - 1):
-        sol = solve_ivp(
-            lambda tt, xx, k=k: dynamics_numpy(xx, _foh(t, u, k, tt), sc.params),
-            (t[k], t[k + 1]),
-            x[k],
-            method="DOP853",
-            rtol=1e-11,
-            atol=1e-11,
-        )
-        worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - x[k + 1]))))
-    assert worst < 1e-3
+    assert r.plan.params == sc.params  # integrated on the scenario's vehicle
+    assert true_dynamics_defect(r.plan, tol=1e-11) < 1e-3
 
 
 def test_open_loop_flight_reaches_the_carrier(paper_case: tuple[Scenario, Planner, PlanResult]) -> None:
