@@ -141,8 +141,8 @@ def test_paper4_moving_carrier_lands(fly) -> None:
     assert r["touchdown_guard_ticks"] == 0 and r["deck_guard_ticks"] == 0
     # the pilot's texts, engagement to LANDED, and the distance to the pad at ~2 Hz down to it
     assert_landing_texts(f.texts, r)
-    dpad = [g.value for g in f.gcs if g.text == "avc_dpad"]
-    assert len(dpad) >= 2 * 5 and max(dpad) > 1.0 and min(dpad) < 0.3, dpad  # type: ignore[operator]
+    dpad = [g.value for g in f.gcs if g.text == "avc_dpad" and g.value is not None]
+    assert len(dpad) >= 2 * 5 and max(dpad) > 1.0 and min(dpad) < 0.3, dpad
 
 
 def test_rehearsal_on_the_moving_carrier_holds_above_its_pad_then_climbs_away_and_holds(fly) -> None:
