@@ -66,6 +66,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout", type=float, default=90.0, metavar="S", help="give up after S s (default 90)"
     )
+    parser.add_argument(
+        "--gcs-target",
+        default=None,
+        metavar="HOST:PORT",
+        help="the mock's GCS link sends here, as PX4 SITL's does (QGroundControl: 127.0.0.1:14550): "
+        "the lander's HEARTBEAT and the service's STATUSTEXT / NAMED_VALUE_FLOAT forwarded",
+    )
+    parser.add_argument(
+        "--workdir",
+        default=None,
+        metavar="DIR",
+        help="keep the mock's log, the service's trace and its ready file in DIR (default: a "
+        "temporary folder, removed after a landing and kept otherwise)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,9 +103,26 @@ def run(args: argparse.Namespace) -> int:
 
     for option, path in (("--report", args.report), ("--plot", args.plot), ("--tlog", args.tlog)):
         check_output_path(option, path)
+    gcs: list[str] = []
+    if args.gcs_target is not None:
+        from mav_link.mock.cli import host_port
+
+        try:
+            host_port(args.gcs_target)
+        except argparse.ArgumentTypeError as exc:
+            raise InputError(f"--gcs-target {args.gcs_target}: {exc}") from None
+        gcs = ["--gcs-target", args.gcs_target]
     svc_port = free_udp_port()
     mock_port = free_udp_port()
-    workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
+    keep = args.workdir is not None
+    if keep:
+        workdir = Path(args.workdir)
+        try:
+            workdir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--workdir {workdir}: {exc.strerror or exc}") from None
+    else:
+        workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
     trace = workdir / "TRACE.json"
     report = Path(args.report)
     mock_log = workdir / "mock.log"
@@ -124,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
             args.profile,
             "--estimator",
             args.estimator,
+            *gcs,
         )
         svc_cmd = service_argv(args.scenario, svc_port, str(report), args.timeout, *extra)
         with open(mock_log, "w") as mlog:  # the service inherits the terminal: live status
@@ -160,7 +192,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"avc-lander demo: plot failed: {type(exc).__name__}: {exc}", file=sys.stderr)
     print(f"report: {report}  (demo wall time {wall:.1f} s)")
     landed = rep.get("final_state") == "landed"
-    if landed:
+    if keep:
+        print(f"avc-lander demo: the mock's log, the trace and the ready file are in {workdir}")
+    elif landed:
         import shutil
 
         shutil.rmtree(workdir, ignore_errors=True)

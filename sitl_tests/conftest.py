@@ -258,30 +258,51 @@ class GcsClient:
 
 @dataclass(frozen=True)
 class WatchedFlight:
-    """A landing with a ground station on the mock's GCS link; ``tlog``: the service's own."""
+    """A landing with a ground station on the mock's GCS link; ``tlog``: the service's own;
+    ``plot``: the demo's --plot; ``matplotlib_log``: who asked for matplotlib (absent: nobody)."""
 
     flight: Flight
     gcs: GcsClient
     tlog: Path
+    plot: Path
+    matplotlib_log: Path
 
 
-def fly_watched(tmp_path: Path, procs: list[subprocess.Popen[Any]], **kw: Any) -> WatchedFlight:
+def fly_demo_watched(tmp_path: Path, timeout_s: float = 60.0) -> WatchedFlight:
+    """``avc-lander demo`` as the README runs it (mock, service, planner worker: its own processes,
+    stopped by itself), with matplotlib made unimportable (the flight install has none) and a
+    ground station on the mock's GCS link (``--gcs-target``); its files kept in ``tmp_path``."""
+    from sitl_tests.no_matplotlib import no_matplotlib_env
+
+    env, asked = no_matplotlib_env(tmp_path)
+    report, tlog, plot, work = (tmp_path / n for n in ("REPORT.json", "service.tlog", "FLIGHT.png", "demo"))
     gcs = GcsClient(free_port())
     try:
-        f = _fly(tmp_path, procs, mock_args=["--gcs-target", f"127.0.0.1:{gcs.port}"], **kw)
+        demo = [sys.executable, "-m", "companion.cli", "demo", "--report", str(report), "--tlog", str(tlog)]
+        demo += ["--plot", str(plot), "--gcs-target", f"127.0.0.1:{gcs.port}", "--workdir", str(work)]
+        p = subprocess.run(
+            [*demo, "--timeout", f"{timeout_s:g}"],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s + 120,
+        )
     finally:
         gcs.close()
-    return WatchedFlight(f, gcs, tmp_path / "service.tlog")
+    out = p.stdout + p.stderr
+    assert report.is_file(), f"no report; demo output:\n{out[-3000:]}"
+    sps = read_setpoints(tlog)
+    assert_setpoints_valid(sps)
+    ready = work / "READY.json"
+    ready_info = json.loads(ready.read_text()) if ready.is_file() else None
+    f = Flight(json.loads(report.read_text()), {}, sps, out, p.returncode, ready_info)
+    return WatchedFlight(f, gcs, tlog, plot, asked)
 
 
 @pytest.fixture(scope="session")
-def paper4_watched(tmp_path_factory: pytest.TempPathFactory) -> Iterator[WatchedFlight]:
-    """The nominal real-time paper-4 landing, flown once for the tests that read it
-    (``test_service.py``'s landing, ``test_pilot_messages.py``'s texts): one flight, not two
-    (each is 14 s of the serial wall-clock step)."""
-    procs: list[subprocess.Popen[Any]] = []
-    try:
-        yield fly_watched(tmp_path_factory.mktemp("paper4_watched"), procs, scenario="paper-4")
-    finally:
-        for p in reversed(procs):
-            _stop(p)
+def paper4_watched(tmp_path_factory: pytest.TempPathFactory) -> WatchedFlight:
+    """The nominal real-time paper-4 landing, flown once by ``avc-lander demo`` for the tests that
+    read it (``test_service.py``'s landing and demo, ``test_pilot_messages.py``'s texts): one
+    flight, not three (each is 13-14 s of the serial wall-clock step)."""
+    return fly_demo_watched(tmp_path_factory.mktemp("paper4_watched"))

@@ -2,8 +2,9 @@
 conftest checks every setpoint in the service's tlog). The failsafe matrix itself runs in virtual
 time in ``test_failsafes_virtual.py`` (same core, deterministic; a signed link with an unsigned
 intruder too, the transport's signing over real UDP in ``tests/mav_link/test_mavlink_transport.py``);
-here: one landing, a flood of junk datagrams (the socket and the asyncio datagram path under load)
-and a busy process beside the service."""
+here: one landing (the README's ``avc-lander demo``, flown without matplotlib, as the flight install
+has none), a flood of junk datagrams (the socket and the asyncio datagram path under load) and a
+busy process beside the service."""
 
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ def _landed_well(f, max_error_m: float | None = 0.25, max_speed_mps: float = 0.5
 
 
 def test_paper4_moving_carrier_lands(paper4_watched: WatchedFlight) -> None:
-    """The nominal landing (flown once with a ground station watching, for test_pilot_messages.py too)."""
+    """The nominal landing: ``avc-lander demo`` (flown once with a ground station watching, for
+    test_pilot_messages.py too)."""
     f = paper4_watched.flight
     _landed_well(f)
     r = f.report
@@ -55,6 +57,27 @@ def test_paper4_moving_carrier_lands(paper4_watched: WatchedFlight) -> None:
     assert f.ready is not None and f.ready["setup_ms"] > 0
     first_telemetry_s = r["mission"][0]["t_s"]
     assert 0 < f.ready["t_s"] < first_telemetry_s, (f.ready, r["mission"][0])
+
+
+def test_the_demo_flies_without_matplotlib_and_says_how_to_get_the_plot(
+    paper4_watched: WatchedFlight,
+) -> None:
+    """The flight install has no matplotlib (plots are the ``avc-lander[plot]`` extra): the demo's
+    mock, service and planner worker never ask for it, and the plot it could not write says how."""
+    f = paper4_watched.flight
+    r = f.report
+    # the worker imported the whole planning stack and came up (a typed event of the guidance core)
+    assert any(e["kind"] == "planner" and "ready" in e["message"] for e in r["event_log"]), f.output[-3000:]
+    assert r["setpoints_sent"] > 50 and r["replans"] >= 1  # it flew: tracker and planner ran
+    bugs = ("ImportError", "ModuleNotFoundError", "tick error", "observer error", "worker failed")
+    assert not [e for e in r["events"] if any(b in e for b in bugs)], r["events"]
+    png = paper4_watched.plot
+    assert f"{png} not written: plots need matplotlib" in f.output and not png.exists()
+    asked = paper4_watched.matplotlib_log
+    lines = asked.read_text().splitlines() if asked.exists() else []
+    # only the demo's own check asked; not the service, its planner worker or the mock
+    assert lines and all(" demo " in f" {a} " for a in lines), lines
+    assert f.rc == (0 if r["final_state"] == "landed" else 1)
 
 
 def test_flood_of_malformed_and_foreign_datagrams_during_landing(fly) -> None:

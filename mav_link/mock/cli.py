@@ -18,7 +18,8 @@ if TYPE_CHECKING:
     from mav_link.mock.px4_behaviour import MockWorld
 
 
-def _host_port(text: str) -> tuple[str, int]:
+def host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (or a bare port, on 127.0.0.1) as (host, port); argparse type."""
     host, sep, port = text.rpartition(":")
     if not sep:
         host, port = "127.0.0.1", text
@@ -76,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--target",
-        type=_host_port,
+        type=host_port,
         default=("127.0.0.1", 14540),
         help="HOST:PORT to send to, like PX4 SITL's onboard link (127.0.0.1:14540)",
     )
@@ -154,7 +155,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--carrier-target",
-        type=_host_port,
+        type=host_port,
         default=None,
         metavar="HOST:PORT",
         help="put the carrier (system 2) on a link of its own, sending here (default: the carrier "
@@ -170,7 +171,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--gcs-target",
-        type=_host_port,
+        type=host_port,
         default=None,
         metavar="HOST:PORT",
         help="add a GCS link (as PX4 SITL's, 18570 -> 14550) sending here: the lander's HEARTBEAT and "

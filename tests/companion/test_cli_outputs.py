@@ -59,3 +59,21 @@ def test_demo_refuses_a_bad_config_naming_the_field_before_starting_anything(tmp
     assert p.returncode == 2, p.stdout + p.stderr
     assert "rates.replan_budget_s" in p.stderr
     assert "Traceback" not in p.stderr and "mock on" not in p.stdout
+
+
+def test_demo_refuses_a_bad_ground_station_address_or_workdir_before_starting_anything(
+    tmp_path: Path,
+) -> None:
+    argv = [sys.executable, "-m", "companion.cli", "demo", "--timeout", "5"]
+    p = subprocess.run(
+        [*argv, "--gcs-target", "127.0.0.1:notaport"], capture_output=True, text=True, timeout=60
+    )
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "--gcs-target 127.0.0.1:notaport: '127.0.0.1:notaport': expected HOST:PORT" in p.stderr
+    assert "Traceback" not in p.stderr and "mock on" not in p.stdout
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    p = subprocess.run([*argv, "--workdir", str(blocker / "w")], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert f"--workdir {blocker / 'w'}: " in p.stderr
+    assert "Traceback" not in p.stderr and "mock on" not in p.stdout
