@@ -11,11 +11,13 @@ disturbance model's ``latency_s`` through a command queue.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -421,6 +423,9 @@ def run_closed_loop(
     )
 
 
+_QP_DATA_LIBS: dict[tuple[str, str, str], Path] = {}  # (function hash, cache, flag) -> library
+
+
 def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = "-O1") -> str:
     """Compile the tracker's linearization (``qp_data``) to C with gcc, cached by source hash.
 
@@ -441,11 +446,18 @@ def compile_tracker(tracker: Any, cache_dir: str | None = None, opt_flag: str = 
         return "nmpc interpreted (no C compiler)"
     try:
         cache = cache_root(cache_dir) / "nmpc"
-        cache.mkdir(parents=True, exist_ok=True)
-        text = c_source("qp_data", [tracker.qp_data_function])
-        found = cached_library(cache, "qp_data", text, cc, opt_flag, 300)
-        assert found is not None  # build=True
-        lib, built = found
+        fn = tracker.qp_data_function
+        # the same function again in this process (every virtual flight, every replay builds its
+        # tracker anew): its serialization (~45 ms) names the library, not its C source (~180 ms)
+        memo_key = (hashlib.sha256(fn.serialize().encode()).hexdigest(), str(cache), opt_flag)
+        lib = _QP_DATA_LIBS.get(memo_key)
+        built = False
+        if lib is None or not lib.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            found = cached_library(cache, "qp_data", c_source("qp_data", [fn]), cc, opt_flag, 300)
+            assert found is not None  # build=True
+            lib, built = found
+            _QP_DATA_LIBS[memo_key] = lib
         tracker.use_qp_data(ca.external("qp_data", str(lib)))
     except (OSError, subprocess.SubprocessError, RuntimeError, ValueError) as exc:
         return f"nmpc interpreted (compile failed: {type(exc).__name__})"

@@ -229,7 +229,7 @@ def test_replanning_does_not_make_touchdown_worse_under_wind(name: str) -> None:
     assert on.touchdown_relative_speed_mps <= max(off.touchdown_relative_speed_mps + 0.1, 0.3)
 
 
-def test_compiled_tracker_gives_the_same_setpoints(tmp_path: Path) -> None:
+def test_compiled_tracker_gives_the_same_setpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The C-compiled linearization is the same function: same setpoints to 1e-9."""
     import shutil
 
@@ -251,4 +251,20 @@ def test_compiled_tracker_gives_the_same_setpoints(tmp_path: Path) -> None:
         sa, sb = a.update(0.02 * k, x), b.update(0.02 * k, x)
         assert np.allclose(sa.q_enu_flu_wxyz, sb.q_enu_flu_wxyz, atol=1e-9)
         assert abs(sa.thrust_n - sb.thrust_n) < 1e-9
+    import planning.codegen as codegen
+
+    real_source = codegen.c_source
+    sources: list[str] = []
+    monkeypatch.setattr(codegen, "c_source", lambda stem, fns: sources.append(stem) or real_source(stem, fns))
     assert compile_tracker(NmpcTracker(P, NmpcConfig()), str(tmp_path)).startswith("nmpc compiled (cached")
+    assert sources == []  # the same function again: its library remembered, no C source generated
+
+    def no_build(*args: object, **kwargs: object) -> None:
+        raise OSError("nothing is built in this test")
+
+    # a tracker of another horizon is another function: never given the library remembered
+    monkeypatch.setattr(codegen, "cached_library", no_build)
+    other = compile_tracker(
+        NmpcTracker(P, NmpcConfig(n_intervals=NmpcConfig().n_intervals + 2)), str(tmp_path)
+    )
+    assert other == "nmpc interpreted (compile failed: OSError)" and sources == ["qp_data"]
