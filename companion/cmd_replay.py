@@ -85,10 +85,12 @@ def run(args: argparse.Namespace) -> int:
             carrier_frame=cfg.carrier.frame,  # type: ignore[arg-type]
         )
     )
-    from pymavlink.dialects.v20 import common as mavlink2
+    types: Counter[str] = Counter()  # the message census: "SYSID:TYPE" -> count, from the decoder's taps
 
-    counter_parser = mavlink2.MAVLink(None)
-    counter_parser.robust_parsing = True
+    def census(m: Any, _now_s: float = 0.0) -> None:
+        types[f"{m.get_srcSystem()}:{m.get_type()}"] += 1
+
+    dec.on_message, dec.on_unknown = census, census  # every valid frame, of a known id or not
     est = CarrierEstimator(filter_config_for(cfg.carrier))
     from companion.config import flight_scenario
 
@@ -97,7 +99,6 @@ def run(args: argparse.Namespace) -> int:
     from companion.virtual import CoreReplay
 
     core_replay: CoreReplay | None = None
-    types: Counter[str] = Counter()
     frame_sources: Counter[str] = Counter()
     veh_resid: list[float] = []
     pred_err: dict[float, list[float]] = {0.5: [], 1.0: []}
@@ -118,8 +119,6 @@ def run(args: argparse.Namespace) -> int:
             t_first = t
             next_tick = t + 1.0 / args.replan_hz
         t_last = t
-        for m in counter_parser.parse_buffer(rec.data) or []:  # message census (own parser)
-            types[f"{m.get_srcSystem()}:{m.get_type()}"] += 1
         if core_replay is None:
             core_replay = CoreReplay(
                 dataclasses.replace(
@@ -198,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
                     flush=True,
                 )
     c = dec.counters
+    if n_bad := c.bad_crc + c.bad_signature + c.bad_data:  # pymavlink's BAD_DATA frames, as it names them
+        types["0:BAD_DATA"] += n_bad
     carrier_seen = est.stats.updates > 0
     res_p = est.stats.residual_pos_m
     res_v = est.stats.residual_vel_mps
