@@ -77,6 +77,12 @@ def run_check(port: int, tmp_path: Path, *extra: str, timeout_s: float = 180.0) 
     )
 
 
+# the tests whose point is one row (not the rates, which the full check of
+# test_check_passes_on_the_mock measures over the default 3 s) listen for the shortest window
+# that still measures every row (1 s at least; on loopback 1.5 s gives 150 ATTITUDE samples)
+SHORT_LISTEN = ("--listen", "1.5")
+
+
 def rows_named(data: dict, part: str) -> list[dict]:
     return [r for r in data["rows"] if part in r["name"]]
 
@@ -131,7 +137,7 @@ def test_check_fails_on_hover_thrust_mismatch(
     )
     extra = ("--hover-thrust", str(mock_hover)) if mock_hover is not None else ()
     with mock(port, tmp_path / "mock.log", *extra):
-        rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner")
+        rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner", *SHORT_LISTEN)
     assert rc == 1, out
     assert "NOT READY" in out
     bad = [r for r in data["rows"] if r["status"] == "FAIL"]
@@ -160,6 +166,7 @@ def test_check_reads_the_carrier_on_a_link_of_its_own(tmp_path: Path) -> None:
             "--skip-planner",
             "--carrier-connect",
             f"udpin://127.0.0.1:{carrier_port}",
+            *SHORT_LISTEN,
         )
     assert rc == 0, out
     assert f"carrier 2 on udpin://127.0.0.1:{carrier_port}" in out
@@ -169,7 +176,7 @@ def test_check_reads_the_carrier_on_a_link_of_its_own(tmp_path: Path) -> None:
     seq = rows_named(data, "packet sequence (system 2)")[0]
     assert seq["status"] == "OK" and seq["found"].startswith("0.0% lost"), out
     with mock(port, tmp_path / "mock2.log", *own):
-        rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner")
+        rc, out, data = run_check(port, tmp_path, "--config", str(cfg), "--skip-planner", *SHORT_LISTEN)
     assert rc == 1, out
     hb = rows_named(data, "carrier HEARTBEAT")[0]
     assert hb["status"] == "FAIL" and "--carrier-connect" in hb["fix"]
@@ -205,7 +212,7 @@ def test_check_detects_two_senders_with_one_system_id(tmp_path: Path) -> None:
     interleave and the check blocks, naming the system ids."""
     port = free_udp_port()
     with mock(port, tmp_path / "mock-a.log"), mock(port, tmp_path / "mock-b.log", "--seed", "7"):
-        rc, out, data = run_check(port, tmp_path, "--skip-planner")
+        rc, out, data = run_check(port, tmp_path, "--skip-planner", *SHORT_LISTEN)
     assert rc == 1, out
     for sid in (1, 2):
         r = rows_named(data, f"packet sequence (system {sid})")[0]

@@ -56,18 +56,18 @@ def test_check_reads_the_companion_links_forwarding(tmp_path: Path) -> None:
     links all do); after a PARAM_SET MAV_1_FORWARD 0 it warns and says how to turn it on."""
     from pymavlink.dialects.v20 import common as mavlink2
 
-    from sitl_tests.test_check import mock, rows_named, run_check
+    from sitl_tests.test_check import SHORT_LISTEN, mock, rows_named, run_check
 
     port = free_port()
     with mock(port, tmp_path / "mock.log") as bind:
-        _rc, out, data = run_check(port, tmp_path, "--skip-planner")
+        _rc, out, data = run_check(port, tmp_path, "--skip-planner", *SHORT_LISTEN)
         (r,) = rows_named(data, "MAV_x_FORWARD")
         assert (r["status"], r["found"]) == ("OK", "MAV_1 (TELEM2): 1"), out
         tx = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             raw = struct.unpack("<f", struct.pack("<i", 0))[0]  # PX4: int32 bytewise in the float
             s.sendto(tx.param_set_encode(1, 1, b"MAV_1_FORWARD", raw, 6).pack(tx), ("127.0.0.1", bind))
-        _rc, out, data = run_check(port, tmp_path, "--skip-planner")
+        _rc, out, data = run_check(port, tmp_path, "--skip-planner", *SHORT_LISTEN)
     (r,) = rows_named(data, "MAV_x_FORWARD")
     assert (r["status"], r["found"]) == ("WARN", "MAV_1 (TELEM2): 0"), out
     assert "param set MAV_1_FORWARD 1" in r["fix"]
