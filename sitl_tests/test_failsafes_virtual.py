@@ -85,6 +85,9 @@ def _assert_setpoints_valid(sps: list[SentSetpoint]) -> None:
         assert tilt <= MAX_TILT_DEG + 0.05, sp
 
 
+_NOMINAL: dict[str, Flight] = {}  # scenario -> its nominal flight, flown once per worker
+
+
 @pytest.fixture
 def fly() -> Callable[..., Flight]:
     def run(
@@ -96,7 +99,21 @@ def fly() -> Callable[..., Flight]:
         max_time_s: float = 40.0,
         compute_s: float = COMPUTE_S,
         signing_key: bytes | None = None,
+        fresh: bool = False,
     ) -> Flight:
+        """One flight; the nominal one of a scenario (no fault, default config and mock) is flown
+        once and shared by the tests that read it (flights are deterministic:
+        ``test_a_flight_is_deterministic`` flies one ``fresh`` against the shared one)."""
+        nominal = (faults, config, mock_args, max_time_s, compute_s, signing_key) == (
+            None,
+            None,
+            (),
+            40.0,
+            COMPUTE_S,
+            None,
+        )
+        if nominal and not fresh and scenario in _NOMINAL:
+            return _NOMINAL[scenario]
         cfg = config_from_dict(with_airframe({"scenario": scenario, **(config or {})}, mock_args))
         world = mock_world(["--scenario", scenario, *mock_args])
         vf = VirtualFlight(
@@ -104,7 +121,10 @@ def fly() -> Callable[..., Flight]:
         )
         rep = vf.run(max_time_s)
         _assert_setpoints_valid(vf.setpoints)
-        return Flight(rep, vf.setpoints, vf.gcs)
+        flight = Flight(rep, vf.setpoints, vf.gcs)
+        if nominal and not fresh:
+            _NOMINAL[scenario] = flight
+        return flight
 
     return run
 
@@ -371,7 +391,8 @@ def test_pilot_switching_out_of_offboard_stops_commanding(fly) -> None:
 
 def test_a_flight_is_deterministic(fly) -> None:
     """Same scenario, seed and modelled compute time: the same setpoints, bit for bit."""
-    a, b = fly("paper-1"), fly("paper-1")
+    a, b = fly("paper-1"), fly("paper-1", fresh=True)  # the shared nominal flight, and one more
+    assert a is not b
     assert len(a.setpoints) > 100
     assert a.setpoints == b.setpoints
     assert a.report["mission"] == b.report["mission"]
