@@ -6,9 +6,10 @@ service and the mock as processes over loopback UDP, wall clock), side by side.
         [--profiles px4-sih] [--out BENCH_SIM_VS_DEMO.json]
 
 Per run: the final state, the tracking RMSE (the service's measured position against the
-reference it tracked, the same measure in both reports), the sim's RMSE on the mock's truth, the
-touchdown error, and the ratio demo / sim of the tracking RMSE (issue "One guidance core" asks
-for 1.3 at most). The demo starts the mock once the service's planner is ready
+reference it tracked, the same measure in both reports), the RMSE on the mock's truth (the true
+position against the reference at the same instant: the sim's in process, the demo's from the
+mock's ``--truth-log`` on the host clock), the touchdown error, and the ratios demo / sim of both
+(issue "One guidance core" asks for 1.3 at most). The demo starts the mock once the service's planner is ready
 (``companion.launcher``), so both flights begin the landing with the carrier at the same place;
 the sim's planner answers after its measured compute time, the demo's after its wall time.
 """
@@ -50,6 +51,7 @@ def one(scenario: str, seed: int, profile: str, work: Path) -> dict[str, Any]:
         return v
 
     s_rm, d_rm = g(sim, "tracking_rmse_m"), g(demo, "tracking_rmse_m")
+    s_tr, d_tr = g(sim, "truth", "tracking_rmse_m"), g(demo, "truth", "tracking_rmse_m")
     return {
         "scenario": scenario,
         "profile": profile,
@@ -57,9 +59,11 @@ def one(scenario: str, seed: int, profile: str, work: Path) -> dict[str, Any]:
         "sim_final_state": g(sim, "final_state"),
         "demo_final_state": g(demo, "final_state"),
         "sim_tracking_rmse_m": s_rm,
-        "sim_truth_tracking_rmse_m": g(sim, "truth", "tracking_rmse_m"),
+        "sim_truth_tracking_rmse_m": s_tr,
         "demo_tracking_rmse_m": d_rm,
+        "demo_truth_tracking_rmse_m": d_tr,
         "ratio_demo_over_sim": d_rm / s_rm if s_rm and d_rm else None,
+        "truth_ratio_demo_over_sim": d_tr / s_tr if s_tr and d_tr else None,
         "sim_touchdown_error_m": g(sim, "touchdown_error_m"),
         "demo_touchdown_error_m": g(demo, "touchdown_error_m"),
         "sim_approach_s": g(sim, "replan_active_s"),
@@ -81,19 +85,24 @@ def main(argv: list[str] | None = None) -> int:
     def cm(v: Any) -> str:
         return "   -" if v is None else f"{100 * v:4.1f}"
 
-    print("profile   scenario seed | sim RMSE (truth) cm | demo RMSE cm | demo/sim | touchdown sim/demo cm")
+    print(
+        "profile   scenario seed | sim RMSE (truth) cm | demo RMSE (truth) cm | demo/sim (truth) | "
+        "touchdown sim/demo cm"
+    )
     with tempfile.TemporaryDirectory(prefix="avc-sim-vs-demo-") as d:
         for profile in a.profiles:
             for scenario in a.scenarios:
                 for seed in a.seeds:
                     r = one(scenario, seed, profile, Path(d))
                     rows.append(r)
-                    ratio = r["ratio_demo_over_sim"]
+                    ratio, t_ratio = r["ratio_demo_over_sim"], r["truth_ratio_demo_over_sim"]
                     print(
                         f"{profile:9s} {scenario:8s} {seed:4d} | {cm(r['sim_tracking_rmse_m'])} "
                         f"({cm(r['sim_truth_tracking_rmse_m'])}) {r['sim_final_state']:>8s} | "
-                        f"{cm(r['demo_tracking_rmse_m'])} {r['demo_final_state']!s:>8s} | "
-                        f"{'   -' if ratio is None else f'{ratio:4.2f}'} | "
+                        f"{cm(r['demo_tracking_rmse_m'])} ({cm(r['demo_truth_tracking_rmse_m'])}) "
+                        f"{r['demo_final_state']!s:>8s} | "
+                        f"{'   -' if ratio is None else f'{ratio:4.2f}'} "
+                        f"({'   -' if t_ratio is None else f'{t_ratio:4.2f}'}) | "
                         f"{cm(r['sim_touchdown_error_m'])} / {cm(r['demo_touchdown_error_m'])}",
                         flush=True,
                     )
@@ -109,11 +118,26 @@ def main(argv: list[str] | None = None) -> int:
                 for r in rows
                 if r["profile"] == profile and r["scenario"] == scenario and r["demo_tracking_rmse_m"]
             ]
+            ts = [
+                r["truth_ratio_demo_over_sim"]
+                for r in rows
+                if r["profile"] == profile and r["scenario"] == scenario and r["truth_ratio_demo_over_sim"]
+            ]
+            dt = [
+                r["demo_truth_tracking_rmse_m"]
+                for r in rows
+                if r["profile"] == profile and r["scenario"] == scenario and r["demo_truth_tracking_rmse_m"]
+            ]
             if rs:
                 print(
                     f"{profile} {scenario}: demo/sim ratio {min(rs):.2f}-{max(rs):.2f} (median "
                     f"{statistics.median(rs):.2f}); demo RMSE {100 * min(dm):.1f}-{100 * max(dm):.1f} cm "
                     "(issue 11: ratio <= 1.3, demo <= 3 cm)"
+                )
+            if ts:
+                print(
+                    f"{profile} {scenario}: on the mock's truth: demo/sim ratio {min(ts):.2f}-{max(ts):.2f}; "
+                    f"demo RMSE {100 * min(dt):.1f}-{100 * max(dt):.1f} cm"
                 )
     a.out.write_text(json.dumps(rows, indent=2) + "\n")
     print(f"wrote {a.out}")

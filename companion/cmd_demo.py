@@ -77,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--workdir",
         default=None,
         metavar="DIR",
-        help="keep the mock's log, the service's trace and its ready file in DIR (default: a "
+        help="keep the mock's log and truth, the service's trace and its ready file in DIR (default: a "
         "temporary folder, removed after a landing and kept otherwise)",
     )
 
@@ -124,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
     trace = workdir / "TRACE.json"
+    truth_log = workdir / "TRUTH.json"  # the mock's truth, written as it stops
     report = Path(args.report)
     mock_log = workdir / "mock.log"
     print(
@@ -155,6 +156,8 @@ def run(args: argparse.Namespace) -> int:
             args.profile,
             "--estimator",
             args.estimator,
+            "--truth-log",
+            str(truth_log),
             *gcs,
         )
         svc_cmd = service_argv(args.scenario, svc_port, str(report), args.timeout, *extra)
@@ -180,6 +183,17 @@ def run(args: argparse.Namespace) -> int:
         tail = mock_log.read_text(errors="replace")[-2000:] if mock_log.is_file() else ""
         raise InputError(f"the service wrote no report (exit {rc}); mock log tail:\n{tail}")
     rep = json.loads(report.read_text())
+    if trace.is_file() and truth_log.is_file():  # the mock's truth beside the service's report
+        from companion.status import truth_block, write_json
+
+        rep["truth"] = truth_block(json.loads(trace.read_text()), json.loads(truth_log.read_text()))
+        write_json(report, rep)
+        tr = rep["truth"]
+        rm = tr["tracking_rmse_m"]
+        print(
+            f"truth (the mock's): touchdown {tr['touchdown']}, crashed {tr['crashed']} {tr['crash_reason']}; "
+            f"tracking RMSE against the true position {'-' if rm is None else f'{rm:.3f}'} m"
+        )
     from companion.plots import PLOT_EXTRA_HINT, matplotlib_available
 
     if not matplotlib_available():
@@ -193,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {report}  (demo wall time {wall:.1f} s)")
     landed = rep.get("final_state") == "landed"
     if keep:
-        print(f"avc-lander demo: the mock's log, the trace and the ready file are in {workdir}")
+        print(f"avc-lander demo: the mock's log and truth, the trace and the ready file are in {workdir}")
     elif landed:
         import shutil
 

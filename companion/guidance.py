@@ -1753,6 +1753,11 @@ class GuidanceCore:
                 t_meas = v.position_time_s if v is not None and v.position_time_s is not None else now
                 ref = self.tracker.reference_at(t_meas)[0:3]
                 self.rec.sq_track_err.append(float(np.sum((x[0:3] - ref) ** 2)))
+                if len(self.rec.track_t) < TRACE_MAX_SAMPLES:
+                    # the reference now, for a truth of the vehicle at the same instant (the demo's
+                    # mock: its true position against this clock; the sim measures it in process)
+                    self.rec.track_t.append(now)
+                    self.rec.track_ref_now.append([float(a) for a in self.tracker.reference_at(now)[0:3]])
         lo, hi = 4.0 * self.params.rotor_thrust_min_n, 4.0 * self.params.rotor_thrust_max_n
         if stream != Stream.IDLE and in_air:
             capped = self._touchdown_tilt_cap(predicted, q, thrust_n, hi)

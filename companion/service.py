@@ -630,6 +630,9 @@ class GuidanceService:
             "carrier_enu_m": r.trace_carrier,
             "state": r.trace_state,
             "cmd_q_wxyz_thrust": r.trace_cmd,
+            # the samples of tracking_rmse_m: this clock (time.monotonic(), s) and the reference
+            "track_t_monotonic_s": r.track_t,
+            "track_ref_enu_m": r.track_ref_now,
         }
 
 

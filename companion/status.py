@@ -109,6 +109,9 @@ class FlightRecord:
     latency_ms: list[float] = field(default_factory=list)
     tick_ms: list[float] = field(default_factory=list)  # control tick compute (watchdogs..encode)
     sq_track_err: list[float] = field(default_factory=list)
+    # per tracking sample: the clock (s) and the reference then (ENU m), for a truth to meet it
+    track_t: list[float] = field(default_factory=list)
+    track_ref_now: list[list[float]] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     failsafes: list[dict[str, Any]] = field(default_factory=list)
     setpoints_sent: int = 0
@@ -266,6 +269,47 @@ def report_dict(
     if extra:
         d.update(extra)
     return d
+
+
+def truth_tracking_rmse(
+    track_t: list[float], track_ref: list[list[float]], truth_t: list[float], truth_pos: list[list[float]]
+) -> float | None:
+    """RMS (m) over the tracking samples of |true position - reference|: the truth (``truth_t``
+    increasing, ``truth_pos`` (n, 3) ENU m) linearly interpolated at each sample's instant
+    (``track_t``, same clock; ``track_ref`` (m, 3) the reference then). Samples outside the truth's
+    span are left out; None when none is left. What ``avc-lander sim`` measures in process (the
+    true position now against the reference now), for flights whose truth is another process's."""
+    if not track_t or len(truth_t) < 2:
+        return None
+    tt, tp = np.asarray(truth_t, dtype=float), np.asarray(truth_pos, dtype=float)
+    t, ref = np.asarray(track_t, dtype=float), np.asarray(track_ref, dtype=float)
+    inside = (t >= tt[0]) & (t <= tt[-1])
+    if not inside.any():
+        return None
+    t, ref = t[inside], ref[inside]
+    true_pos = np.column_stack([np.interp(t, tt, tp[:, i]) for i in range(3)])
+    return float(math.sqrt(np.mean(np.sum((true_pos - ref) ** 2, axis=1))))
+
+
+def truth_block(trace: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+    """A report's ``truth`` (the keys of ``avc-lander sim``'s) from the service's trace and the
+    mock's ``--truth-log`` document: what the mock saw, and the tracking RMSE against its truth.
+    What needs the pad's true path (closest_above_pad_m, rehearsal_rms_m) is None here."""
+    return {
+        "crashed": bool(truth["crashed"]),
+        "crash_reason": truth["crash_reason"],
+        "touchdown": bool(truth["touchdown"]),
+        "touchdown_speed_mps": truth["touchdown_speed_mps"],
+        "max_ground_impact_mps": truth["max_ground_impact_mps"],
+        "tracking_rmse_m": truth_tracking_rmse(
+            trace.get("track_t_monotonic_s") or [],
+            trace.get("track_ref_enu_m") or [],
+            truth["t_monotonic_s"],
+            truth["pos_enu_m"],
+        ),
+        "closest_above_pad_m": None,
+        "rehearsal_rms_m": None,
+    }
 
 
 def write_json(path: str | Path, data: dict[str, Any]) -> None:

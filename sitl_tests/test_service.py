@@ -41,11 +41,15 @@ def test_paper4_moving_carrier_lands(paper4_watched: WatchedFlight) -> None:
     r = f.report
     assert f.rc == 0
     assert r["replans"] >= 1 and r["nmpc_ms"]["p50"] is not None
+    truth = r["truth"]  # the mock's own (the demo's --truth-log): it saw the touchdown, no crash
+    assert truth["touchdown"] and not truth["crashed"], truth
     if compute_short(r) is not None:
         return  # landed on a starved computer: the nominal flight's figures below do not apply
     # it tracks what it flies: measured position against the reference tracked (3-12 cm in demos;
     # the failed CI run of 388b024 flew 0.5 m off its plans)
     assert r["tracking_rmse_m"] is not None and r["tracking_rmse_m"] < 0.3
+    # and against the mock's truth at the same instants (one host clock; off by 1 s it reads ~1 m)
+    assert truth["tracking_rmse_m"] is not None and truth["tracking_rmse_m"] < 0.3
     assert r["setpoint_rate_hz"] >= 45.0  # control loop at ~50 Hz or faster, measured on the wire
     assert len(f.setpoints) > 100
     assert r["failsafes"] == [] and r["malformed_messages"] == 0

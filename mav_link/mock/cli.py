@@ -203,6 +203,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tlog", default=None, metavar="PATH", help="record every packet in and out to a .tlog (appends)"
     )
+    parser.add_argument(
+        "--truth-log",
+        default=None,
+        metavar="FILE",
+        help="at exit, write the lander's true position (ENU m) against the host's monotonic clock "
+        "every 10 ms, and whether it touched down or crashed, as JSON (what `avc-lander demo` "
+        "compares the service's references with)",
+    )
     parser.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
 
 
@@ -310,6 +318,16 @@ def run(args: argparse.Namespace) -> int:
             tlog = TlogWriter(args.tlog)
         except OSError as exc:
             raise InputError(f"--tlog {args.tlog}: {exc.strerror}") from None
+    truth = None
+    if args.truth_log is not None:
+        from pathlib import Path
+
+        from mav_link.mock.truth import TruthRecorder
+
+        folder = Path(args.truth_log).resolve().parent
+        if not folder.is_dir():
+            raise InputError(f"--truth-log {args.truth_log}: folder {folder} does not exist")
+        truth = TruthRecorder()
     own_link = args.carrier_target is not None or args.carrier_bind is not None
     carrier_bind = (args.bind_host, args.carrier_bind or 0) if own_link else None
     gcs_link = args.gcs_target is not None or args.gcs_bind is not None
@@ -326,6 +344,7 @@ def run(args: argparse.Namespace) -> int:
         carrier_target=args.carrier_target,
         gcs_bind=gcs_bind,
         gcs_target=args.gcs_target,
+        truth=truth,
     )
     try:
         stats = asyncio.run(server.run())
@@ -333,6 +352,11 @@ def run(args: argparse.Namespace) -> int:
         ports = f"{args.bind}" if carrier_bind is None else f"{args.bind} / {carrier_bind[1]}"
         raise InputError(f"cannot bind udp {args.bind_host}:{ports}: {exc.strerror}") from None
     print(f"mock: stopped. {stats.summary()}", file=sys.stderr, flush=True)
+    if truth is not None:
+        import json
+
+        with open(args.truth_log, "w") as fh:
+            json.dump(truth.document(world), fh)
     if world.crashed:
         print(f"mock: the lander crashed: {world.crash_reason}", file=sys.stderr, flush=True)
     return 0

@@ -31,6 +31,7 @@ from typing import Any
 
 from mav_link.codec import Decoder, DecoderCounters, Encoder
 from mav_link.mock.px4_behaviour import CARRIER_SYSID, LANDER_SYSID, MockWorld, OutMsg
+from mav_link.mock.truth import TruthRecorder
 
 PEER_TIMEOUT_S = 10.0
 MAX_PEERS = 16
@@ -148,9 +149,12 @@ class MockServer:
         carrier_target: tuple[str, int] | None = None,
         gcs_bind: tuple[str, int] | None = None,
         gcs_target: tuple[str, int] | None = None,
+        truth: TruthRecorder | None = None,
     ) -> None:
         """``tlog``: an object with ``write_frames(data, t_s)`` and ``close()`` (e.g.
-        :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out.
+        :class:`mav_link.tlog.TlogWriter`) that records every datagram in and out. ``truth``: a
+        :class:`mav_link.mock.truth.TruthRecorder` sampled after every world step (the lander's
+        true position at the monotonic instant of the world's time).
         ``carrier_bind``: give the carrier its own socket (sending to ``carrier_target`` and its
         peers); None: the carrier shares the lander's link (as by default). ``gcs_bind``: a GCS
         link (sending to ``gcs_target`` and its peers), see the module docstring."""
@@ -166,6 +170,7 @@ class MockServer:
         self.duration_s = duration_s
         self.stats = ServerStats()
         self._tlog = tlog
+        self.truth = truth
         self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self._enc = _Encoder()
         self._frames = Decoder()  # only its frame parser and counters are used
@@ -305,6 +310,9 @@ class MockServer:
                 c0 = time.process_time()
                 outs = self.world.advance(now)
                 self.stats.cpu_world_s += time.process_time() - c0
+                if self.truth is not None:  # sim_now's inverse at the world's time
+                    t_mono = self._t0_wall + (self.world.t_s - self._sim_offset) / self.speed
+                    self.truth.sample(t_mono, self.world.vehicle.true_state)
                 self._send(outs)
                 lag = self.sim_now() - self.world.t_s
                 self.stats.max_lag_s = max(self.stats.max_lag_s, lag / self.speed)

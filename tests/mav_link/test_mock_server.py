@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import random
 import signal
 import socket
@@ -21,6 +22,7 @@ from pymavlink.dialects.v20 import common as m
 from mav_link.mock.px4_behaviour import MockConfig, MockWorld
 from mav_link.mock.server import MockServer
 from mav_link.mock.vehicle import Disturbances
+from planning.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -138,6 +140,7 @@ def test_cli_streams_and_stops_cleanly_on_signal(sig: signal.Signals) -> None:
         (["--target", "127.0.0.1:99999"], "port"),
         (["--drag", "-1"], "--drag"),
         (["--carrier-origin-offset", "1,2"], "E,N,U"),
+        (["--truth-log", "/nonexistent-folder/TRUTH.json"], "--truth-log /nonexistent-folder/TRUTH.json"),
     ],
 )
 def test_cli_bad_input_is_one_clear_error(args: list[str], needle: str) -> None:
@@ -198,6 +201,46 @@ def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
     conn.close()
     assert seen[(1, "HEARTBEAT")] >= 1 and seen[(2, "HEARTBEAT")] >= 1
     assert seen[(1, "ATTITUDE")] == pytest.approx(50, abs=3)  # 100 Hz for 0.5 s
+
+
+def test_cli_truth_log_is_the_world_on_the_host_clock(tmp_path: Path) -> None:
+    """--truth-log: the lander's true position every 10 ms of time.monotonic() (the host clock, on
+    which the world's time runs at --speed), written at exit with what the world saw (no
+    touchdown, no crash here: the vehicle stays at the scenario's start, held there by PX4)."""
+    truth = tmp_path / "TRUTH.json"
+    t_before = time.monotonic()
+    r = subprocess.run(
+        _mock_cmd(
+            "--bind",
+            str(_free_port()),
+            "--target",
+            f"127.0.0.1:{_free_port()}",
+            "--duration",
+            "0.6",
+            "--speed",
+            "2",
+            "--scenario",
+            "paper-1",
+            "--quiet",
+            "--truth-log",
+            str(truth),
+        ),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    t_after = time.monotonic()
+    assert r.returncode == 0, r.stderr
+    d = json.loads(truth.read_text())
+    t = np.asarray(d["t_monotonic_s"])
+    pos = np.asarray(d["pos_enu_m"])
+    assert t_before < t[0] and t[-1] < t_after  # the host's monotonic clock, as the service's
+    assert np.all(np.diff(t) >= 0.01 - 1e-9)  # 10 ms apart on the host clock
+    assert 0.3 / 0.015 < len(t) <= 0.3 / 0.01 + 2  # 0.6 s of sim time at 2x: 0.3 s of the host's
+    start = load_scenario("paper-1").start_state[0:3]
+    assert np.allclose(pos, start, atol=0.05), (pos[0], pos[-1], start)
+    assert (d["touchdown"], d["crashed"], d["crash_reason"]) == (False, False, "")
 
 
 @pytest.mark.asyncio
