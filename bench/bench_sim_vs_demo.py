@@ -108,26 +108,12 @@ def main(argv: list[str] | None = None) -> int:
                     )
     for profile in a.profiles:
         for scenario in a.scenarios:
-            rs = [
-                r["ratio_demo_over_sim"]
-                for r in rows
-                if r["profile"] == profile and r["scenario"] == scenario and r["ratio_demo_over_sim"]
-            ]
-            dm = [
-                r["demo_tracking_rmse_m"]
-                for r in rows
-                if r["profile"] == profile and r["scenario"] == scenario and r["demo_tracking_rmse_m"]
-            ]
-            ts = [
-                r["truth_ratio_demo_over_sim"]
-                for r in rows
-                if r["profile"] == profile and r["scenario"] == scenario and r["truth_ratio_demo_over_sim"]
-            ]
-            dt = [
-                r["demo_truth_tracking_rmse_m"]
-                for r in rows
-                if r["profile"] == profile and r["scenario"] == scenario and r["demo_truth_tracking_rmse_m"]
-            ]
+
+            def col(key: str, p: str = profile, sc: str = scenario) -> list[float]:
+                return [r[key] for r in rows if r["profile"] == p and r["scenario"] == sc and r[key]]
+
+            rs, dm = col("ratio_demo_over_sim"), col("demo_tracking_rmse_m")
+            ts, dt = col("truth_ratio_demo_over_sim"), col("demo_truth_tracking_rmse_m")
             if rs:
                 print(
                     f"{profile} {scenario}: demo/sim ratio {min(rs):.2f}-{max(rs):.2f} (median "

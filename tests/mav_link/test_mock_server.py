@@ -167,31 +167,26 @@ def test_cli_carrier_port_in_use_is_one_clear_error() -> None:
     assert "Traceback" not in r.stderr
 
 
-def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
-    from pymavlink import mavutil
-
-    tlog = tmp_path / "mock.tlog"
-    r = subprocess.run(
+def _paper1_for(duration_s: float, *extra: str) -> subprocess.CompletedProcess[str]:
+    """The mock CLI on paper-1 for ``duration_s`` of sim time at 2x, sending to a free port."""
+    return subprocess.run(
         _mock_cmd(
-            "--bind",
-            str(_free_port()),
-            "--target",
-            f"127.0.0.1:{_free_port()}",
-            "--duration",
-            "0.5",
-            "--speed",
-            "2",
-            "--scenario",
-            "paper-1",
-            "--quiet",
-            "--tlog",
-            str(tlog),
+            *("--bind", str(_free_port()), "--target", f"127.0.0.1:{_free_port()}"),
+            *("--duration", f"{duration_s:g}", "--speed", "2", "--scenario", "paper-1", "--quiet"),
+            *extra,
         ),
         cwd=REPO,
         capture_output=True,
         text=True,
         timeout=60,
     )
+
+
+def test_cli_duration_ends_by_itself_and_records_a_tlog(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    tlog = tmp_path / "mock.tlog"
+    r = _paper1_for(0.5, "--tlog", str(tlog))
     assert r.returncode == 0, r.stderr
     assert "sim 0.5 s" in r.stderr
     conn = mavutil.mavlink_connection(str(tlog), dialect="common")
@@ -209,27 +204,7 @@ def test_cli_truth_log_is_the_world_on_the_host_clock(tmp_path: Path) -> None:
     touchdown, no crash here: the vehicle stays at the scenario's start, held there by PX4)."""
     truth = tmp_path / "TRUTH.json"
     t_before = time.monotonic()
-    r = subprocess.run(
-        _mock_cmd(
-            "--bind",
-            str(_free_port()),
-            "--target",
-            f"127.0.0.1:{_free_port()}",
-            "--duration",
-            "0.6",
-            "--speed",
-            "2",
-            "--scenario",
-            "paper-1",
-            "--quiet",
-            "--truth-log",
-            str(truth),
-        ),
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = _paper1_for(0.6, "--truth-log", str(truth))
     t_after = time.monotonic()
     assert r.returncode == 0, r.stderr
     d = json.loads(truth.read_text())
