@@ -3,8 +3,9 @@
 Starts ``avc-lander run --auto-start`` and, once its planner is ready (its ``--ready-file``),
 ``avc-lander mock`` (simulated PX4 + carrier) on free loopback ports: the landing then begins with
 the mock's carrier where ``avc-lander sim`` has it (``companion.launcher``). It shows the
-service's live status, prints the summary, writes the flight plot and the report, and cleans up
-every process it started (also on Ctrl-C). Light at import time.
+service's live status, prints the summary, writes the flight plot and the report (with the
+mock's truth: the tracking against the true position, ``mock --truth-log``), and cleans up every
+process it started (also on Ctrl-C). Light at import time.
 """
 
 from __future__ import annotations
@@ -125,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         workdir = Path(tempfile.mkdtemp(prefix="avc-demo-"))
     trace = workdir / "TRACE.json"
     truth_log = workdir / "TRUTH.json"  # the mock's truth, written as it stops
+    for stale in (trace, truth_log):  # a kept folder's last run: never read as this one's
+        stale.unlink(missing_ok=True)
     report = Path(args.report)
     mock_log = workdir / "mock.log"
     print(

@@ -142,7 +142,9 @@ def start_service_then_mock(
     ``mock_cmd``; returns (service, mock), mock None when the service exited first. ``*_out``:
     the processes' stdout and stderr (None: inherited); ``service_popen``: more ``Popen``
     arguments for the service (they win over ``service_out``). The caller stops both
-    (:func:`stop_process`)."""
+    (:func:`stop_process`). A ``ready`` file left by an earlier run is removed first: it would
+    start the mock before this service is ready."""
+    ready.unlink(missing_ok=True)
     service = subprocess.Popen(
         [*service_cmd, "--ready-file", str(ready)],
         env=env,

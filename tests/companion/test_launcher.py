@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from companion.launcher import start_service_then_mock, stop_process, wait_ready
 
 # a stand-in service: takes its time to get ready, then writes the file named after --ready-file
@@ -19,8 +21,13 @@ _SERVICE = (
 _MOCK = "import sys, time, pathlib; pathlib.Path(sys.argv[1]).write_text(repr(time.time())); time.sleep(30)"
 
 
-def test_the_mock_starts_only_once_the_service_is_ready(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stale", [False, True], ids=["fresh-folder", "ready-file-of-an-earlier-run"])
+def test_the_mock_starts_only_once_the_service_is_ready(tmp_path: Path, stale: bool) -> None:
     ready, started = tmp_path / "READY.json", tmp_path / "mock_started"
+    if stale:  # a kept folder (demo --workdir): the last run's ready file must not start the mock
+        ready.write_text("{}")
+        os.utime(ready, (time.time() - 60.0, time.time() - 60.0))
+    t_call = time.time()
     svc, mock = start_service_then_mock(
         [sys.executable, "-c", _SERVICE],
         [sys.executable, "-c", _MOCK, str(started)],
@@ -36,7 +43,9 @@ def test_the_mock_starts_only_once_the_service_is_ready(tmp_path: Path) -> None:
         deadline = time.monotonic() + 20.0
         while not started.is_file() and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert float(started.read_text()) >= ready.stat().st_mtime
+        while ready.stat().st_mtime < t_call and time.monotonic() < deadline:  # this service's file
+            time.sleep(0.02)
+        assert float(started.read_text()) >= ready.stat().st_mtime >= t_call
         assert svc.poll() is None and mock.poll() is None
     finally:
         for p in (svc, mock):
