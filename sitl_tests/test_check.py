@@ -20,6 +20,9 @@ import pytest
 from companion.launcher import free_udp_port, service_airframe_for
 
 REPO = Path(__file__).resolve().parents[1]
+# real UDP and subprocesses, but no flight: the check's rows hold beside busy processes, so these
+# run with the numeric tests (conftest.py)
+pytestmark = pytest.mark.shares_cores
 
 
 def stop(proc: subprocess.Popen[bytes] | None) -> None:

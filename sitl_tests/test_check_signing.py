@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mav_link.signing import setup_signing
 from sitl_tests.test_check import free_udp_port, rows_named, run_check, write_config
 
+pytestmark = pytest.mark.shares_cores  # a link check, no flight: with the numeric tests (conftest.py)
 KEY_HEX = "a1" * 32
 OTHER_HEX = "5c" * 32
 

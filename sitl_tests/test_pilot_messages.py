@@ -51,6 +51,7 @@ def test_a_landing_shows_the_pilot_engagement_to_landed(paper4_watched: WatchedF
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.shares_cores  # a link check, no flight: with the numeric tests (conftest.py)
 def test_check_reads_the_companion_links_forwarding(tmp_path: Path) -> None:
     """`avc-lander check` against the mock: MAV_1 (the Onboard instance) forwards (1, as PX4 SITL's
     links all do); after a PARAM_SET MAV_1_FORWARD 0 it warns and says how to turn it on."""

@@ -55,6 +55,7 @@ def gcs_heartbeat_systems(sock: socket.socket, timeout_s: float) -> set[int]:
 
 
 @pytest.mark.sitl
+@pytest.mark.shares_cores  # a link check through the router, no flight: with the numeric tests
 @pytest.mark.timeout(180)
 def test_check_through_mavproxy(tmp_path: Path) -> None:
     master, service, gcs = free_udp_port(), free_udp_port(), free_udp_port()
