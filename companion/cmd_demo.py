@@ -187,16 +187,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"the service wrote no report (exit {rc}); mock log tail:\n{tail}")
     rep = json.loads(report.read_text())
     if trace.is_file() and truth_log.is_file():  # the mock's truth beside the service's report
-        from companion.status import truth_block, write_json
+        from companion.status import truth_block, truth_line, write_json
 
         rep["truth"] = truth_block(json.loads(trace.read_text()), json.loads(truth_log.read_text()))
         write_json(report, rep)
-        tr = rep["truth"]
-        rm = tr["tracking_rmse_m"]
-        print(
-            f"truth (the mock's): touchdown {tr['touchdown']}, crashed {tr['crashed']} {tr['crash_reason']}; "
-            f"tracking RMSE against the true position {'-' if rm is None else f'{rm:.3f}'} m"
-        )
+        print(truth_line(rep["truth"]))
     from companion.plots import PLOT_EXTRA_HINT, matplotlib_available
 
     if not matplotlib_available():

@@ -161,14 +161,9 @@ def run(args: argparse.Namespace) -> int:
     rep = vf.run(args.max_time)
     rep["seed"] = args.seed
     print(summary_line(rep))
-    truth = rep["truth"]
-    rm = truth["tracking_rmse_m"]
-    print(
-        f"truth (the mock's): touchdown {truth['touchdown']}, crashed {truth['crashed']} "
-        f"{truth['crash_reason']}; "
-        f"tracking RMSE against the true position {'-' if rm is None else f'{rm:.3f}'} m; "
-        f"{rep['duration_s']:.1f} s of flight in {rep['wall_s']:.1f} s wall"
-    )
+    from companion.status import truth_line
+
+    print(f"{truth_line(rep['truth'])}; {rep['duration_s']:.1f} s of flight in {rep['wall_s']:.1f} s wall")
     if args.out is not None:
         write_json(args.out, rep)
         print(f"wrote {args.out}")

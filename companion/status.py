@@ -312,6 +312,16 @@ def truth_block(trace: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def truth_line(truth: dict[str, Any]) -> str:
+    """One line of a report's ``truth`` block, as ``sim`` and ``demo`` print it."""
+    rm = truth["tracking_rmse_m"]
+    crashed = f"crashed ({truth['crash_reason']})" if truth["crashed"] else "no crash"
+    return (
+        f"truth (the mock's): touchdown {'yes' if truth['touchdown'] else 'no'}, {crashed}; tracking "
+        f"RMSE against the true position {'-' if rm is None else f'{rm:.3f}'} m"
+    )
+
+
 def write_json(path: str | Path, data: dict[str, Any]) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.status import truth_block, truth_tracking_rmse
+from companion.status import truth_block, truth_line, truth_tracking_rmse
 from mav_link.mock.truth import TruthRecorder
 
 
@@ -70,3 +70,20 @@ def test_the_recorder_keeps_its_period_and_bound_and_the_block_has_the_sims_keys
     assert set(block) == sim_keys
     assert block["touchdown"] is True and block["tracking_rmse_m"] == pytest.approx(0.0, abs=1e-12)
     assert truth_block({}, doc)["tracking_rmse_m"] is None  # a trace of an older service: no samples
+
+
+def test_the_truth_line_says_the_crash_and_its_reason_or_none() -> None:
+    ok = {"touchdown": True, "crashed": False, "crash_reason": "", "tracking_rmse_m": 0.0289}
+    assert truth_line(ok) == (
+        "truth (the mock's): touchdown yes, no crash; tracking RMSE against the true position 0.029 m"
+    )
+    bad = {
+        "touchdown": False,
+        "crashed": True,
+        "crash_reason": "hit the deck at 1.2 m/s",
+        "tracking_rmse_m": None,
+    }
+    assert truth_line(bad) == (
+        "truth (the mock's): touchdown no, crashed (hit the deck at 1.2 m/s); tracking RMSE against "
+        "the true position - m"
+    )
