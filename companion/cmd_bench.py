@@ -100,13 +100,26 @@ def run(args: argparse.Namespace) -> int:
                 said: list[str] = []
                 out["nmpc_ms"] = nmpc_timing(ticks, prepare=lambda t: said.append(compile_tracker(t)))
                 status = said[0] if said else status
+                # the same ticks at the service's pace (control_hz, sleeping between): what it sees
+                from companion.config import RatesConfig
+
+                pace_s = 1.0 / RatesConfig().control_hz
+                out["nmpc_paced_ms"] = nmpc_timing(
+                    max(100, ticks // 2), prepare=lambda t: compile_tracker(t), pace_s=pace_s
+                )
+                out["nmpc_paced_ms"]["pace_s"] = pace_s
                 out["nmpc_interpreted_ms"] = nmpc_timing(ticks)
             else:
                 out["nmpc_ms"] = nmpc_timing(ticks)
             out["nmpc_status"] = status
             n = out["nmpc_ms"]
-            vm = out.get("nmpc_interpreted_ms")
+            vm, paced = out.get("nmpc_interpreted_ms"), out.get("nmpc_paced_ms")
             beside = f"; CasADi's virtual machine p50 {vm['p50']:.2f} ms" if vm else ""
+            if paced:
+                beside = (
+                    f"; paced at {1 / paced['pace_s']:.0f} Hz as the service's loop (sleeping between "
+                    f"ticks) p50 {paced['p50']:.2f} ms, p99 {paced['p99']:.2f} ms{beside}"
+                )
             print(
                 f"NMPC per tick ({status}): p50 {n['p50']:.2f} ms, p99 {n['p99']:.2f} ms{beside}"
                 " (paper: 1.0-2.2 ms mean, acados)"

@@ -45,11 +45,15 @@ def nmpc_timing(
     model: str = "rate_lag",
     qp_solver: str = "hpipm",
     prepare: Any = None,
+    pace_s: float = 0.0,
 ) -> dict[str, float]:
     """Per-tick NMPC wall time (ms): ``{"p50", "p99", "mean", "max", "ticks", "fallbacks"}``.
 
     ``prepare(tracker)`` runs once after construction (e.g. ``companion.closed_loop.compile_tracker``
-    to time the compiled linearization); None times the CasADi virtual machine.
+    to time the compiled linearization); None times the CasADi virtual machine. ``pace_s`` > 0
+    starts a tick every ``pace_s`` (sleeping between them, as the service's control loop does)
+    instead of back to back: a tick that finds its caches cold costs more (measured here: 2.3 ms
+    paced at 50 Hz against 0.8-1.2 back to back, the same ticks).
     """
     from planning.model import QuadrotorParams, rk4_step
     from tracking.nmpc import NmpcConfig, NmpcTracker
@@ -65,7 +69,12 @@ def nmpc_timing(
     times: list[float] = []
     x = params.hover_state([0.02, -0.02, 0.98])
     period = round(plan.t_f_s / dt)
+    next_tick = time.perf_counter()
     for k in range(repeat + 20):
+        if pace_s > 0:
+            next_tick += pace_s
+            if (wait := next_tick - time.perf_counter()) > 0:
+                time.sleep(wait)
         t = (k % period) * dt
         if k % period == 0:
             x = params.hover_state([0.02, -0.02, 0.98])

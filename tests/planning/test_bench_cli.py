@@ -70,6 +70,10 @@ def test_bench_times_the_nmpc_the_service_flies(tmp_path: Path) -> None:
         assert d[key]["ticks"] == 200 and d[key]["fallbacks"] == 0, (key, d[key])
         assert 0.0 < d[key]["p50"] <= d[key]["p99"], (key, d[key])
     assert d["nmpc_status"] in p.stdout
+    # the compiled ticks again at the service's 50 Hz, sleeping between them as its loop does
+    paced = d["nmpc_paced_ms"]
+    assert paced["ticks"] == 100 and paced["fallbacks"] == 0 and paced["pace_s"] == 0.02, paced
+    assert 0.0 < paced["p50"] <= paced["p99"] and "paced at 50 Hz" in p.stdout
     assert main([*args[:-2], "--no-compile", "--out", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["nmpc_status"] == "nmpc interpreted (--no-compile)" and "nmpc_interpreted_ms" not in d
