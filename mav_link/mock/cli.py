@@ -355,8 +355,11 @@ def run(args: argparse.Namespace) -> int:
     if truth is not None:
         import json
 
-        with open(args.truth_log, "w") as fh:
-            json.dump(truth.document(world), fh)
+        try:
+            with open(args.truth_log, "w") as fh:
+                json.dump(truth.document(world), fh)
+        except OSError as exc:  # checked at the start; the folder may have gone since
+            raise InputError(f"--truth-log {args.truth_log}: {exc.strerror}") from None
     if world.crashed:
         print(f"mock: the lander crashed: {world.crash_reason}", file=sys.stderr, flush=True)
     return 0
