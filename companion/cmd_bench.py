@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
                 pace_s = 1.0 / RatesConfig().control_hz
                 out["nmpc_paced_ms"] = nmpc_timing(
-                    max(100, ticks // 2), prepare=lambda t: compile_tracker(t), pace_s=pace_s
+                    max(100, ticks // 2), prepare=compile_tracker, pace_s=pace_s
                 )
                 out["nmpc_paced_ms"]["pace_s"] = pace_s
                 out["nmpc_interpreted_ms"] = nmpc_timing(ticks)

@@ -433,14 +433,14 @@ class VirtualFlight:
     # ------------------------------------------------------------------ the loop
     def _tick(self) -> None:
         core = self.core
-        n_err = len(core.rec.sq_track_err)
+        n_ref = len(core.rec.track_ref_now)
         out: TickOutput = core.tick(self.t)
-        if len(core.rec.sq_track_err) > n_err:
+        if len(core.rec.track_ref_now) > n_ref:
             # the core measured tracking (its measurement against the reference at the measurement's
-            # time): the same against truth, the true position now against the reference now (against
-            # the reference at the measurement's time it charged the telemetry's age, ~12 ms x the
+            # time) and kept the reference now: against it the true position now (against the
+            # reference at the measurement's time it charged the telemetry's age, ~12 ms x the
             # speed, as tracking error: 0.5-1 cm of paper-2/4's 4-6 cm)
-            ref = core.tracker.reference_at(self.t)[0:3]
+            ref = np.asarray(core.rec.track_ref_now[-1])
             self.sq_err_true.append(float(np.sum((self.world.vehicle.true_state[0:3] - ref) ** 2)))
             self.err_t.append((self.t, core.mission.state.value, core.terminal))
         if core.mission.engaged:  # how close above the pad it came (within 1 m of its centre)

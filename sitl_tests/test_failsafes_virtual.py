@@ -30,6 +30,7 @@ pytestmark = pytest.mark.slow
 
 MAX_TILT_DEG = 35.0  # the service's default setpoint tilt limit
 COMPUTE_S = 0.15  # modelled planner compute time (warm replans here: 100-300 ms)
+MAX_TIME_S = 40.0  # a flight's bound of virtual time, unless a test says otherwise
 _PLANNERS: dict[str, Any] = {}
 
 
@@ -96,7 +97,7 @@ def fly() -> Callable[..., Flight]:
         faults: Faults | None = None,
         config: dict[str, Any] | None = None,
         mock_args: tuple[str, ...] = (),
-        max_time_s: float = 40.0,
+        max_time_s: float = MAX_TIME_S,
         compute_s: float = COMPUTE_S,
         signing_key: bytes | None = None,
         fresh: bool = False,
@@ -108,7 +109,7 @@ def fly() -> Callable[..., Flight]:
             None,
             None,
             (),
-            40.0,
+            MAX_TIME_S,
             COMPUTE_S,
             None,
         )
