@@ -1725,6 +1725,10 @@ class GuidanceCore:
                 # blend from the old reference, except into the terminal descent: it starts from
                 # the measured relative state, and the old plan's last metres are what it replaces
                 blend = pl.tracked is not None and not self._terminal
+                if blend and plan is pl.landing and self.mission.engaged:
+                    off = self.tracker.switch_offset(plan, now)
+                    if off is not None and len(self.rec.switch_offsets) < TRACE_MAX_SAMPLES:
+                        self.rec.switch_offsets.append([float(a) for a in off])
                 self.tracker.set_plan(plan, now if blend else None)
                 pl.tracked = plan
             x_est, bias, t_ctrl = self._estimate(now, x)

@@ -109,6 +109,9 @@ class FlightRecord:
     latency_ms: list[float] = field(default_factory=list)
     tick_ms: list[float] = field(default_factory=list)  # control tick compute (watchdogs..encode)
     sq_track_err: list[float] = field(default_factory=list)
+    # per plan switch (a replan taking over from the reference it blends from): the new plan's
+    # start minus that reference then (ENU m), see NmpcTracker.switch_offset
+    switch_offsets: list[list[float]] = field(default_factory=list)
     # per tracking sample: the clock (s) and the reference then (ENU m), for a truth to meet it
     track_t: list[float] = field(default_factory=list)
     track_ref_now: list[list[float]] = field(default_factory=list)
@@ -172,6 +175,21 @@ def rehearsal_summary(rec: FlightRecord, clearance_m: float) -> dict[str, Any] |
     }
 
 
+def replan_offsets(offsets: list[list[float]]) -> dict[str, Any]:
+    """What the replans reset of the tracking error: each plan starts from the vehicle's predicted
+    state, so at its start it is this far (ENU m) from the reference it takes over from. ``p50`` /
+    ``p90`` of the size, and the mean vector: a systematic tracking error (a lag, a vertical sag)
+    that is reset at every replan and so only partly in ``tracking_rmse_m``."""
+    d = np.asarray(offsets, dtype=float).reshape(-1, 3)
+    n = np.linalg.norm(d, axis=1)
+    return {
+        "switches": len(d),
+        "p50": pct(n.tolist(), 50),
+        "p90": pct(n.tolist(), 90),
+        "mean_enu": [float(a) for a in d.mean(axis=0)] if len(d) else None,
+    }
+
+
 def report_dict(
     core: Any,
     *,
@@ -196,6 +214,7 @@ def report_dict(
         "touchdown_error_m": finite_or_none(rec.touchdown_error_m),
         "touchdown_relative_speed_mps": finite_or_none(rec.touchdown_relative_speed_mps),
         "tracking_rmse_m": float(math.sqrt(np.mean(rec.sq_track_err))) if rec.sq_track_err else None,
+        "replan_offset_m": replan_offsets(rec.switch_offsets),
         "nmpc_ms": {"p50": pct(rec.nmpc_ms, 50), "p99": pct(rec.nmpc_ms, 99)},
         "replans": replans,
         "replans_ok": rec.replans_ok,

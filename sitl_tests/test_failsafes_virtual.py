@@ -479,6 +479,11 @@ def test_px4_sih_with_vision_lands_on_the_moving_carrier_modelling_sihs_airframe
     r = f.report
     assert r["truth"]["tracking_rmse_m"] < 0.2 and r["failsafes"] == []
     assert _commanded(f, "disarm") and not f.kinds("command", command="force_disarm")
+    # each accepted replan took over from the reference a few cm from its start (the vehicle's
+    # predicted state): measured per switch, at most one per accepted plan
+    off = r["replan_offset_m"]
+    assert 5 <= off["switches"] <= r["replans_ok"], (off, r["replans_ok"])
+    assert off["p50"] <= off["p90"] < 0.15 and float(np.linalg.norm(off["mean_enu"])) <= off["p90"]
 
 
 def test_the_truth_tracking_figure_does_not_charge_the_telemetry_age(fly) -> None:

@@ -550,18 +550,36 @@ class NmpcTracker:
             self._ref_old = None
         self._ref = table
 
+    def switch_offset(self, plan: Plan, t_now_s: float) -> FloatArray | None:
+        """(3,) ENU m: ``plan``'s start position (the vehicle's predicted position, for a replan)
+        minus the reference being tracked at that time (``plan.t0_s``, or ``t_now_s`` if later);
+        None without a reference. Measured before :meth:`set_plan`: what a switch to ``plan``
+        resets of the tracking error (each replan starts from the vehicle, so a systematic error,
+        such as a lag, keeps being reset and the tracking RMSE does not show all of it)."""
+        if self._ref is None or not math.isfinite(t_now_s):
+            return None
+        t = max(float(t_now_s), plan.t0_s)
+        d = plan.sample(t - plan.t0_s).state[0:3] - self._sample(np.array([t]))[0, 0:3]
+        return d if _finite(d) else None
+
     @property
     def has_plan(self) -> bool:
         return self._ref is not None
 
     def _reference(self, t_nodes: FloatArray) -> FloatArray:
+        """The reference at the horizon's nodes (update's), the blend dropped once it is over."""
+        if self._ref_old is not None and t_nodes[0] - self._blend_start >= self.config.plan_blend_s:
+            self._ref_old = None
+        return self._sample(t_nodes)
+
+    def _sample(self, t_nodes: FloatArray) -> FloatArray:
+        """(K, 17) the reference at absolute times (blended across a plan switch); changes nothing,
+        so a look ahead cannot end a blend the ticks before it still need."""
         assert self._ref is not None
         ref = self._ref.sample(t_nodes)
         if self._ref_old is not None:
             a = (t_nodes[0] - self._blend_start) / self.config.plan_blend_s
-            if a >= 1.0:
-                self._ref_old = None
-            else:
+            if a < 1.0:
                 a = max(a, 0.0)
                 old = self._ref_old.sample(t_nodes)
                 # keep quaternion signs consistent before mixing
@@ -576,7 +594,7 @@ class NmpcTracker:
         state (13,) and rotor thrusts (4,)."""
         if self._ref is None:
             raise RuntimeError("no plan")
-        return self._reference(np.array([float(t_s)]))[0].copy()
+        return self._sample(np.array([float(t_s)]))[0].copy()
 
     def _ref_to_model(self, ref: FloatArray, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(N+1, nx) state refs and (N, nu) input refs in the model's variables."""

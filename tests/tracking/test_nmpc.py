@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import lru_cache
 
@@ -322,3 +323,29 @@ def test_past_the_plans_end_the_reference_is_steady_flight_not_the_last_rows_acc
     assert math.isclose(yaw_from_quat(resting[6:10]), yaw_from_quat(last[6:10]), abs_tol=1e-9)
     mid = plan.t0_s + 0.5 * plan.t_f_s
     np.testing.assert_allclose(tr.reference_at(mid)[0:13], plan.sample(0.5 * plan.t_f_s).state, atol=1e-3)
+
+
+def test_switch_offset_is_the_new_plans_start_against_the_reference_then() -> None:
+    """``switch_offset``: the new plan's start minus the reference tracked at that time (what a
+    replan resets of the tracking error), at the plan's ``t0_s`` when that is later than now."""
+    tr = _fresh()
+    b = dataclasses.replace(hover_plan(P, np.array([0.1, -0.05, 1.2]), 10.0), t0_s=1.05)
+    assert tr.switch_offset(b, 1.0) is None  # nothing tracked yet
+    tr.set_plan(hover_plan(P, np.array([0.0, 0.0, 1.0]), 10.0))
+    off = tr.switch_offset(b, 1.0)
+    assert off is not None and np.allclose(off, [0.1, -0.05, 0.2], atol=1e-9)
+
+
+def test_looking_ahead_does_not_end_a_blend_the_ticks_before_it_need() -> None:
+    """Sampling the reference (``reference_at``) changes nothing: a look past the blend's end (a
+    replan's start, a switch offset) must not drop the blend for the times before it."""
+    tr = _fresh()
+    a = hover_plan(P, np.array([0.0, 0.0, 1.0]), 10.0)
+    b = hover_plan(P, np.array([0.3, 0.0, 1.0]), 10.0)
+    tr.set_plan(a)
+    tr.set_plan(b, 1.0)
+    mid = 1.0 + 0.5 * tr.config.plan_blend_s
+    before = tr.reference_at(mid)[0]
+    assert 0.05 < before < 0.25  # mid-blend
+    assert tr.reference_at(1.0 + 3 * tr.config.plan_blend_s)[0] == pytest.approx(0.3)
+    assert tr.reference_at(mid)[0] == pytest.approx(before, abs=1e-12)
