@@ -575,6 +575,8 @@ class GuidanceCore:
         self._hover_ok = False  # the last setpoint was an NMPC solution (the estimate may learn)
         self._pad_contact = False  # PX4 on the ground or the touchdown detector sees contact
         self._nmpc_fallbacks = 0  # in a row
+        # this tick's state predicted to when its setpoint acts (engaged only), and that time
+        self._last_prediction: tuple[FloatArray, float] | None = None
         self._last_stream_s: float | None = None  # the last tick that streamed a tracked setpoint
         self.carrier_state: CarrierState | None = None  # the latest (frame source, EKF 1-sigma)
         self.relative_cfg = RelativeStateConfig()
@@ -841,15 +843,29 @@ class GuidanceCore:
         return new
 
     def _predicted_start(self, now: float, t_plan: float, x: FloatArray) -> FloatArray:
-        """The state at ``t_plan`` (when the plan will take over): the measured state moved along
-        the reference being tracked (its change from now to ``t_plan``), attitude and rates taken
-        from the reference then. Planning from where the vehicle will be, not where it was, keeps a
-        plan that takes 200 ms to compute from starting 200 ms in the past."""
+        """The state at ``t_plan`` (when the plan will take over): the state moved along the
+        reference being tracked (its change from the state's time to ``t_plan``), attitude and
+        rates taken from the reference then. Planning from where the vehicle will be, not where it
+        was, keeps a plan that takes 200 ms to compute from starting 200 ms in the past.
+
+        The state is this tick's latency-compensated prediction when there is one (what the NMPC
+        flew from: the measurement rolled over its age and the actuation lag), else the measured
+        state as of now. From the measurement as of now, on genuine PX4 (command_latency_s 0.12)
+        the replans started 7.2 cm above the reference they replaced on average over a landing
+        (p50 9.6 cm from it; REPORT.json replan_offset_m), the descent's motion over the lag, which
+        each replan forgave instead of the tracker closing it; from the prediction 4.6-5.7 cm
+        (p50 6.0-6.9, 3 landings), and 2-2.5 cm p50 on the mock. In the sim (4 seeds, compute 70
+        ms) the truth tracking RMSE fell from 1.8 to 1.3 cm (ideal, paper-2), 2.6 to 2.2 (ideal,
+        paper-4), 5.3 to 4.5 (px4-sih, paper-2), 4.6 to 4.6 (px4-sih, paper-4)."""
         out = np.asarray(x, dtype=float).copy()
         plan = self.plans.tracked
         if plan is None:
             return out
-        a = plan.sample(now - plan.t0_s).state
+        t_from = now
+        pred = self._last_prediction
+        if pred is not None and self.mission.engaged and abs(pred[1] - now) < 0.5:
+            out, t_from = pred[0].copy(), pred[1]
+        a = plan.sample(t_from - plan.t0_s).state
         b = plan.sample(t_plan - plan.t0_s).state
         out[0:6] += b[0:6] - a[0:6]
         if plan is self.plans.landing:
@@ -1733,6 +1749,7 @@ class GuidanceCore:
                 pl.tracked = plan
             x_est, bias, t_ctrl = self._estimate(now, x)
             predicted = (x_est, t_ctrl)
+            self._last_prediction = predicted if self.mission.engaged else None
             nmpc_ran = self.ladder.rung == Rung.NMPC
             sp = self.tracker.update(t_ctrl, x_est, bias) if nmpc_ran else None
             if sp is not None and (sp.status != "ok" or sp.events):
