@@ -9,47 +9,27 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.config import config_from_dict
 from companion.guidance import GuidanceCore
-from companion.mission import State
-from mav_link.states import VehicleState, frozen_array
 from planning.planner import Planner
 from planning.scenario import load_scenario
+from tests.companion.test_replan_budget import _core as _budget_core
 
 
 def _core() -> tuple[GuidanceCore, np.ndarray]:
-    cfg = config_from_dict({"scenario": "paper-1"})
-    core = GuidanceCore(cfg, auto_start=True, t0_s=0.0, compile_nmpc=False)
-    core.planner_ready = True
-    core.mission.state = State.APPROACH
+    """The budget tests' core (paper-1, APPROACH, the vehicle at the scenario's start at t = 0),
+    tracking the planner's plan from there."""
+    core = _budget_core(0.0)
     sc = load_scenario("paper-1")
-    x = sc.start_state
-    core.on_vehicle(
-        VehicleState(
-            system_id=1,
-            source_message="LOCAL_POSITION_NED",
-            time_s=1.0,
-            time_boot_ms=1000,
-            pos_enu_m=frozen_array(x[0:3]),
-            vel_enu_mps=frozen_array(x[3:6]),
-            q_enu_flu_wxyz=frozen_array(x[6:10]),
-            rates_flu_radps=frozen_array(x[10:13]),
-            position_time_s=1.0,
-            attitude_time_s=1.0,
-        )
-    )
-    for k in range(10):  # a static carrier at the scenario's pad
-        core.carrier_est.update(0.1 * k, sc.carrier.position_m(0.0), np.zeros(3), 0)
-    plan = Planner(sc).plan(x, 0.0).plan
+    plan = Planner(sc).plan(sc.start_state, 0.0).plan
     core.plans.landing = core.plans.tracked = plan
-    return core, x
+    return core, sc.start_state
 
 
 def test_a_replan_starts_from_the_state_the_nmpc_flew_from() -> None:
     core, x = _core()
     plan = core.plans.tracked
     assert plan is not None
-    now = 1.0
+    now = 0.0
     # this tick's prediction: 0.12 s ahead, 0.2 m above the measurement (a lagging estimate)
     x_pred = np.array(x, dtype=float)
     x_pred[2] += 0.2
