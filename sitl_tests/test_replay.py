@@ -72,7 +72,7 @@ def test_replay_of_a_genuine_px4_landing_runs_the_service_core_to_the_same_touch
     import math
 
     name = "px4_sih_static_landing"
-    # plans answered 60 ms after they are asked for, in log time (the flown replans' p50 was 59 ms):
+    # plans answered 80 ms after they are asked for, in log time (the flown replans' p50 was 80 ms):
     # with their measured compute time, four busy processes beside it made them late and the
     # replayed core went to HOLD where the flight had landed
     rc, out, r = replay(
@@ -83,12 +83,15 @@ def test_replay_of_a_genuine_px4_landing_runs_the_service_core_to_the_same_touch
         "--max-plans",
         "4",
         "--compute-ms",
-        "60",
+        "80",
     )
     assert rc == 0, out
     assert r["carrier_present"] is True
-    # both EKFs on external vision in one frame: the carrier's own local position is used as is
-    assert set(r["carrier_frame_sources"]) == {"LOCAL_NED"}
+    # both EKFs on external vision in one frame: the carrier's own local position is used as is,
+    # once both origins are heard (before, its global position through the lander's home: 37 of
+    # 777 samples in this recording)
+    src = r["carrier_frame_sources"]
+    assert set(src) <= {"LOCAL_NED", "GLOBAL_VIA_HOME"} and src["LOCAL_NED"] >= 0.9 * sum(src.values()), src
     assert r["plans"] == 4 and r["plan_status"].get("converged", 0) >= 3
     flown = json.loads((DATA / f"{name}.report.json").read_text())
     g = r["guidance"]
