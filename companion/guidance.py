@@ -853,10 +853,11 @@ class GuidanceCore:
         state as of now. From the measurement as of now, on genuine PX4 (command_latency_s 0.12)
         the replans started 7.2 cm above the reference they replaced on average over a landing
         (p50 9.6 cm from it; REPORT.json replan_offset_m), the descent's motion over the lag, which
-        each replan forgave instead of the tracker closing it; from the prediction 4.6-5.7 cm
-        (p50 6.0-6.9, 3 landings), and 2-2.5 cm p50 on the mock. In the sim (4 seeds, compute 70
-        ms) the truth tracking RMSE fell from 1.8 to 1.3 cm (ideal, paper-2), 2.6 to 2.2 (ideal,
-        paper-4), 5.3 to 4.5 (px4-sih, paper-2), 4.6 to 4.6 (px4-sih, paper-4)."""
+        each replan forgave instead of the tracker closing it; from the prediction 4.3-5.8 cm
+        on average (7 landings; p50 6.0-6.9 in 3 of them), and 2-2.5 cm p50 on the mock. In the
+        sim (4 seeds, compute 70 ms) the truth tracking RMSE fell from 1.8 to 1.3 cm (ideal,
+        paper-2), 2.6 to 2.2 (ideal, paper-4), 5.3 to 4.5 (px4-sih, paper-2), 4.6 to 4.6
+        (px4-sih, paper-4)."""
         out = np.asarray(x, dtype=float).copy()
         plan = self.plans.tracked
         if plan is None:
