@@ -208,6 +208,9 @@ LEAD_MARGIN_S = 0.03
 LEAD_MIN_S = 0.05
 LEAD_HISTORY = 5
 TRACE_MAX_SAMPLES = 200_000  # trace for plots: every other tick, bounded
+# a replan starts from the last tick's prediction only while it is this recent (s); an older one
+# (a gap in the ticks) is not this tick's state, and the measurement is used instead
+PREDICTION_MAX_AGE_S = 0.5
 UNFLYABLE_RATE_FACTOR = 1.5  # plan body rates (from node 3) beyond this x the vehicle's bound
 UNFLYABLE_TILT_DEG = MAX_TILT_DEG  # plan tilt beyond this at any node
 PAD_FLOOR_MARGIN_M = 0.05  # a plan may dip this far below its own pad (FOH overshoot at touchdown)
@@ -864,7 +867,7 @@ class GuidanceCore:
             return out
         t_from = now
         pred = self._last_prediction
-        if pred is not None and self.mission.engaged and abs(pred[1] - now) < 0.5:
+        if pred is not None and self.mission.engaged and abs(pred[1] - now) < PREDICTION_MAX_AGE_S:
             out, t_from = pred[0].copy(), pred[1]
         a = plan.sample(t_from - plan.t0_s).state
         b = plan.sample(t_plan - plan.t0_s).state
